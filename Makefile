@@ -1,0 +1,38 @@
+# The two commands of the README: `make demo` and `make test`.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+STAMP_TEST := $(VENV)/.installed-test
+DEMO_OUT ?= demo_out
+
+.PHONY: demo test venv install install-test bench clean
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip wheel setuptools
+
+# torch is installed first and pinned, so that no dependency can pull a CUDA build.
+$(STAMP): $(BIN)/python pyproject.toml constraints.txt
+	$(BIN)/pip install -q -c constraints.txt -e .
+	touch $@
+
+$(STAMP_TEST): $(STAMP)
+	$(BIN)/pip install -q -c constraints.txt "torch==2.13.0"
+	$(BIN)/pip install -q -c constraints.txt -e '.[test]'
+	touch $@
+
+install: $(STAMP)
+install-test: $(STAMP_TEST)
+
+demo: $(STAMP)
+	$(BIN)/sculptjax demo --out $(DEMO_OUT)
+
+test: $(STAMP_TEST)
+	HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 $(BIN)/python -m pytest -q tests
+
+bench: $(STAMP_TEST)
+	HF_HUB_OFFLINE=1 $(BIN)/python -m benchmarks.run_all
+
+clean:
+	rm -rf $(VENV) $(DEMO_OUT)

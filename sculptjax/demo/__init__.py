@@ -1,0 +1,1 @@
+"""sculptjax.demo"""

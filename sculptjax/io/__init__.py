@@ -1,0 +1,1 @@
+"""sculptjax.io"""
