@@ -1,1 +1,1 @@
-"""sculptjax.commands"""
+"""CLI subcommands, one per module: each defines ``add_parser(subparsers)`` and ``run(args)``."""

@@ -1,0 +1,5 @@
+import sys
+
+from sculptjax.cli import main
+
+sys.exit(main())
