@@ -1,0 +1,127 @@
+"""Multi-resolution hash encoding (Müller et al. 2022, "Instant Neural Graphics Primitives").
+
+Notation (paper §3):
+    L   number of levels (``n_levels``), l = 0 .. L-1
+    F   features per level (``n_features_per_level``)
+    T   hash table size per level, 2^``log2_hashmap_size``
+    N_l grid resolution of level l; as in tiny-cuda-nn, ``s_l = base * b^l - 1`` and
+        ``N_l = ceil(s_l) + 1`` with b = ``per_level_scale`` (eq. 2-3)
+    x   input point in [0, 1]^3; the level-l lattice position is ``x * s_l + 0.5``
+
+Levels whose dense grid (N_l^3 entries) fits in T are stored densely (index = x + N y + N^2 z);
+the others are hashed with the Instant-NGP spatial hash (eq. 4) with primes
+(1, 2654435761, 805459861). Features of the 8 corners are blended trilinearly.
+
+The table of all levels is one (sum_l T_l, F) array (``params['table']``); level l owns the rows
+``offsets[l] : offsets[l+1]``. The encoding is differentiable w.r.t. both the table and the input
+points (analytic normals need d/dx), to any order. It is *memory lean*: each level is wrapped in
+``jax.checkpoint`` so the backward pass recomputes the (N, 8) indices and weights instead of
+keeping 16 × 8 × N of each alive between forward and backward.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from sculptjax.errors import ConfigError
+
+__all__ = ["HashEncodingConfig", "hash_encoding_layout", "init_hash_encoding", "hash_encode"]
+
+_PRIMES = (1, 2654435761, 805459861)
+
+
+@dataclasses.dataclass(frozen=True)
+class HashEncodingConfig:
+    """Hash-grid hyper-parameters (defaults: the official Image Sculpting / threestudio zero123 run)."""
+
+    n_levels: int = 16
+    n_features_per_level: int = 2
+    log2_hashmap_size: int = 19
+    base_resolution: int = 16
+    per_level_scale: float = 1.447269
+    init_scale: float = 1e-4  # tiny-cuda-nn initialises the table uniformly in [-1e-4, 1e-4]
+
+    def __post_init__(self):
+        if self.n_levels < 1 or self.n_features_per_level < 1:
+            raise ConfigError("hash encoding: n_levels and n_features_per_level must be >= 1")
+        if not (4 <= self.log2_hashmap_size <= 26):
+            raise ConfigError(f"hash encoding: log2_hashmap_size must be in 4..26, got {self.log2_hashmap_size}")
+        if self.base_resolution < 2 or self.per_level_scale < 1.0:
+            raise ConfigError("hash encoding: need base_resolution >= 2 and per_level_scale >= 1")
+
+    @property
+    def n_output_dims(self) -> int:
+        return self.n_levels * self.n_features_per_level
+
+
+@dataclasses.dataclass(frozen=True)
+class _Level:
+    scale: float      # s_l
+    resolution: int   # N_l
+    size: int         # rows of the table owned by this level
+    offset: int       # first row
+    dense: bool
+
+
+def hash_encoding_layout(cfg: HashEncodingConfig) -> Tuple[_Level, ...]:
+    """Per-level scale, resolution, table size, offset and dense/hashed flag (static metadata)."""
+    levels, offset = [], 0
+    t_max = 2 ** cfg.log2_hashmap_size
+    for l in range(cfg.n_levels):
+        scale = math.exp2(l * math.log2(cfg.per_level_scale)) * cfg.base_resolution - 1.0
+        res = int(math.ceil(scale)) + 1
+        dense_size = res ** 3
+        size = min(((dense_size + 7) // 8) * 8, t_max)  # tcnn aligns level sizes to 8
+        levels.append(_Level(scale, res, size, offset, dense_size <= size))
+        offset += size
+    return tuple(levels)
+
+
+def init_hash_encoding(key, cfg: HashEncodingConfig) -> Float[Array, "R F"]:
+    """The hash table, (sum of level sizes, F) float32, uniform in ±``init_scale``."""
+    rows = sum(lv.size for lv in hash_encoding_layout(cfg))
+    return jax.random.uniform(key, (rows, cfg.n_features_per_level), jnp.float32,
+                              -cfg.init_scale, cfg.init_scale)
+
+
+def _corner_offsets() -> np.ndarray:
+    # (8, 3) with bit k of corner c selecting +1 along axis k
+    return np.array([[(c >> k) & 1 for k in range(3)] for c in range(8)], np.uint32)
+
+
+def _level_encode(table_l: Float[Array, "S F"], x: Float[Array, "N 3"], lv: _Level) -> Float[Array, "N F"]:
+    pos = x * jnp.float32(lv.scale) + jnp.float32(0.5)
+    cell = jnp.floor(pos)
+    frac = pos - cell                                     # (N, 3), carries d/dx
+    cell_u = cell.astype(jnp.int32).astype(jnp.uint32)    # inputs are clamped to [0,1]: cell >= 0
+    corners = cell_u[:, None, :] + jnp.asarray(_corner_offsets())[None]   # (N, 8, 3)
+    if lv.dense:
+        r = jnp.uint32(lv.resolution)
+        idx = corners[..., 0] + corners[..., 1] * r + corners[..., 2] * (r * r)
+    else:
+        idx = (corners[..., 0] * jnp.uint32(_PRIMES[0])) ^ (corners[..., 1] * jnp.uint32(_PRIMES[1])) \
+            ^ (corners[..., 2] * jnp.uint32(_PRIMES[2]))
+    idx = (idx % jnp.uint32(lv.size)).astype(jnp.int32)    # (N, 8)
+    bits = jnp.asarray(_corner_offsets(), jnp.float32)     # (8, 3)
+    # trilinear weight of corner c: prod_k (frac_k if bit else 1 - frac_k)
+    w = jnp.prod(jnp.where(bits[None] > 0, frac[:, None, :], 1.0 - frac[:, None, :]), axis=-1)  # (N, 8)
+    feats = jnp.take(table_l, idx, axis=0)                # (N, 8, F)
+    return jnp.einsum("nc,ncf->nf", w, feats)
+
+
+def hash_encode(table: Float[Array, "R F"], x: Float[Array, "N 3"], cfg: HashEncodingConfig) -> Float[Array, "N LF"]:
+    """Encode points x in [0, 1]^3 (clamped) to (N, L·F) features, level-major (level 0 first)."""
+    x = jnp.clip(x, 0.0, 1.0)
+    outs = []
+    for lv in hash_encoding_layout(cfg):
+        table_l = jax.lax.dynamic_slice_in_dim(table, lv.offset, lv.size, axis=0)
+        f = jax.checkpoint(lambda t, p, lv=lv: _level_encode(t, p, lv))
+        outs.append(f(table_l, x))
+    return jnp.concatenate(outs, axis=-1)

@@ -1,0 +1,147 @@
+"""Volume rendering of the field: emission-absorption alpha compositing (NeRF, Mildenhall et al.
+2020, eq. 3) with a solid background colour.
+
+Notation (per ray, samples k = 0..S-1 on intervals [t_k, t_{k+1}]):
+    delta_k = t_{k+1} - t_k,  alpha_k = 1 - exp(-sigma_k delta_k)
+    T_k     = exp(-sum_{j<k} sigma_j delta_j)             transmittance
+    w_k     = T_k alpha_k                                   compositing weight
+    C       = sum_k w_k c_k + (1 - sum_k w_k) · background  colour
+    opacity = sum_k w_k,  depth = sum_k w_k t_mid_k (distance along the ray, no background term)
+    normal  = sum_k w_k n_k  (world space, not renormalised; threestudio's comp_normal)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Dict, Optional
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from sculptjax.core.camera import Camera
+from sculptjax.errors import ConfigError
+from sculptjax.nerf.field import FieldConfig, field_apply, field_with_normals
+from sculptjax.nerf.sampling import (OccupancyGrid, importance_edges, occupied_edges, ray_aabb,
+                                     stratified_edges)
+
+__all__ = ["RenderConfig", "composite", "render_rays", "render_image", "camera_rays"]
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderConfig:
+    """Sampling and output options (static: they fix shapes)."""
+
+    num_samples: int = 512          # stratified (or occupancy-guided) samples per ray
+    num_importance: int = 0         # extra importance-resampled samples (0: off)
+    randomized: bool = True         # jitter samples (training); False for evaluation
+    normals: bool = False           # compute analytic normals (needed by normal losses)
+    normal_perturb: float = 0.01    # std of the 3D normal-smoothness perturbation (threestudio)
+    chunk: int = 4096               # rays per chunk in render_image
+
+    def __post_init__(self):
+        if self.num_samples < 1 or self.num_importance < 0 or self.chunk < 1:
+            raise ConfigError("render: num_samples and chunk must be >= 1, num_importance >= 0")
+
+
+def composite(sigma: Float[Array, "R S"], rgb: Float[Array, "R S 3"], edges: Float[Array, "R S+1"],
+              background: Float[Array, "3"]) -> Dict[str, Array]:
+    """Alpha compositing; returns rgb (R, 3), opacity (R,), depth (R,), weights (R, S)."""
+    delta = edges[:, 1:] - edges[:, :-1]
+    tau = sigma * delta
+    trans = jnp.exp(-jnp.concatenate([jnp.zeros_like(tau[:, :1]), jnp.cumsum(tau[:, :-1], axis=-1)], -1))
+    w = trans * (1.0 - jnp.exp(-tau))
+    opacity = jnp.sum(w, axis=-1)
+    mid = 0.5 * (edges[:, 1:] + edges[:, :-1])
+    out_rgb = jnp.sum(w[..., None] * rgb, axis=1) + (1.0 - opacity)[:, None] * background
+    return {"rgb": out_rgb, "opacity": opacity, "depth": jnp.sum(w * mid, axis=-1), "weights": w}
+
+
+def _eval(params, fcfg: FieldConfig, pts, with_normals: bool):
+    flat = pts.reshape(-1, 3)
+    if with_normals:
+        s, a, n = field_with_normals(params, flat, fcfg)
+        return s.reshape(pts.shape[:2]), a.reshape(pts.shape), n.reshape(pts.shape)
+    s, a = field_apply(params, flat, fcfg)
+    return s.reshape(pts.shape[:2]), a.reshape(pts.shape), None
+
+
+def render_rays(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Array, "R 3"],
+                dirs: Float[Array, "R 3"], key, background: Float[Array, "3"],
+                grid: Optional[OccupancyGrid] = None) -> Dict[str, Array]:
+    """Render R rays through the field.
+
+    Returns rgb (R, 3), opacity (R,), depth (R,) ray distance, weights (R, S'), and with
+    ``rcfg.normals``: normal (R, 3) composited, sample_normals (R, S', 3), normal_perturb_delta
+    (R, S') |n(x) - n(x + eps)| summed over xyz (the 3D smoothness term per sample).
+    S' = num_samples + num_importance. Samples are inside the bound only; rays missing it show
+    the background.
+    """
+    k1, k2, k3 = jax.random.split(key, 3)
+    near, far, hit = ray_aabb(origins, dirs, fcfg.radius)
+    n = rcfg.num_samples
+    if grid is None:
+        edges = stratified_edges(k1, near, far, n, rcfg.randomized)
+    else:
+        edges = occupied_edges(k1, grid, origins, dirs, near, far, n, fcfg.radius,
+                               randomized=rcfg.randomized)
+    if rcfg.num_importance > 0:
+        mid = 0.5 * (edges[:, 1:] + edges[:, :-1])
+        pts = origins[:, None] + mid[..., None] * dirs[:, None]
+        s, _, _ = _eval(jax.lax.stop_gradient(params), fcfg, pts, False)
+        w0 = composite(s, jnp.zeros(s.shape + (3,), jnp.float32), edges, background)["weights"]
+        fine = importance_edges(k2, edges, w0, rcfg.num_importance, rcfg.randomized)
+        # merge: the union of both edge sets (n+1 coarse + m fine), sorted: n+m intervals
+        edges = jnp.sort(jnp.concatenate([edges, fine[:, 1:]], axis=-1), axis=-1)
+    mid = 0.5 * (edges[:, 1:] + edges[:, :-1])
+    pts = origins[:, None] + mid[..., None] * dirs[:, None]
+    sigma, albedo, normals = _eval(params, fcfg, pts, rcfg.normals)
+    sigma = jnp.where(hit[:, None], sigma, 0.0)
+    out = composite(sigma, albedo, edges, background)
+    if rcfg.normals:
+        out["normal"] = jnp.sum(out["weights"][..., None] * normals, axis=1)
+        out["sample_normals"] = normals
+        eps = jax.random.normal(k3, pts.shape, jnp.float32) * jnp.float32(rcfg.normal_perturb)
+        _, _, n2 = _eval(params, fcfg, pts + eps, True)
+        out["normal_perturb_delta"] = jnp.sum(jnp.abs(normals - n2), axis=-1)
+    return out
+
+
+def camera_rays(camera: Camera):
+    """World origins (H·W, 3) and unit directions (H·W, 3) through each pixel centre, row-major."""
+    d = camera.ray_directions().reshape(-1, 3)
+    o = jnp.broadcast_to(camera.position, d.shape)
+    return o, d
+
+
+def render_image(params, fcfg: FieldConfig, rcfg: RenderConfig, camera: Camera, key,
+                 background: Float[Array, "3"], grid: Optional[OccupancyGrid] = None) -> Dict[str, Array]:
+    """Render a whole camera view in chunks of rays.
+
+    Returns rgb (H, W, 3), opacity (H, W), depth (H, W) camera-space z composited like colour
+    (sum_k w_k z_k: 0 where nothing is hit), and normal (H, W, 3) when ``rcfg.normals``.
+    """
+    h, w = camera.height, camera.width
+    o, d = camera_rays(camera)
+    n = o.shape[0]
+    c = min(rcfg.chunk, n)
+    pad = (-n) % c
+    o_p = jnp.concatenate([o, jnp.broadcast_to(o[:1], (pad, 3))]).reshape(-1, c, 3)
+    d_p = jnp.concatenate([d, jnp.broadcast_to(d[:1], (pad, 3))]).reshape(-1, c, 3)
+    keys = jax.random.split(key, o_p.shape[0])
+    keep = ("rgb", "opacity", "depth") + (("normal",) if rcfg.normals else ())
+
+    def one(args):
+        oo, dd, kk = args
+        r = render_rays(params, fcfg, rcfg, oo, dd, kk, background, grid)
+        return {k: r[k] for k in keep}
+
+    res = jax.lax.map(one, (o_p, d_p, keys))
+    res = {k: v.reshape((-1,) + v.shape[2:])[:n] for k, v in res.items()}
+    forward = -camera.world_to_camera[2, :3]          # viewing axis in world coordinates
+    z = res["depth"] * (d @ forward)
+    out = {"rgb": res["rgb"].reshape(h, w, 3), "opacity": res["opacity"].reshape(h, w),
+           "depth": z.reshape(h, w)}
+    if rcfg.normals:
+        out["normal"] = res["normal"].reshape(h, w, 3)
+    return out
