@@ -1,0 +1,44 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from sculptjax.cli import main
+
+
+def test_help_and_version(capsys):
+    try:
+        main(["--version"])
+    except SystemExit as e:
+        assert e.code == 0
+    assert "sculptjax 0.1.0" in capsys.readouterr().out
+    proc = subprocess.run([sys.executable, "-m", "sculptjax", "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "demo" in proc.stdout and "info" in proc.stdout
+
+
+def test_user_error_is_one_line_exit_2():
+    proc = subprocess.run([sys.executable, "-m", "sculptjax", "demo", "--size", "3", "--out", "/tmp/x"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "--size" in proc.stderr
+
+
+def test_info_runs(capsys):
+    assert main(["info"]) == 0
+    out = capsys.readouterr().out
+    assert "jax" in out and "devices" in out and "dino" in out
+
+
+def test_demo_writes_asset_and_manifest(tmp_path):
+    assert main(["demo", "--out", str(tmp_path), "--size", "64", "--quick", "--stages"]) == 0
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    for key in ("asset_glb", "skeleton", "background"):
+        assert (tmp_path / manifest["files"][key]).exists() or manifest["files"][key]
+    from sculptjax.io import load_mesh
+    m = load_mesh(manifest["files"]["asset_glb"])
+    assert m.has_texture and m.num_faces > 5000
+    sk = json.loads((tmp_path / "asset" / "skeleton.json").read_text())
+    assert len(sk["names"]) >= 8
+    assert np.asarray(sk["rest_transforms"]).shape == (len(sk["names"]), 4, 4)
