@@ -1,0 +1,161 @@
+"""PnP sampler: injection gates, tau boundary, the tau = all / none limits, one compilation, vmap.
+
+The parity test against a diffusers reference (hooks + attention processors) is in
+test_pnp_parity.py; these use the stand-in model function of standin.py.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sculptjax.diffusion.ddim import ddim_schedule, ddim_step
+from sculptjax.diffusion.pnp import BlendIn, controlled_eps_fn, injection_gates, make_pnp_cond, pnp_sample
+from sculptjax.diffusion.sampling import ddim_sample
+from sculptjax.errors import InputError
+from sculptjax.models.injection import InjectionPlan
+import pnp_standin as S
+
+N = 10
+
+
+@pytest.fixture
+def setup(key):
+    p = S.init(key)
+    sched = ddim_schedule(S.SDXL_SCHEDULE, N)
+    ks = jax.random.split(jax.random.PRNGKey(3), 6)
+    c_src, c_un, c_tgt = S.text(ks[0]), S.text(ks[1]), S.text(ks[2])
+    x_T = jax.random.normal(ks[3], (4, 4, S.C))
+    img = jax.random.uniform(ks[4], (1, 4, 4, 3))
+    return p, sched, c_src, c_un, c_tgt, x_T, img
+
+
+def _source_trajectory(eps_fn, sched, x_T, c):
+    """A DDIM sample trajectory with cond c, as an ascending 'inverted' stack (N, h, w, C)."""
+    traj = [x_T]
+    z = x_T
+    for i in range(N - 1):
+        z = ddim_step(sched, i, z, eps_fn(z[None], sched.timesteps[i], c)[0]).prev_sample
+        traj.append(z)
+    return jnp.stack(traj[::-1])
+
+
+def test_gates_follow_t_greater_than_tau_T():
+    f, a = injection_gates(jnp.array([991, 501, 500, 201, 200, 1]), 0.2, 0.5, 1000)
+    np.testing.assert_array_equal(np.asarray(f), [True, True, True, True, False, False])
+    np.testing.assert_array_equal(np.asarray(a), [True, True, False, False, False, False])
+
+
+def test_inject_every_step_copies_source(setup):
+    p, sched, c_src, c_un, c_tgt, x_T, img = setup
+    eps_fn = controlled_eps_fn(S.make_unet_fn(p), S.make_control_fn(p), img, 0.5)
+    src = _source_trajectory(eps_fn, sched, x_T, c_src)
+    # Same prompt everywhere (the issue's statement) and a *different* target prompt: with every
+    # site injected at every step the target output depends on the source stream only.
+    for conds in [(c_src, c_src, c_src), (c_src, c_un, c_tgt)]:
+        cond = make_pnp_cond(*conds)
+        res = pnp_sample(eps_fn, sched, src, cond, plan=S.PLAN, tau_f=0.0, tau_A=0.0, guidance_scale=5.0,
+                         return_trajectory=True)
+        np.testing.assert_allclose(np.asarray(res.trajectory[:-1]), np.asarray(src[::-1][1:]), rtol=2e-6, atol=2e-6)
+    # ...and the guided target with a different prompt does NOT copy without injection
+    res0 = pnp_sample(eps_fn, sched, src, cond, plan=S.PLAN, tau_f=1.0, tau_A=1.0, return_trajectory=True)
+    assert np.abs(np.asarray(res0.trajectory[:-1]) - np.asarray(src[::-1][1:])).max() > 1e-2
+
+
+def test_no_injection_equals_plain_cfg_ddim(setup):
+    p, sched, c_src, c_un, c_tgt, x_T, img = setup
+    eps_fn = controlled_eps_fn(S.make_unet_fn(p), S.make_control_fn(p), img, 0.5)
+    src = jax.random.normal(jax.random.PRNGKey(9), (N, 4, 4, S.C))
+    cond = make_pnp_cond(c_src, c_un, c_tgt)
+    res = pnp_sample(eps_fn, sched, src, cond, plan=S.PLAN, tau_f=1.0, tau_A=1.0, guidance_scale=3.0,
+                     x_T=x_T, return_trajectory=True)
+    ref = ddim_sample(lambda x, t, c: eps_fn(x, t, c), sched, x_T[None], c_tgt, c_un, guidance_scale=3.0,
+                      return_trajectory=True)
+    np.testing.assert_allclose(np.asarray(res.trajectory), np.asarray(ref.trajectory[:, 0]), rtol=2e-6, atol=2e-6)
+
+
+@pytest.mark.parametrize("which", ["f", "A"])
+def test_injection_switches_exactly_at_tau(setup, which):
+    """tau = t_k / T: steps 0..k-1 (t > tau T) are injected, step k and after are not."""
+    p, sched, c_src, c_un, c_tgt, x_T, img = setup
+    eps_fn = controlled_eps_fn(S.make_unet_fn(p), None, None, 0.0)
+    src = jax.random.normal(jax.random.PRNGKey(5), (N, 4, 4, S.C))
+    cond = make_pnp_cond(c_src, c_un, c_tgt)
+    ts = np.asarray(sched.timesteps)
+    k = 4
+    tau = float(ts[k]) / 1000.0
+
+    @jax.jit
+    def ref_step(z, i, on):
+        from sculptjax.models.injection import Injection
+        off = jnp.asarray(False)
+        inj = Injection(S.PLAN, on if which == "f" else off, on if which == "A" else off)
+        eps = eps_fn(jnp.stack([src[N - 1 - i], z, z]), sched.timesteps[i], cond, inj)
+        return ddim_step(sched, i, z, eps[1] + 5.0 * (eps[2] - eps[1])).prev_sample
+
+    def reference(n_inj):
+        # A Python loop choosing the gates per step by index: the first n_inj steps injected.
+        z = src[-1]
+        for i in range(N):
+            on = jnp.asarray(i < n_inj)
+            z = ref_step(z, i, on)
+        return z
+
+    for tau_v, n_inj in [(tau, k), (tau - 1e-4, k + 1), (tau + 1e-4, k)]:
+        kw = dict(tau_f=tau_v, tau_A=1.0) if which == "f" else dict(tau_f=1.0, tau_A=tau_v)
+        out = pnp_sample(eps_fn, sched, src, cond, plan=S.PLAN, guidance_scale=5.0, **kw).latent
+        np.testing.assert_allclose(np.asarray(out), np.asarray(reference(n_inj)), rtol=1e-5, atol=1e-4)
+        assert np.abs(np.asarray(out) - np.asarray(reference(n_inj - 1))).max() > 1e-2
+
+
+def test_tau_sweep_compiles_once_and_grid_vmaps(setup):
+    p, sched, c_src, c_un, c_tgt, x_T, img = setup
+    calls = []
+    eps_fn = controlled_eps_fn(S.make_unet_fn(p, calls), S.make_control_fn(p), img, 0.5)
+    src = jax.random.normal(jax.random.PRNGKey(5), (N, 4, 4, S.C))
+    cond = make_pnp_cond(c_src, c_un, c_tgt)
+    run = jax.jit(lambda tf, ta: pnp_sample(eps_fn, sched, src, cond, plan=S.PLAN, tau_f=tf, tau_A=ta).latent)
+    outs = [run(jnp.float32(tf), jnp.float32(0.5)) for tf in (0.0, 0.3, 0.6, 1.0)]
+    assert run._cache_size() == 1
+    assert len(calls) == 1 and calls[0] == (3, 4, 4, S.C)  # traced once: ONE batched call per step
+    assert len({np.asarray(o).tobytes() for o in outs}) == 4  # the taus do change the result
+    grid_f, grid_a = jnp.meshgrid(jnp.array([0.0, 0.6]), jnp.array([0.3, 1.0]))
+    grid = jax.vmap(run)(grid_f.ravel(), grid_a.ravel())
+    for j, (tf, ta) in enumerate(zip(np.asarray(grid_f.ravel()), np.asarray(grid_a.ravel()))):
+        np.testing.assert_allclose(np.asarray(grid[j]), np.asarray(run(jnp.float32(tf), jnp.float32(ta))),
+                                   rtol=1e-5, atol=1e-6)
+
+
+def test_blend_in_final_latent_is_background_outside_mask(setup):
+    p, sched, c_src, c_un, c_tgt, x_T, img = setup
+    eps_fn = controlled_eps_fn(S.make_unet_fn(p), S.make_control_fn(p), img, 0.5)
+    src = jax.random.normal(jax.random.PRNGKey(5), (N, 4, 4, S.C))
+    bg = jax.random.normal(jax.random.PRNGKey(6), (4, 4, S.C))
+    mask = jnp.zeros((4, 4)).at[1:3, 1:3].set(1.0)
+    cond = make_pnp_cond(c_src, c_un, c_tgt)
+    key = jax.random.PRNGKey(11)
+    res = pnp_sample(eps_fn, sched, src, cond, plan=S.PLAN, blend=BlendIn(mask, bg, key), return_trajectory=True)
+    out = np.asarray(res.latent)
+    m = np.asarray(mask, bool)
+    np.testing.assert_array_equal(out[~m], np.asarray(bg)[~m])
+    # intermediate steps: the background's noised path, with the per-step key fold_in(key, i)
+    i = 3
+    a = sched.alphas_cumprod[sched.timesteps[i] - sched.step_ratio]
+    n = jax.random.normal(jax.random.fold_in(key, i), bg.shape)
+    want = np.sqrt(a) * np.asarray(bg) + np.sqrt(1 - a) * np.asarray(n)
+    np.testing.assert_allclose(np.asarray(res.trajectory[i])[~m], want[~m], rtol=1e-6, atol=1e-6)
+    free = pnp_sample(eps_fn, sched, src, cond, plan=S.PLAN).latent
+    assert np.abs(np.asarray(free)[m] - out[m]).max() > 0  # the object region is the sampler's
+
+
+def test_pnp_input_errors(setup):
+    p, sched, c_src, c_un, c_tgt, x_T, img = setup
+    eps_fn = controlled_eps_fn(S.make_unet_fn(p), None, None, 0.0)
+    cond = make_pnp_cond(c_src, c_un, c_tgt)
+    with pytest.raises(InputError, match="source_latents"):
+        pnp_sample(eps_fn, sched, jnp.zeros((N - 1, 4, 4, 4)), cond, plan=S.PLAN)
+    with pytest.raises(InputError, match="layout"):
+        pnp_sample(eps_fn, sched, jnp.zeros((N, 4, 4, 4)), cond, plan=InjectionPlan((S.RES,), (), n_streams=2,
+                                                                                    targets=(1,)))
+    with pytest.raises(InputError, match="leading axis 3"):
+        pnp_sample(eps_fn, sched, jnp.zeros((N, 4, 4, 4)), c_tgt, plan=S.PLAN)
