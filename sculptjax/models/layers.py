@@ -1,0 +1,138 @@
+"""Torch-compatible building blocks: convolutions with explicit pads, GroupNorm, activations,
+2x down/upsampling (diffusers ``Downsample2D`` / ``Upsample2D``). Arrays are NHWC.
+
+Why explicit pads: a stride-2 conv with ``padding='SAME'`` pads (0, 1) where torch's ``padding=1``
+pads (1, 1), so every conv here states its pads as torch does.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional, Tuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from sculptjax.errors import ConfigError
+
+__all__ = ["conv2d", "GroupNorm", "LayerNorm", "activation", "Downsample2D", "Upsample2D", "nearest_resize"]
+
+
+def conv2d(features: int, kernel: int = 3, *, stride: int = 1, padding: int | Tuple[Tuple[int, int], Tuple[int, int]] = None,
+           use_bias: bool = True, dtype=jnp.float32, name: Optional[str] = None) -> nn.Conv:
+    """``torch.nn.Conv2d(in, features, kernel, stride, padding)`` as a flax ``nn.Conv`` (HWIO kernel).
+
+    ``padding`` defaults to ``(kernel - 1) // 2`` on every side, like diffusers' 3x3 / 1x1 convs.
+    """
+    if padding is None:
+        padding = (kernel - 1) // 2
+    pads = ((padding, padding), (padding, padding)) if isinstance(padding, int) else tuple(padding)
+    return nn.Conv(features, (kernel, kernel), strides=(stride, stride), padding=pads, use_bias=use_bias,
+                   dtype=dtype, name=name)
+
+
+class GroupNorm(nn.Module):
+    """``torch.nn.GroupNorm(num_groups, C, eps)`` over NHWC; statistics in float32, two-pass variance.
+
+    Params: ``scale`` (C,), ``bias`` (C,) (torch ``weight``, ``bias``).
+    """
+
+    num_groups: int
+    epsilon: float = 1e-5
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: Float[Array, "B H W C"]) -> Float[Array, "B H W C"]:
+        c = x.shape[-1]
+        if c % self.num_groups:
+            raise ConfigError(f"GroupNorm: {c} channels are not divisible into {self.num_groups} groups")
+        scale = self.param("scale", nn.initializers.ones, (c,), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (c,), jnp.float32)
+        xf = x.astype(jnp.float32)
+        g = xf.reshape(x.shape[:-1] + (self.num_groups, c // self.num_groups))
+        axes = tuple(range(1, g.ndim - 2)) + (g.ndim - 1,)
+        mean = jnp.mean(g, axis=axes, keepdims=True)
+        var = jnp.mean(jnp.square(g - mean), axis=axes, keepdims=True)
+        g = (g - mean) * jax.lax.rsqrt(var + jnp.float32(self.epsilon))
+        y = g.reshape(x.shape) * scale.astype(jnp.float32) + bias.astype(jnp.float32)
+        return y.astype(self.dtype)
+
+
+class LayerNorm(nn.Module):
+    """``torch.nn.LayerNorm(C, eps)`` over the last axis; statistics in float32. Params ``scale``, ``bias``."""
+
+    epsilon: float = 1e-5
+    use_affine: bool = True
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: Float[Array, "... C"]) -> Float[Array, "... C"]:
+        xf = x.astype(jnp.float32)
+        mean = jnp.mean(xf, axis=-1, keepdims=True)
+        var = jnp.mean(jnp.square(xf - mean), axis=-1, keepdims=True)
+        y = (xf - mean) * jax.lax.rsqrt(var + jnp.float32(self.epsilon))
+        if self.use_affine:
+            c = x.shape[-1]
+            y = y * self.param("scale", nn.initializers.ones, (c,), jnp.float32).astype(jnp.float32)
+            y = y + self.param("bias", nn.initializers.zeros, (c,), jnp.float32).astype(jnp.float32)
+        return y.astype(self.dtype)
+
+
+_ACTS = {
+    "silu": nn.silu,
+    "swish": nn.silu,
+    "gelu": lambda x: jax.nn.gelu(x, approximate=False),  # torch's default GELU is exact
+    "gelu_tanh": lambda x: jax.nn.gelu(x, approximate=True),
+    "relu": nn.relu,
+    "mish": lambda x: x * jnp.tanh(jax.nn.softplus(x)),
+    "quick_gelu": lambda x: x * jax.nn.sigmoid(jnp.asarray(1.702, x.dtype) * x),
+}
+
+
+def activation(name: str) -> Callable:
+    """The activation function diffusers' ``get_activation(name)`` returns."""
+    try:
+        return _ACTS[name]
+    except KeyError:
+        raise ConfigError(f"unknown activation {name!r}; known: {sorted(_ACTS)}") from None
+
+
+def nearest_resize(x: Float[Array, "B H W C"], size: Tuple[int, int]) -> Float[Array, "B h w C"]:
+    """``F.interpolate(mode='nearest')``: output pixel i reads input floor(i * in / out)."""
+    h, w = x.shape[1:3]
+    oh, ow = size
+    if (oh, ow) == (2 * h, 2 * w):
+        return jnp.repeat(jnp.repeat(x, 2, axis=1), 2, axis=2)
+    ri = (jnp.arange(oh) * h) // oh
+    ci = (jnp.arange(ow) * w) // ow
+    return x[:, ri][:, :, ci]
+
+
+class Downsample2D(nn.Module):
+    """diffusers ``Downsample2D(use_conv=True)``: 3x3 conv, stride 2, torch padding ``padding``.
+
+    ``padding=0`` means pad (0, 1) bottom/right first, as diffusers does. Param: ``conv``.
+    """
+
+    channels: int
+    padding: int = 1
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: Float[Array, "B H W C"]) -> Float[Array, "B H/2 W/2 C"]:
+        pads = ((0, 1), (0, 1)) if self.padding == 0 else self.padding
+        return conv2d(self.channels, 3, stride=2, padding=pads, dtype=self.dtype, name="conv")(x)
+
+
+class Upsample2D(nn.Module):
+    """diffusers ``Upsample2D(use_conv=True)``: nearest 2x (or to ``size``), then 3x3 conv."""
+
+    channels: int
+    dtype: jnp.dtype = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: Float[Array, "B H W C"], size: Optional[Tuple[int, int]] = None):
+        size = size if size is not None else (2 * x.shape[1], 2 * x.shape[2])
+        x = nearest_resize(x, size)
+        return conv2d(self.channels, 3, dtype=self.dtype, name="conv")(x)
