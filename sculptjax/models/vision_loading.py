@@ -1,0 +1,95 @@
+"""Reading transformers model folders for the vision models (ViT/DINO, CLIP vision, DPT/MiDaS).
+
+A folder is ``config.json`` + ``model.safetensors`` (or shards listed in
+``model.safetensors.index.json``), found by path or by repo id in the local Hugging Face cache.
+Weights are never downloaded. The config's ``model_type`` is checked so that, e.g., a CLIP folder
+given as DINO fails with a clear message instead of a list of missing keys.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable, Dict, Optional, Sequence, Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sculptjax.errors import MissingWeightsError, WeightsError
+from sculptjax.io.weights import load_safetensors, load_weights, resolve_model_dir
+from sculptjax.models.convert import torch_to_flax
+
+__all__ = ["load_hf_folder", "convert_state_dict", "expected_layout"]
+
+
+def expected_layout(repo_id: str, class_name: str) -> str:
+    """The message part that shows where a model's weights must be put."""
+    return (f"expected a transformers {class_name} folder:\n"
+            f"  <folder>/config.json\n  <folder>/model.safetensors (or model-0000x-of-0000y.safetensors + "
+            f"model.safetensors.index.json)\n"
+            f"either pass its path, or place the Hugging Face repo {repo_id!r} in the local cache "
+            f"(~/.cache/huggingface/hub/models--{repo_id.replace('/', '--')}/snapshots/<rev>/); "
+            f"sculptjax never downloads weights (on a machine with network: `huggingface-cli download {repo_id}`)")
+
+
+def load_hf_folder(path, repo_id: str, model_types: Sequence[str], class_name: str, *,
+                   allow_pickle: bool = False) -> Tuple[dict, Dict[str, np.ndarray], str]:
+    """Resolve ``path`` (folder or cached repo id) -> ``(config dict, state dict, folder name)``.
+
+    Raises MissingWeightsError with the expected layout and ``repo_id`` when nothing is there, and
+    WeightsError when the folder's ``config.json`` names a model type not in ``model_types``.
+    """
+    try:
+        folder = resolve_model_dir(str(path))
+    except MissingWeightsError as e:
+        raise MissingWeightsError(f"{e}\n{expected_layout(repo_id, class_name)}") from None
+    if not folder.is_dir():
+        raise MissingWeightsError(f"{folder} is not a folder\n{expected_layout(repo_id, class_name)}")
+    cfg_path = folder / "config.json"
+    if not cfg_path.is_file():
+        raise MissingWeightsError(f"{folder} has no config.json\n{expected_layout(repo_id, class_name)}")
+    try:
+        cfg = json.loads(cfg_path.read_text())
+    except ValueError as e:
+        raise WeightsError(f"{cfg_path} is not valid JSON: {e}") from None
+    mt = cfg.get("model_type")
+    if mt not in model_types:
+        raise WeightsError(f"{folder} holds a {mt!r} model (config.json model_type) but a {class_name} "
+                           f"(model_type {' or '.join(repr(t) for t in model_types)}, e.g. {repo_id}) "
+                           f"was expected: check which folder you passed")
+    return cfg, _read_state_dict(folder, repo_id, class_name, allow_pickle), str(folder)
+
+
+def _read_state_dict(folder: Path, repo_id: str, class_name: str, allow_pickle: bool) -> Dict[str, np.ndarray]:
+    single = folder / "model.safetensors"
+    if single.is_file():
+        return load_safetensors(single)
+    index = folder / "model.safetensors.index.json"
+    if index.is_file():
+        try:
+            shards = sorted(set(json.loads(index.read_text())["weight_map"].values()))
+        except (ValueError, KeyError) as e:
+            raise WeightsError(f"{index} is not a valid safetensors index: {e}") from None
+        sd: Dict[str, np.ndarray] = {}
+        for s in shards:
+            sd.update(load_safetensors(folder / s))
+        return sd
+    pickle = folder / "pytorch_model.bin"
+    if pickle.is_file():
+        if not allow_pickle:
+            raise WeightsError(f"{folder} has only pytorch_model.bin (a pickle); convert it to "
+                               "model.safetensors or pass allow_pickle=True if you trust it")
+        return load_weights(pickle, allow_pickle=True)
+    raise MissingWeightsError(f"{folder} has config.json but no model.safetensors\n"
+                              f"{expected_layout(repo_id, class_name)}")
+
+
+def convert_state_dict(module, state_dict, example_shape: Tuple[int, ...], where: str, *,
+                       key_map: Optional[Callable[[str], Optional[str]]] = None,
+                       ignore: Sequence[str] = (), dtype=jnp.float32, method=None):
+    """Params for ``module`` from a torch state dict, via the strict shared converter."""
+    x = jax.ShapeDtypeStruct(example_shape, jnp.float32)
+    init = (lambda k, a: module.init(k, a, method=method)) if method is not None else module.init
+    template = jax.eval_shape(init, jax.random.PRNGKey(0), x)["params"]
+    return torch_to_flax(state_dict, template, file=where, key_map=key_map, ignore=ignore, dtype=dtype)
