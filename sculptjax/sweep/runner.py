@@ -1,0 +1,114 @@
+"""The resumable sweep runner.
+
+Each run writes ``RUN_ROOT/<run_id>/result.json`` last (atomically), so a run with that file is
+complete and one without it is partial and is redone (its stages' own caches still apply). A run
+that raises is recorded with ``status: failed`` and its error, and the others go on. Results are
+gathered from the result files, in the order of the run list, so an interrupted and resumed sweep
+gives the same CSV as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import traceback
+from pathlib import Path
+from typing import Callable, List, Optional
+
+from rich.console import Console
+
+from sculptjax.errors import ConfigError, InputError, SculptError
+from sculptjax.io.atomic import atomic_path, ensure_writable_dir
+from sculptjax.sweep.spec import Run, SweepSpec, expand_runs
+
+__all__ = ["run_sweep", "execute_run", "DEFAULT_RUN_FN", "load_run_fn", "read_result"]
+
+DEFAULT_RUN_FN = "sculptjax.pipeline.sculpt:sculpt_run"
+
+
+def load_run_fn(path: str) -> Callable:
+    """Import ``module:function``."""
+    mod, _, fn = path.partition(":")
+    try:
+        return getattr(importlib.import_module(mod), fn)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"cannot import the run function {path!r}: {e}") from None
+
+
+def read_result(run_dir) -> Optional[dict]:
+    p = Path(run_dir) / "result.json"
+    if not p.is_file():
+        return None
+    try:
+        return json.loads(p.read_text())
+    except ValueError:
+        return None
+
+
+def execute_run(run: dict, run_root: str, run_fn: str = DEFAULT_RUN_FN) -> dict:
+    """Run one sweep run in its folder and write its result.json; never raises for a failed run.
+
+    ``run`` is ``dataclasses.asdict(Run)`` (plain data, so Ray can ship it). The run function is
+    called as ``fn(case: dict, overrides: tuple, base: str|None, run_dir: Path) -> metrics dict``.
+    """
+    run_dir = Path(run_root) / run["run_id"]
+    run_dir.mkdir(parents=True, exist_ok=True)
+    result = {"run_id": run["run_id"], "case": run["case"]["name"], "category": run["case"].get("category", ""),
+              "method": run["method"], "knobs": run.get("knobs", {}), "overrides": list(run["overrides"])}
+    try:
+        metrics = load_run_fn(run_fn)(run["case"], tuple(run["overrides"]), run.get("base"), run_dir)
+        result.update(status="ok", metrics=metrics or {}, error="")
+    except SculptError as e:
+        result.update(status="failed", metrics={}, error=f"{type(e).__name__}: {' '.join(str(e).split())}")
+    except Exception as e:  # a bug in a run must not stop the sweep; keep the traceback
+        (run_dir / "traceback.txt").write_text(traceback.format_exc())
+        result.update(status="failed", metrics={}, error=f"{type(e).__name__}: {' '.join(str(e).split())}")
+    with atomic_path(run_dir / "result.json") as tmp:
+        tmp.write_text(json.dumps(result, indent=1, sort_keys=True, default=str))
+    return result
+
+
+def _cases_of(spec: SweepSpec, run_root: Path) -> List[dict]:
+    from sculptjax.sweep.cases import load_case_manifest
+
+    if spec.cases == "builtin":
+        from sculptjax.sweep.builtin import write_builtin_cases
+
+        manifest = write_builtin_cases(run_root / "_builtin_cases")
+    else:
+        manifest = spec.cases
+    return [c.to_dict() for c in load_case_manifest(manifest)]
+
+
+def run_sweep(spec: SweepSpec, *, resume: bool = False, executor: str | None = None,
+              address: str | None = None, run_fn: str = DEFAULT_RUN_FN, run_root=None,
+              max_runs: int | None = None, console: Console | None = None) -> List[dict]:
+    """Run (or resume) a sweep and gather its results; returns one result dict per run, in order.
+
+    ``max_runs`` stops after that many runs were executed in this call (for tests of resuming).
+    """
+    console = console or Console(stderr=True)
+    root = Path(run_root or spec.run_root)
+    marker = root / "sweep.json"
+    if marker.is_file() and not resume:
+        raise InputError(f"{root} already holds a sweep; pass --resume to continue it, or choose another run root")
+    root = ensure_writable_dir(root)
+    cases = _cases_of(spec, root)
+    runs = expand_runs(spec, cases)
+    with atomic_path(marker) as tmp:
+        tmp.write_text(json.dumps({"name": spec.name, "runs": [r.run_id for r in runs]}, indent=1))
+    todo = [r for r in runs if (read_result(root / r.run_id) or {}).get("run_id") != r.run_id]
+    if max_runs is not None:
+        todo = todo[:max_runs]
+    console.print(f"sweep {spec.name}: {len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to run")
+    kind = executor or spec.executor
+    from sculptjax.sweep.executors import make_executor
+
+    ex = make_executor(kind, address=address, resources=spec.resources)
+    ex.map(execute_run, [dataclasses.asdict(r) for r in todo], str(root), run_fn, console=console)
+    results = [read_result(root / r.run_id) for r in runs]
+    from sculptjax.sweep.gather import write_outputs
+
+    write_outputs(root, [r for r in results if r is not None], spec)
+    return [r for r in results if r is not None]
