@@ -159,3 +159,101 @@ def test_pnp_input_errors(setup):
                                                                                     targets=(1,)))
     with pytest.raises(InputError, match="leading axis 3"):
         pnp_sample(eps_fn, sched, jnp.zeros((N, 4, 4, 4)), c_tgt, plan=S.PLAN)
+
+
+# --------------------------------------------------------------------------------------------------
+# Parity with a reference written on diffusers: forward hooks on resnet.conv2 and an attention
+# processor on attn1 that copy the source third of the batch into the two target thirds.
+# --------------------------------------------------------------------------------------------------
+
+def _torch_pnp_reference(m, src, cond, ts_sched, tau_f, tau_A, g, res_sites, att_sites, control=None):
+    import torch
+    import torch.nn.functional as F
+
+    state = {"feat": False, "attn": False}
+
+    def copy_source(x):
+        b = x.shape[0] // 3
+        x = x.clone()
+        x[b:] = torch.cat([x[:b]] * 2)
+        return x
+
+    class InjectAttn:
+        def __call__(self, attn, hidden_states, encoder_hidden_states=None, attention_mask=None, temb=None, **kw):
+            B = hidden_states.shape[0]
+            q, k, v = attn.to_q(hidden_states), attn.to_k(hidden_states), attn.to_v(hidden_states)
+            if state["attn"]:
+                q, k = copy_source(q), copy_source(k)
+            h = attn.heads
+            sh = lambda a: a.view(B, -1, h, a.shape[-1] // h).transpose(1, 2)  # noqa: E731
+            o = F.scaled_dot_product_attention(sh(q), sh(k), sh(v)).transpose(1, 2).reshape(B, -1, q.shape[-1])
+            return attn.to_out[1](attn.to_out[0](o))
+
+    hooks = []
+    procs = {}
+    original = dict(m.attn_processors)
+    for name, proc in original.items():
+        site = name[: -len(".processor")]
+        procs[name] = InjectAttn() if site in att_sites else proc
+    m.set_attn_processor(procs)
+    for name in res_sites:
+        mod = m.get_submodule(name).conv2
+        hooks.append(mod.register_forward_hook(lambda mod, inp, out: copy_source(out) if state["feat"] else out))
+    try:
+        N = len(ts_sched.timesteps)
+        z = torch.from_numpy(src[-1].transpose(2, 0, 1)[None].copy())
+        with torch.no_grad():
+            for i, t in enumerate(ts_sched.timesteps):
+                state["feat"], state["attn"] = bool(t > tau_f * 1000), bool(t > tau_A * 1000)
+                s = torch.from_numpy(src[N - 1 - i].transpose(2, 0, 1)[None].copy())
+                x = torch.cat([s, z, z])
+                kw = {}
+                if control is not None:
+                    cn, img, scale = control
+                    down, mid = cn(x, t, torch.from_numpy(cond["text"]), controlnet_cond=img.repeat(3, 1, 1, 1),
+                                   conditioning_scale=scale,
+                                   added_cond_kwargs={"text_embeds": torch.from_numpy(cond["text_embeds"]),
+                                                      "time_ids": torch.from_numpy(cond["time_ids"])},
+                                   return_dict=False)
+                    kw = dict(down_block_additional_residuals=down, mid_block_additional_residual=mid)
+                from tiny_sdxl import torch_unet_call
+                eps = torch_unet_call(m, x.numpy(), t, cond, **kw)
+                e = eps[1:2] + g * (eps[2:3] - eps[1:2])
+                z = ts_sched.step(e, t, z).prev_sample
+    finally:
+        for hk in hooks:
+            hk.remove()
+        m.set_attn_processor(original)
+    return z[0].numpy().transpose(1, 2, 0)
+
+
+def test_pnp_matches_diffusers_hook_reference(rng):
+    from diffusers import DDIMScheduler
+
+    import tiny_sdxl as TS
+    from sculptjax.diffusion.schedules import ScheduleConfig
+    from sculptjax.models.injection import pnp_plan
+
+    m, _, (module, params) = TS.tiny_unet()
+    n = 10
+    tsched = DDIMScheduler(**TS.SCHEDULER_CONFIG)
+    tsched.set_timesteps(n)
+    sched = ddim_schedule(ScheduleConfig(**TS.SCHEDULER_CONFIG), n)
+    src = rng.standard_normal((n, 8, 8, 4)).astype(np.float32)
+    cond = TS.random_cond(rng, 3)
+    sites = module.site_names()
+    res_sites = tuple(s for s in sites["resnets"] if s.startswith("up_blocks.0."))  # the official set
+    att_sites = sites["attentions"]  # all decoder self-attention
+    plan = pnp_plan(res_sites, att_sites)
+    eps_fn = controlled_eps_fn(TS.make_unet_fn(module, params), None, None, 0.0)
+    run = jax.jit(lambda s, c, tf, ta, g: pnp_sample(eps_fn, sched, s, c, plan=plan, tau_f=tf, tau_A=ta,
+                                                      guidance_scale=g).latent)
+    for tau_f, tau_A in [(0.2, 0.5), (0.0, 0.0)]:
+        ours = np.asarray(run(jnp.asarray(src), TS.to_jax_cond(cond), tau_f, tau_A, 5.0))
+        ref = _torch_pnp_reference(m, src, cond, tsched, tau_f, tau_A, 5.0, res_sites, att_sites)
+        rel = np.abs(ours - ref).max() / np.abs(ref).max()
+        assert rel < 1e-4, (tau_f, tau_A, rel)
+    # the reference really injects: without injection it ends elsewhere
+    free = _torch_pnp_reference(m, src, cond, tsched, 1.0, 1.0, 5.0, res_sites, att_sites)
+    assert np.abs(free - ref).max() / np.abs(ref).max() > 1e-2
+    assert run._cache_size() == 1

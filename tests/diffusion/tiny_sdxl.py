@@ -1,0 +1,64 @@
+"""Tiny random SDXL-like components built with diffusers (CPU torch), saved and reloaded through
+sculptjax's loaders, plus the model-function adapters the diffusion algorithms take."""
+
+import functools
+import tempfile
+
+import jax.numpy as jnp
+import numpy as np
+import torch
+
+UNET_CONFIG = dict(
+    sample_size=8, in_channels=4, out_channels=4, block_out_channels=(32, 64), layers_per_block=2,
+    down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"), up_block_types=("CrossAttnUpBlock2D", "UpBlock2D"),
+    cross_attention_dim=32, attention_head_dim=(2, 4), transformer_layers_per_block=(1, 2), norm_num_groups=8,
+    addition_embed_type="text_time", addition_time_embed_dim=8, projection_class_embeddings_input_dim=80,
+    use_linear_projection=True)
+SCHEDULER_CONFIG = dict(beta_start=0.00085, beta_end=0.012, beta_schedule="scaled_linear", clip_sample=False,
+                        set_alpha_to_one=False, steps_offset=1, timestep_spacing="leading")
+L, D, P = 5, 32, 32  # text tokens, cross-attention dim, pooled text dim
+
+
+@functools.lru_cache(maxsize=None)
+def tiny_unet(seed: int = 0):
+    """(torch UNet2DConditionModel, saved folder, (flax module, params) loaded through load_unet)."""
+    from diffusers import UNet2DConditionModel
+
+    from sculptjax.models.load_unet import load_unet
+
+    torch.manual_seed(seed)
+    m = UNet2DConditionModel(**UNET_CONFIG).eval()
+    # diffusers zero-initialises conv_out; give every weight a random value so outputs are not trivial
+    with torch.no_grad():
+        for p in m.parameters():
+            if float(p.abs().max()) == 0.0:
+                p.normal_(0.0, 0.05)
+    d = tempfile.mkdtemp(prefix="tiny_sdxl_unet_")
+    m.save_pretrained(d)
+    return m, d, load_unet(d)
+
+
+def random_cond(rng, b):
+    """SDXL conditioning for b streams: numpy dict with text (b, L, D), text_embeds (b, P), time_ids (b, 6)."""
+    return {"text": rng.standard_normal((b, L, D)).astype(np.float32),
+            "text_embeds": rng.standard_normal((b, P)).astype(np.float32),
+            "time_ids": (rng.random((b, 6)) * 64).astype(np.float32)}
+
+
+def to_jax_cond(c):
+    return {"text": jnp.asarray(c["text"]), "added": {"text_embeds": jnp.asarray(c["text_embeds"]),
+                                                      "time_ids": jnp.asarray(c["time_ids"])}}
+
+
+def make_unet_fn(module, params):
+    """unet_fn(x, t, cond, *, down_residuals, mid_residual, injection) over the flax UNet."""
+    def unet_fn(x, t, cond, *, down_residuals=None, mid_residual=None, injection=None):
+        return module.apply({"params": params}, x, t, cond["text"], added_cond=cond["added"],
+                            down_residuals=down_residuals, mid_residual=mid_residual, injection=injection)
+    return unet_fn
+
+
+def torch_unet_call(m, x_nchw, t, c, **kw):
+    return m(torch.from_numpy(x_nchw), int(t), torch.from_numpy(c["text"]),
+             added_cond_kwargs={"text_embeds": torch.from_numpy(c["text_embeds"]),
+                                "time_ids": torch.from_numpy(c["time_ids"])}, **kw).sample
