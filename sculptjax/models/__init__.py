@@ -1,1 +1,11 @@
 """sculptjax.models"""
+
+# --- VAE, CLIP text encoders, tokenizer, whole pipelines and SDXL conditioning ---
+from sculptjax.models.vae import (AutoencoderKL, DiagonalGaussian, VAEConfig, from_diffusion_latent,  # noqa: E402
+                                  load_vae, to_diffusion_latent, vae_decode, vae_encode, vae_tiled_decode)
+from sculptjax.models.clip_text import (CLIPTextConfig, CLIPTextEncoder, CLIPTextOutput,  # noqa: E402
+                                        clip_text_forward, load_text_encoder)
+from sculptjax.models.tokenizer import CLIPTokenizer, load_tokenizer  # noqa: E402
+from sculptjax.models.pipeline import (Component, Pipeline, SDXLPromptEmbeds, encode_prompt,  # noqa: E402
+                                       encode_prompt_sdxl, load_pipeline, sdxl_conditioning,
+                                       sdxl_refiner_time_ids, sdxl_time_ids, unet_eps_fn)
