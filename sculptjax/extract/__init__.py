@@ -15,6 +15,7 @@ from sculptjax.extract.isosurface import (EmptyIsosurfaceError, IsosurfaceOption
                                           auto_threshold, decimate, extract_isosurface, marching_cubes,
                                           orient_outward, remove_small_components)
 from sculptjax.extract.pipeline import ExtractOptions, ExtractResult, extract_textured_mesh
+from sculptjax.extract.sources import FieldLoader, field_loaders, load_field
 from sculptjax.extract.uv_atlas import ChartOptions, PackOptions, uv_atlas
 from sculptjax.extract.voxelize import mesh_sdf_grid, voxelize
 
@@ -28,6 +29,7 @@ __all__ = [
     "EmptyIsosurfaceError", "IsosurfaceOptions", "IsosurfaceResult", "auto_threshold", "decimate",
     "extract_isosurface", "marching_cubes", "orient_outward", "remove_small_components",
     "ExtractOptions", "ExtractResult", "extract_textured_mesh",
+    "FieldLoader", "field_loaders", "load_field",
     "ChartOptions", "PackOptions", "uv_atlas",
     "mesh_sdf_grid", "voxelize",
 ]

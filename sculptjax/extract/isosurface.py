@@ -57,7 +57,7 @@ class IsosurfaceOptions:
     """
 
     resolution: int = 128
-    threshold: Union[float, str] = 25.0
+    threshold: Union[float, int, str] = 25.0
     coarse_to_fine: bool = True
     margin: float = 0.1
     min_component_faces: Union[int, float] = 0.01

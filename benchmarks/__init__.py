@@ -1,0 +1,1 @@
+"""Speed and quality benchmarks: `python -m benchmarks.NAME`, ours and the peer side by side."""
