@@ -1,5 +1,10 @@
 """sculptjax.models"""
 
+# --- vision encoders and depth (metrics / Zero-1-to-3 conditioning) ---
+from sculptjax.models.vit import ViTConfig, ViTModel, load_dino  # noqa: E402
+from sculptjax.models.clip_vision import CLIPVisionConfig, CLIPVisionModelWithProjection, load_clip_vision  # noqa: E402
+from sculptjax.models.dpt import DPTConfig, DPTForDepthEstimation, load_midas  # noqa: E402
+
 # --- VAE, CLIP text encoders, tokenizer, whole pipelines and SDXL conditioning ---
 from sculptjax.models.vae import (AutoencoderKL, DiagonalGaussian, VAEConfig, from_diffusion_latent,  # noqa: E402
                                   load_vae, to_diffusion_latent, vae_decode, vae_encode, vae_tiled_decode)
