@@ -128,9 +128,11 @@ class UNet2DCondition(nn.Module):
         if encoder_hidden_states.shape[-1] != cfg.cross_attention_dim:
             raise InputError(f"encoder_hidden_states has {encoder_hidden_states.shape[-1]} features; "
                              f"this UNet wants {cfg.cross_attention_dim}")
+        B = sample.shape[0]
         if injection is not None:
             self._check_injection(injection)
-        B = sample.shape[0]
+            if B % injection.plan.n_streams:
+                raise ConfigError(f"injection: batch {B} is not a multiple of n_streams={injection.plan.n_streams}")
         emb = time_and_added_embedding(self, cfg, timesteps, B, added_cond, dt)
         ctx = encoder_hidden_states.astype(dt)
         h = conv2d(cfg.block_out_channels[0], cfg.conv_in_kernel, dtype=dt, name="conv_in")(sample.astype(dt))
@@ -143,7 +145,8 @@ class UNet2DCondition(nn.Module):
             if len(down_residuals) != len(skips):
                 raise InputError(f"down_residuals has {len(down_residuals)} tensors; this UNet has {len(skips)} skips")
             for k, (s, r) in enumerate(zip(skips, down_residuals)):
-                if r.shape != s.shape:
+                if r.ndim != 4 or r.shape[0] != s.shape[0] or r.shape[3] != s.shape[3] or any(
+                        a not in (1, b) for a, b in zip(r.shape[1:3], s.shape[1:3])):
                     raise InputError(f"down_residuals[{k}] has shape {r.shape}, skip {k} has {s.shape}")
             skips = [s + r.astype(s.dtype) for s, r in zip(skips, down_residuals)]
         if cfg.mid_block is not None:

@@ -97,14 +97,10 @@ class UNetConfig:
         aet = d.get("addition_embed_type")
         if aet not in (None, "text_time"):
             raise ConfigError(f"{source}: addition_embed_type={aet!r} is not supported (None or 'text_time')")
-        if controlnet:
-            n = len(d.get("down_block_types", ("CrossAttnDownBlock2D",) * 3 + ("DownBlock2D",)))
-            down_types = d.get("down_block_types", ("CrossAttnDownBlock2D",) * 3 + ("DownBlock2D",))
-            up_types = ()
-        else:
-            down_types = d.get("down_block_types", ("CrossAttnDownBlock2D",) * 3 + ("DownBlock2D",))
-            up_types = d.get("up_block_types", ("UpBlock2D",) + ("CrossAttnUpBlock2D",) * 3)
-            n = len(down_types)
+        down_types = tuple(d.get("down_block_types", ("CrossAttnDownBlock2D",) * 3 + ("DownBlock2D",)))
+        n = len(down_types)
+        up_types = () if controlnet else tuple(d.get("up_block_types", ("UpBlock2D",) + ("CrossAttnUpBlock2D",) * 3))
+        if not controlnet:
             if len(up_types) != n:
                 raise ConfigError(f"{source}: {len(up_types)} up blocks for {n} down blocks")
         for t in down_types:

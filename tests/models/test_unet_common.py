@@ -22,6 +22,9 @@ SDXL_TINY = dict(
     cross_attention_dim=48, norm_num_groups=16,
 )
 
+# a smaller SDXL-like config for the tests that compile many variants (injection, LoRA)
+SDXL_SMALL = dict(SDXL_TINY, layers_per_block=1, transformer_layers_per_block=(1, 1, 2))
+
 
 def perturb_(model: torch.nn.Module, seed: int = 0, std: float = 0.05) -> torch.nn.Module:
     """Add noise to every parameter in place (deterministic)."""

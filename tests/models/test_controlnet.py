@@ -1,0 +1,61 @@
+"""ControlNet vs diffusers' ControlNetModel (SDXL-like tiny config, save_pretrained ->
+load_controlnet), its residuals fed into the UNet vs diffusers' UNet with additional residuals."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import torch
+from diffusers import ControlNetModel, UNet2DConditionModel
+
+from sculptjax.errors import InputError
+from sculptjax.models.load_unet import load_controlnet, load_unet
+from test_unet_common import SDXL_SMALL, nchw, nhwc, perturb_, rel_err, sdxl_inputs, torch_added
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    torch.manual_seed(0)
+    tu = perturb_(UNet2DConditionModel(**SDXL_SMALL))
+    tc = perturb_(ControlNetModel.from_unet(tu, conditioning_embedding_out_channels=(8, 16, 16, 32)), seed=1)
+    du, dc = tmp_path_factory.mktemp("unet"), tmp_path_factory.mktemp("cn")
+    tu.save_pretrained(du)
+    tc.save_pretrained(dc)
+    return tu, tc, load_unet(du), load_controlnet(dc)
+
+
+@pytest.mark.parametrize("guess_mode", [False, True])
+def test_controlnet_into_unet_matches_diffusers(models, rng, guess_mode):
+    tu, tc, (unet, up), (cn, cp) = models
+    x, t, ctx, added = sdxl_inputs(rng, 2, 8, 8, SDXL_SMALL)
+    img = rng.uniform(0, 1, (2, 64, 64, 3)).astype(np.float32)
+    scale = 0.7
+
+    @jax.jit
+    def f(up, cp, x, t, ctx, added, img, scale):
+        down, mid = cn.apply({"params": cp}, x, t, ctx, img, conditioning_scale=scale, added_cond=added,
+                             guess_mode=guess_mode)
+        eps = unet.apply({"params": up}, x, t, ctx, added_cond=added, down_residuals=down, mid_residual=mid)
+        return down, mid, eps
+
+    down, mid, eps = f(up, cp, x, t, ctx, added, img, scale)
+    with torch.no_grad():
+        tdown, tmid = tc(nchw(x), torch.from_numpy(t), torch.from_numpy(ctx), nchw(img), conditioning_scale=scale,
+                         added_cond_kwargs=torch_added(added), guess_mode=guess_mode, return_dict=False)
+        teps = tu(nchw(x), torch.from_numpy(t), torch.from_numpy(ctx), added_cond_kwargs=torch_added(added),
+                  down_block_additional_residuals=tdown, mid_block_additional_residual=tmid).sample
+    assert len(down) == len(tdown)
+    for a, b in zip(down, tdown):
+        assert rel_err(a, nhwc(b)) <= 1e-4
+    assert rel_err(mid, nhwc(tmid)) <= 1e-4
+    assert rel_err(eps, nhwc(teps)) <= 1e-4
+    # the residuals matter: without them the prediction differs
+    plain = jax.jit(lambda p, *a: unet.apply({"params": p}, *a[:3], added_cond=a[3]))(up, x, t, ctx, added)
+    assert rel_err(plain, eps) > 1e-3
+
+
+def test_controlnet_bad_condition_size(models, rng):
+    _, _, _, (cn, cp) = models
+    x, t, ctx, added = sdxl_inputs(rng, 1, 8, 8, SDXL_SMALL)
+    with pytest.raises(InputError, match="8x the latent size"):
+        cn.apply({"params": cp}, x, t, ctx, jnp.zeros((1, 32, 32, 3)), added_cond=added)
