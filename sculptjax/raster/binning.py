@@ -1,0 +1,127 @@
+"""Binning of triangles by screen size into static-capacity levels (the rasterizer's "plan").
+
+Each triangle's screen bounding box (of the pixel centres it may cover) has a larger side s.
+Level k holds triangles with s <= WINDOWS[k]; each of them is evaluated on a WINDOWS[k]^2 pixel
+window anchored at its bounding box. A level has a static capacity (the ``RasterPlan``), so the
+whole rasterizer has static shapes and compiles once per plan.
+
+Overflow is never silent and never drops a triangle: triangles that do not fit in their level's
+capacity spill into the next level (a bigger window covers a smaller box just as correctly), and
+whatever spills out of the last level, like every triangle crossing the eye plane, goes to the
+full-screen path, a ``lax.while_loop`` over chunks of ``big_chunk`` triangles whose trip count is
+dynamic. Spilled triangles cost time, never correctness; their number is reported in
+``Fragments.spilled`` so that a caller can grow the plan (``raster_plan`` / ``RasterPlan.merge``),
+which is the only thing that re-compiles.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+from typing import NamedTuple, Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Int
+
+from sculptjax.raster.clip import triangle_setup
+
+__all__ = ["WINDOWS", "RasterPlan", "default_plan", "raster_plan", "triangle_levels", "level_counts"]
+
+WINDOWS: Tuple[int, ...] = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 64, 128, 256)
+BIG = len(WINDOWS)  # level index of the full-screen path
+
+
+class RasterPlan(NamedTuple):
+    """Static per-level capacities (number of triangles) and the full-screen chunk size.
+
+    ``capacities[k]`` triangles of bounding-box side <= ``WINDOWS[k]`` are rasterized on level k;
+    a capacity of 0 removes the level from the compiled program. Hashable: a static jit argument.
+    """
+
+    capacities: Tuple[int, ...]
+    big_chunk: int = 4
+
+    def merge(self, other: "RasterPlan") -> "RasterPlan":
+        """Element-wise maximum: a plan that covers both."""
+        return RasterPlan(tuple(max(a, b) for a, b in zip(self.capacities, other.capacities)),
+                          max(self.big_chunk, other.big_chunk))
+
+    def cost(self) -> int:
+        """Number of pixel-triangle evaluations of the windowed levels (not the full-screen path)."""
+        return sum(c * w * w for c, w in zip(self.capacities, WINDOWS))
+
+
+def _round_capacity(n: float) -> int:
+    """Round up to m * 2^e with m in 4..7 (at most 25 % above n) so small changes keep the plan."""
+    if n <= 0:
+        return 0
+    n = int(math.ceil(n))
+    if n <= 8:
+        return 8
+    e = n.bit_length() - 3
+    m = -(-n // (1 << e))
+    return m << e
+
+
+def triangle_levels(size: Int[Array, "F"], valid: Bool[Array, "F"]) -> Int[Array, "F"]:
+    """Level of each triangle: the first window >= its box side, BIG beyond, -1 when invalid."""
+    lvl = jnp.searchsorted(jnp.asarray(WINDOWS, jnp.int32), size, side="left").astype(jnp.int32)
+    return jnp.where(valid, lvl, -1)
+
+
+@partial(jax.jit, static_argnames=("height", "width", "cull_backfaces"))
+def level_counts(pos, faces, height: int, width: int, cull_backfaces: bool = False):
+    """(B, len(WINDOWS) + 1) number of triangles per level for each view of pos (B, V, 4)."""
+
+    def one(p):
+        s = triangle_setup(p, faces, height, width, cull_backfaces)
+        lvl = triangle_levels(s.size[:-1], s.valid[:-1])
+        return jnp.sum(lvl[:, None] == jnp.arange(BIG + 1)[None], axis=0)
+
+    return jax.vmap(one)(pos)
+
+
+def raster_plan(pos_clip, faces, resolution, *, cull_backfaces: bool = False,
+                headroom: float = 1.25, big_chunk: int = 4) -> RasterPlan:
+    """Measure the triangles of one or more views and return capacities that fit all of them.
+
+    pos_clip: (V, 4) or (B, V, 4) clip positions (concrete arrays; this runs on the host);
+    faces: (F, 3); resolution: int or (H, W). Capacities are ``headroom`` times the largest
+    per-view count of each level, rounded up (see ``_round_capacity``), so that nearby cameras
+    and small vertex motions reuse the same plan, hence the same compiled rasterizer.
+    """
+    from sculptjax.raster.rasterize import _check_inputs  # validation lives with the public op
+
+    pos, faces_np, (h, w) = _check_inputs(pos_clip, faces, resolution)
+    if pos.ndim == 2:
+        pos = pos[None]
+    counts = np.asarray(level_counts(pos, jnp.asarray(faces_np), h, w, cull_backfaces))
+    peak = counts.max(axis=0)
+    caps = tuple(_round_capacity(headroom * float(c)) for c in peak[:BIG])
+    return RasterPlan(caps, big_chunk)
+
+
+def default_plan(num_faces: int, height: int, width: int) -> RasterPlan:
+    """A plan from static shapes only (for calls under jit where the data cannot be measured).
+
+    It budgets for a mesh that covers the frame with triangles of the typical size implied by
+    F and H*W; triangles that do not fit spill to bigger windows (slower, still exact).
+    """
+    pixels = float(height * width)
+    typical = max(1.0, math.sqrt(pixels / max(num_faces, 1)))  # side of a typical triangle
+    caps = []
+    for wnd in WINDOWS:
+        if wnd < typical / 2:
+            share = 0.25
+        elif wnd <= 4 * typical:
+            share = 1.0
+        else:
+            share = 0.0
+        caps.append(_round_capacity(share * num_faces) if share else 0)
+    # Always keep a little room on the large levels for big triangles.
+    for k, wnd in enumerate(WINDOWS):
+        if caps[k] == 0 and wnd > 4 * typical:
+            caps[k] = _round_capacity(min(num_faces, 16 * pixels / (wnd * wnd) / 16))
+    return RasterPlan(tuple(caps), 4)

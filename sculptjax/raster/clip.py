@@ -1,0 +1,172 @@
+"""Triangle setup in clip space: culling, near-plane handling, edge and depth planes, bounding boxes.
+
+Notation (one view):
+    F        number of triangles; H, W image size in pixels.
+    v_k      clip-space vertex k = (x_k, y_k, z_k, w_k) of a triangle, k = 0, 1, 2.
+    (X, Y)   normalised device coordinates (NDC) of a pixel centre: pixel (row i, col j) has
+             X = (2 j + 1) / W - 1 and Y = 1 - (2 i + 1) / H (row 0 at the top, DESIGN.md).
+    l_i(X,Y) edge function of the edge opposite vertex k = i; affine in (X, Y) and >= 0 on the
+             triangle for all three i (after normalisation by the triangle's signed area).
+    zw(X,Y)  z/w of the triangle's plane at the pixel: affine in (X, Y) (Olano & Greer 1997).
+
+Near-plane clipping is done *without* splitting triangles: every triangle is rasterized in 2D
+homogeneous coordinates (Olano & Greer 1997, "Triangle scan conversion using 2D homogeneous
+coordinates"). For triangles with all w > 0 (the usual case) the edge functions are the screen-space
+ones, written relative to the triangle's first vertex for float32 accuracy on tiny triangles. For a
+triangle with a vertex at or behind the eye (w <= 0) or projecting absurdly far off screen, the
+edge functions are l = M^-1 (X, Y, 1) with M the 3x3 matrix of (x, y, w) columns; the pixels with
+all l_i >= 0 and sum(l) > 0 are exactly the pixels whose ray meets the triangle in front of the eye
+(no mirrored geometry), and zw = sum_i z_i l_i. The near and far planes then clip per pixel
+(-1 <= zw <= 1), which is exactly what geometric clipping would give.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+__all__ = ["TriangleSetup", "triangle_setup", "pixel_ndc", "HOMOGENEOUS_LIMIT"]
+
+# A triangle whose projected vertices leave [-HOMOGENEOUS_LIMIT, HOMOGENEOUS_LIMIT] in NDC (or has
+# a vertex with w <= 0) is set up in homogeneous form and rasterized on the full-screen path.
+HOMOGENEOUS_LIMIT = 64.0
+
+
+class TriangleSetup(NamedTuple):
+    """Per-triangle rasterization data for one view, (F + 1,) arrays (the last row is a dummy).
+
+    Fields:
+        ox, oy: (F+1,) NDC origin of the affine functions below.
+        ea, eb, ec: (F+1, 3) edge functions l_i = ea_i (X-ox) + eb_i (Y-oy) + ec_i, normalised so
+            that the triangle is where all three are >= 0.
+        za, zb, zc: (F+1,) depth plane zw = za (X-ox) + zb (Y-oy) + zc.
+        i0, j0: (F+1,) int32 first pixel row / column of the screen bounding box (clamped).
+        size: (F+1,) int32 larger side of the bounding box in pixels (H*W+1 for the full screen).
+        valid: (F+1,) bool, False for culled, degenerate, off-screen or dummy triangles.
+        homogeneous: (F+1,) bool, True where the homogeneous (full-screen) form is used.
+    """
+
+    ox: Float[Array, "F1"]
+    oy: Float[Array, "F1"]
+    ea: Float[Array, "F1 3"]
+    eb: Float[Array, "F1 3"]
+    ec: Float[Array, "F1 3"]
+    za: Float[Array, "F1"]
+    zb: Float[Array, "F1"]
+    zc: Float[Array, "F1"]
+    i0: Int[Array, "F1"]
+    j0: Int[Array, "F1"]
+    size: Int[Array, "F1"]
+    valid: Bool[Array, "F1"]
+    homogeneous: Bool[Array, "F1"]
+
+
+def pixel_ndc(i, j, height: int, width: int):
+    """NDC (X, Y) of the centre of pixel (row i, column j)."""
+    x = (2.0 * j.astype(jnp.float32) + 1.0) / width - 1.0
+    y = 1.0 - (2.0 * i.astype(jnp.float32) + 1.0) / height
+    return x, y
+
+
+def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: int, width: int,
+                   cull_backfaces: bool = False) -> TriangleSetup:
+    """Set up every triangle of one view for rasterization (see the module notes).
+
+    Front faces are counter-clockwise in NDC (OpenGL); with ``cull_backfaces`` the others are
+    dropped. A dummy invalid triangle is appended so that padded index lists can point at it.
+    """
+    # Work on per-corner (F,) arrays: purely elementwise code fuses into a few XLA kernels.
+    x = [pos[faces[:, k], 0] for k in range(3)]
+    y = [pos[faces[:, k], 1] for k in range(3)]
+    z = [pos[faces[:, k], 2] for k in range(3)]
+    w = [pos[faces[:, k], 3] for k in range(3)]
+    finite = _all([jnp.isfinite(c) for c in x + y + z + w])
+    # Frustum culling: all three vertices outside the same clip plane.
+    outside = (_all([x[k] > w[k] for k in range(3)]) | _all([x[k] < -w[k] for k in range(3)])
+               | _all([y[k] > w[k] for k in range(3)]) | _all([y[k] < -w[k] for k in range(3)])
+               | _all([z[k] < -w[k] for k in range(3)]) | _all([z[k] > w[k] for k in range(3)]))
+
+    wpos = _all([w[k] > 0 for k in range(3)])
+    ws = [jnp.where(w[k] > 0, w[k], 1.0) for k in range(3)]
+    X = [x[k] / ws[k] for k in range(3)]
+    Y = [y[k] / ws[k] for k in range(3)]
+    far_off = ~_all([(jnp.abs(X[k]) <= HOMOGENEOUS_LIMIT) & (jnp.abs(Y[k]) <= HOMOGENEOUS_LIMIT)
+                     for k in range(3)])
+    hom = ~wpos | far_off
+    Xs = [jnp.where(hom, 0.0, X[k]) for k in range(3)]
+    Ys = [jnp.where(hom, 0.0, Y[k]) for k in range(3)]
+    Zs = [jnp.where(hom, 0.0, z[k] / ws[k]) for k in range(3)]
+
+    # --- screen-space form, relative to vertex 0 (a_k, b_k = offsets of vertex k from vertex 0).
+    a = [jnp.zeros_like(Xs[0]), Xs[1] - Xs[0], Xs[2] - Xs[0]]
+    b = [jnp.zeros_like(Ys[0]), Ys[1] - Ys[0], Ys[2] - Ys[0]]
+    area2 = a[1] * b[2] - a[2] * b[1]  # twice the signed NDC area (CCW > 0)
+    inv_area = 1.0 / jnp.where(area2 == 0, 1.0, area2)
+    nx = (1, 2, 0)
+    nn = (2, 0, 1)
+    sa = [(b[nx[i]] - b[nn[i]]) * inv_area for i in range(3)]
+    sb = [(a[nn[i]] - a[nx[i]]) * inv_area for i in range(3)]
+    sc = [(a[nx[i]] * b[nn[i]] - a[nn[i]] * b[nx[i]]) * inv_area for i in range(3)]
+    dz1, dz2 = Zs[1] - Zs[0], Zs[2] - Zs[0]
+    sza = (dz1 * b[2] - dz2 * b[1]) * inv_area
+    szb = (a[1] * dz2 - a[2] * dz1) * inv_area
+    szc = Zs[0]
+
+    # --- homogeneous form: l = M^-1 (X, Y, 1), rows of M^-1 = cross(v_{i+1}, v_{i+2}) / det,
+    # with v_k = (x_k, y_k, w_k).
+    cx = [y[nx[i]] * w[nn[i]] - w[nx[i]] * y[nn[i]] for i in range(3)]
+    cy = [w[nx[i]] * x[nn[i]] - x[nx[i]] * w[nn[i]] for i in range(3)]
+    cw = [x[nx[i]] * y[nn[i]] - y[nx[i]] * x[nn[i]] for i in range(3)]
+    det = x[0] * cx[0] + y[0] * cy[0] + w[0] * cw[0]
+    inv_det = 1.0 / jnp.where(det == 0, 1.0, det)
+    ha = [c * inv_det for c in cx]
+    hb = [c * inv_det for c in cy]
+    hc = [c * inv_det for c in cw]
+    hza = z[0] * ha[0] + z[1] * ha[1] + z[2] * ha[2]
+    hzb = z[0] * hb[0] + z[1] * hb[1] + z[2] * hb[2]
+    hzc = z[0] * hc[0] + z[1] * hc[1] + z[2] * hc[2]
+
+    front = jnp.where(hom, det > 0, area2 > 0)
+    degenerate = jnp.where(hom, det == 0, area2 == 0)
+
+    # --- bounding box of pixel centres (full screen for the homogeneous form).
+    def clampf(t):
+        return jnp.clip(t, -2.0 * (height + width), 2.0 * (height + width))
+
+    xmin = jnp.minimum(jnp.minimum(Xs[0], Xs[1]), Xs[2])
+    xmax = jnp.maximum(jnp.maximum(Xs[0], Xs[1]), Xs[2])
+    ymin = jnp.minimum(jnp.minimum(Ys[0], Ys[1]), Ys[2])
+    ymax = jnp.maximum(jnp.maximum(Ys[0], Ys[1]), Ys[2])
+    jmin = jnp.ceil(clampf((xmin + 1.0) * (0.5 * width) - 0.5)).astype(jnp.int32)
+    jmax = jnp.floor(clampf((xmax + 1.0) * (0.5 * width) - 0.5)).astype(jnp.int32)
+    imin = jnp.ceil(clampf((1.0 - ymax) * (0.5 * height) - 0.5)).astype(jnp.int32)
+    imax = jnp.floor(clampf((1.0 - ymin) * (0.5 * height) - 0.5)).astype(jnp.int32)
+    jmin, imin = jnp.maximum(jmin, 0), jnp.maximum(imin, 0)
+    jmax, imax = jnp.minimum(jmax, width - 1), jnp.minimum(imax, height - 1)
+    empty = (~hom) & ((jmax < jmin) | (imax < imin))
+    size = jnp.maximum(jmax - jmin + 1, imax - imin + 1)
+    size = jnp.where(hom, height * width + 1, size)
+    i0 = jnp.where(hom, 0, imin)
+    j0 = jnp.where(hom, 0, jmin)
+
+    valid = finite & ~outside & ~degenerate & ~empty
+    if cull_backfaces:
+        valid = valid & front
+
+    sel = lambda hv, sv: jnp.where(hom, hv, sv)
+    sel3 = lambda hv, sv: jnp.stack([sel(hv[i], sv[i]) for i in range(3)], axis=1)
+    fields = [Xs[0], Ys[0], sel3(ha, sa), sel3(hb, sb), sel3(hc, sc),
+              sel(hza, sza), sel(hzb, szb), sel(hzc, szc), i0, j0, size, valid, hom]
+    fields = [jnp.where(valid.reshape(valid.shape + (1,) * (f.ndim - 1)), f, jnp.zeros_like(f))
+              if f.dtype != jnp.bool_ else f for f in fields]
+    pad = lambda f: jnp.concatenate([f, jnp.zeros((1,) + f.shape[1:], f.dtype)], axis=0)
+    return TriangleSetup(*[pad(f) for f in fields])
+
+
+def _all(conds):
+    out = conds[0]
+    for c in conds[1:]:
+        out = out & c
+    return out

@@ -1,0 +1,292 @@
+"""``rasterize``: per-pixel triangle id, perspective-correct barycentrics and z/w (nvdiffrast's op).
+
+Notation: B views, V vertices, F triangles, H x W pixels; pos_clip (B, V, 4) homogeneous clip
+coordinates (what ``Camera.to_clip`` returns; UV-space baking passes (2u-1, 2v-1, 0, 1)).
+
+Algorithm (Laine et al. 2020 compute the same outputs with the GPU rasterizer; here it is pure JAX
+with static shapes):
+1. Triangle setup (``clip.triangle_setup``): culling, 2D-homogeneous near-plane handling, affine
+   edge and depth functions, pixel bounding boxes.
+2. Binning by bounding-box size into levels of fixed capacity (``binning``); each triangle of level
+   k is evaluated on a WINDOWS[k]^2 pixel window; a z-buffer is resolved with one scatter-min of
+   z/w over all covered window pixels, then one scatter-max of the triangle ids that reach it.
+3. Triangles crossing the eye plane, or spilling out of the last level, run on the full-screen
+   path (a ``while_loop`` over chunks), merged into the same z-buffer.
+4. Barycentrics are recomputed per pixel from the winning triangle's clip vertices, which makes
+   them differentiable with respect to ``pos_clip`` (visibility itself is not, as in nvdiffrast).
+
+Work is proportional to the sum over triangles of their window areas, never pixels x triangles.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from sculptjax.errors import InputError
+from sculptjax.raster.binning import BIG, WINDOWS, RasterPlan, default_plan, raster_plan, triangle_levels
+from sculptjax.raster.clip import HOMOGENEOUS_LIMIT, pixel_ndc, triangle_setup
+
+__all__ = ["Fragments", "rasterize", "MAX_RESOLUTION"]
+
+MAX_RESOLUTION = 8192  # largest image side accepted by rasterize
+
+
+class Fragments(NamedTuple):
+    """Rasterizer output for B views (leading axis; absent when a single view was given).
+
+    Fields:
+        tri_id: (B, H, W) int32 index of the visible triangle, -1 where no triangle covers the pixel.
+        bary: (B, H, W, 3) float32 perspective-correct barycentrics of that triangle's corners
+            (0 on background); differentiable with respect to pos_clip.
+        zw: (B, H, W) float32 clip-space z/w (NDC depth in [-1, 1]) of the visible surface, 0 on
+            background.
+        bary_db: (B, H, W, 3, 2) derivatives of ``bary`` with respect to the pixel coordinates
+            (d/dx along columns, d/dy down the rows), or None unless ``derivatives=True``.
+        spilled: (B,) int32 number of triangles that did not fit their level's capacity in the
+            plan and ran on a bigger window or the full-screen path (correct, only slower).
+    """
+
+    tri_id: Int[Array, "*B H W"]
+    bary: Float[Array, "*B H W 3"]
+    zw: Float[Array, "*B H W"]
+    bary_db: Optional[Float[Array, "*B H W 3 2"]]
+    spilled: Int[Array, "*B"]
+
+
+# --------------------------------------------------------------------------- validation
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def _check_resolution(resolution):
+    if isinstance(resolution, (int, np.integer)):
+        hw = (int(resolution), int(resolution))
+    else:
+        try:
+            hw = tuple(int(r) for r in resolution)
+        except TypeError:
+            raise InputError(f"resolution must be an int or (height, width), got {resolution!r}") from None
+        if len(hw) != 2:
+            raise InputError(f"resolution must be an int or (height, width), got {resolution!r}")
+    if min(hw) < 1 or max(hw) > MAX_RESOLUTION:
+        raise InputError(f"resolution {hw} must have sides in 1..{MAX_RESOLUTION}")
+    return hw
+
+
+def _check_inputs(pos_clip, faces, resolution):
+    """Validate on the host where the values are concrete; returns (pos, faces, (H, W))."""
+    hw = _check_resolution(resolution)
+    pos = jnp.asarray(pos_clip)
+    if pos.ndim not in (2, 3) or pos.shape[-1] != 4:
+        raise InputError(f"pos_clip must have shape (V, 4) or (B, V, 4), got {pos.shape}")
+    if not jnp.issubdtype(pos.dtype, jnp.floating):
+        raise InputError(f"pos_clip must be floating point, got {pos.dtype}")
+    if _is_concrete(pos_clip) and not bool(jnp.all(jnp.isfinite(pos))):
+        bad = np.argwhere(~np.isfinite(np.asarray(pos)))[0]
+        raise InputError(f"pos_clip contains NaN or inf (first at index {tuple(int(b) for b in bad)})")
+    if _is_concrete(faces):
+        f = np.asarray(faces)
+        if f.ndim != 2 or f.shape[1] != 3:
+            raise InputError(f"faces must have shape (F, 3), got {f.shape}")
+        if f.size and not np.issubdtype(f.dtype, np.integer):
+            raise InputError(f"faces must be integer indices, got dtype {f.dtype}")
+        if f.size and (f.min() < 0 or f.max() >= pos.shape[-2]):
+            k = int(np.argwhere((f < 0) | (f >= pos.shape[-2]))[0][0])
+            raise InputError(f"faces[{k}] = {f[k].tolist()} indexes outside the {pos.shape[-2]} "
+                             "vertices of pos_clip")
+        faces = f.astype(np.int32)
+    else:
+        if faces.ndim != 2 or faces.shape[1] != 3:
+            raise InputError(f"faces must have shape (F, 3), got {faces.shape}")
+        faces = faces.astype(jnp.int32)
+    return pos.astype(jnp.float32), faces, hw
+
+
+# --------------------------------------------------------------------------- visibility
+def _window_candidates(s, idx, wnd: int, height: int, width: int):
+    """Covered pixels of the triangles ``idx`` on their wnd x wnd windows: (pix, zw) flat arrays."""
+    d = jnp.arange(wnd, dtype=jnp.int32)
+    dy, dx = jnp.meshgrid(d, d, indexing="ij")
+    i = s.i0[idx][:, None] + dy.reshape(1, -1)
+    j = s.j0[idx][:, None] + dx.reshape(1, -1)
+    X, Y = pixel_ndc(i, j, height, width)
+    u = X - s.ox[idx][:, None]
+    v = Y - s.oy[idx][:, None]
+    ea, eb, ec = s.ea[idx], s.eb[idx], s.ec[idx]
+    l0 = ea[:, 0:1] * u + eb[:, 0:1] * v + ec[:, 0:1]
+    l1 = ea[:, 1:2] * u + eb[:, 1:2] * v + ec[:, 1:2]
+    l2 = ea[:, 2:3] * u + eb[:, 2:3] * v + ec[:, 2:3]
+    zw = s.za[idx][:, None] * u + s.zb[idx][:, None] * v + s.zc[idx][:, None]
+    cover = ((l0 >= 0) & (l1 >= 0) & (l2 >= 0) & (l0 + l1 + l2 > 0) & (zw >= -1) & (zw <= 1)
+             & (i < height) & (j < width) & s.valid[idx][:, None])
+    pix = jnp.where(cover, i * width + j, height * width)
+    return pix.reshape(-1), zw.reshape(-1)
+
+
+def _full_screen(s, ids, height: int, width: int):
+    """Depth of the triangles ``ids`` (C,) on every pixel: (C, H*W) z/w, +inf where uncovered."""
+    i, j = jnp.divmod(jnp.arange(height * width, dtype=jnp.int32), width)
+    X, Y = pixel_ndc(i, j, height, width)
+    u = X[None] - s.ox[ids][:, None]
+    v = Y[None] - s.oy[ids][:, None]
+    ls = [s.ea[ids][:, k:k + 1] * u + s.eb[ids][:, k:k + 1] * v + s.ec[ids][:, k:k + 1] for k in range(3)]
+    zw = s.za[ids][:, None] * u + s.zb[ids][:, None] * v + s.zc[ids][:, None]
+    cover = ((ls[0] >= 0) & (ls[1] >= 0) & (ls[2] >= 0) & (ls[0] + ls[1] + ls[2] > 0)
+             & (zw >= -1) & (zw <= 1) & s.valid[ids][:, None])
+    return jnp.where(cover, zw, jnp.inf)
+
+
+def _visibility(pos, faces, height: int, width: int, plan: RasterPlan, cull_backfaces: bool):
+    """Triangle id and z/w per pixel of one view: ((H*W,) int32, (H*W,) float32, spilled)."""
+    F = faces.shape[0]
+    hw = height * width
+    s = triangle_setup(pos, faces, height, width, cull_backfaces)
+    lvl = triangle_levels(s.size, s.valid)
+    zbuf = jnp.full((hw,), jnp.inf, jnp.float32)
+    spill = jnp.zeros((F + 1,), bool)
+    spilled = jnp.zeros((), jnp.int32)
+    levels = []
+    for k, (cap, wnd) in enumerate(zip(plan.capacities, WINDOWS)):
+        cand = (lvl == k) | spill
+        if cap == 0:
+            spill = cand
+            continue
+        sel = cand & (jnp.cumsum(cand) <= cap)
+        spill = cand & ~sel
+        spilled = spilled + jnp.sum(sel & (lvl != k), dtype=jnp.int32)
+        (idx,) = jnp.nonzero(sel, size=cap, fill_value=F)
+        pix, zw = _window_candidates(s, idx, wnd, height, width)
+        zbuf = zbuf.at[pix].min(zw, mode="drop")
+        levels.append((idx, pix, zw, wnd))
+    idbuf = jnp.full((hw,), -1, jnp.int32)
+    for idx, pix, zw, wnd in levels:
+        hit = zbuf.at[pix].get(mode="fill", fill_value=-jnp.inf) == zw
+        tid = jnp.repeat(idx.astype(jnp.int32), wnd * wnd)
+        idbuf = idbuf.at[jnp.where(hit, pix, hw)].max(tid, mode="drop")
+
+    # Full-screen path: homogeneous triangles and whatever spilled out of the last level.
+    cand = (lvl == BIG) | spill
+    spilled = spilled + jnp.sum(cand & (lvl != BIG), dtype=jnp.int32)
+    chunk = max(int(plan.big_chunk), 1)
+    (big_idx,) = jnp.nonzero(cand, size=F + 1, fill_value=F)
+    big_idx = jnp.concatenate([big_idx, jnp.full((chunk,), F, big_idx.dtype)])
+    n_big = jnp.sum(cand, dtype=jnp.int32)
+
+    def body(state):
+        k, zb, ib = state
+        ids = jax.lax.dynamic_slice(big_idx, (k * chunk,), (chunk,))
+        z = _full_screen(s, ids, height, width)
+        best = jnp.argmin(z, axis=0)
+        zmin = jnp.min(z, axis=0)
+        upd = zmin < zb
+        return k + 1, jnp.where(upd, zmin, zb), jnp.where(upd, ids[best].astype(jnp.int32), ib)
+
+    _, zbuf, idbuf = jax.lax.while_loop(lambda st: st[0] * chunk < n_big, body,
+                                        (jnp.zeros((), jnp.int32), zbuf, idbuf))
+    zbuf = jnp.where(idbuf >= 0, zbuf, 0.0)
+    return idbuf, zbuf, spilled
+
+
+# --------------------------------------------------------------------------- barycentrics
+def _bary_point(x, y, w, X, Y):
+    """Perspective-correct barycentrics at NDC points (X, Y) of triangles with clip corners.
+
+    x, y, w: lists of 3 arrays (one per corner, any common shape) of clip x, y, w; X, Y: NDC
+    coordinates of the same shape. Returns a list of 3 barycentric arrays summing to 1.
+    """
+    ws = [jnp.where(w[k] > 0, w[k], 1.0) for k in range(3)]
+    PX = [x[k] / ws[k] for k in range(3)]
+    PY = [y[k] / ws[k] for k in range(3)]
+    ok = (w[0] > 0) & (w[1] > 0) & (w[2] > 0)
+    for k in range(3):
+        ok = ok & (jnp.abs(PX[k]) <= HOMOGENEOUS_LIMIT) & (jnp.abs(PY[k]) <= HOMOGENEOUS_LIMIT)
+    nx, nn = (1, 2, 0), (2, 0, 1)
+    q = []
+    for i in range(3):
+        a, b = nx[i], nn[i]
+        # Screen-space sub-area relative to the point (accurate for tiny triangles), over w.
+        q2 = ((PX[a] - X) * (PY[b] - Y) - (PX[b] - X) * (PY[a] - Y)) / ws[i]
+        # Homogeneous form: row i of adj(M) applied to (X, Y, 1).
+        qh = ((y[a] * w[b] - w[a] * y[b]) * X + (w[a] * x[b] - x[a] * w[b]) * Y
+              + (x[a] * y[b] - y[a] * x[b]))
+        q.append(jnp.where(ok, q2, qh))
+    den = q[0] + q[1] + q[2]
+    den = jnp.where(den == 0, 1.0, den)
+    return [qi / den for qi in q]
+
+
+def _barycentrics(pos, faces, tri_id, height: int, width: int, derivatives: bool):
+    """(H, W, 3) barycentrics (and optionally (H, W, 3, 2) pixel derivatives) of one view."""
+    i, j = jnp.divmod(jnp.arange(height * width, dtype=jnp.int32), width)
+    X, Y = pixel_ndc(i, j, height, width)
+    tid = tri_id.reshape(-1)
+    hit = tid >= 0
+    f = faces[jnp.maximum(tid, 0)]  # (HW, 3)
+    corner = [pos[f[:, k]] for k in range(3)]  # 3 x (HW, 4)
+    x = [c[:, 0] for c in corner]
+    y = [c[:, 1] for c in corner]
+    w = [c[:, 3] for c in corner]
+    b = _bary_point(x, y, w, X, Y)
+    bary = jnp.where(hit[:, None], jnp.stack(b, -1), 0.0).reshape(height, width, 3)
+    if not derivatives:
+        return bary, None
+    ones = jnp.ones_like(X)
+    _, dbx = jax.jvp(lambda X_: _bary_point(x, y, w, X_, Y), (X,), (ones,))
+    _, dby = jax.jvp(lambda Y_: _bary_point(x, y, w, X, Y_), (Y,), (ones,))
+    db = jnp.stack([jnp.stack(dbx, -1) * (2.0 / width), jnp.stack(dby, -1) * (-2.0 / height)], -1)
+    db = jnp.where(hit[:, None, None], db, 0.0).reshape(height, width, 3, 2)
+    return bary, db
+
+
+@partial(jax.jit, static_argnames=("height", "width", "plan", "cull_backfaces", "derivatives"))
+def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives):
+    def one(p):
+        tid, zw, spilled = _visibility(jax.lax.stop_gradient(p), faces, height, width, plan,
+                                       cull_backfaces)
+        tid = tid.reshape(height, width)
+        bary, db = _barycentrics(p, faces, tid, height, width, derivatives)
+        return Fragments(tid, bary, zw.reshape(height, width), db, spilled)
+
+    return jax.vmap(one)(pos)
+
+
+def rasterize(pos_clip: Float[Array, "*B V 4"], faces: Int[Array, "F 3"], resolution, *,
+              plan: Optional[RasterPlan] = None, cull_backfaces: bool = False,
+              derivatives: bool = False) -> Fragments:
+    """Rasterize triangles given in clip space (nvdiffrast's ``rasterize``).
+
+    Args:
+        pos_clip: (V, 4) or (B, V, 4) homogeneous clip positions; a leading axis batches views.
+        faces: (F, 3) int vertex indices; counter-clockwise in NDC is front-facing.
+        resolution: int or (H, W), static (1..MAX_RESOLUTION per side).
+        plan: level capacities (``raster_plan``); measured from the data when None and the inputs
+            are concrete, else ``default_plan(F, H, W)``. Keep one plan fixed across a camera or
+            vertex sweep and nothing re-compiles.
+        cull_backfaces: drop clockwise (back-facing) triangles.
+        derivatives: also return ``bary_db`` (needed by mip-mapped ``texture``).
+
+    Returns:
+        Fragments (see its docstring); views axis present iff pos_clip had one. Row 0 is the
+        top of the image; pixel (i, j) samples NDC ((2j+1)/W - 1, 1 - (2i+1)/H).
+    """
+    pos, faces_c, (h, w) = _check_inputs(pos_clip, faces, resolution)
+    single = pos.ndim == 2
+    if single:
+        pos = pos[None]
+    if plan is None:
+        if _is_concrete(pos_clip) and _is_concrete(faces):
+            plan = raster_plan(pos, faces_c, (h, w), cull_backfaces=cull_backfaces)
+        else:
+            plan = default_plan(int(faces_c.shape[0]), h, w)
+    elif not isinstance(plan, RasterPlan) or len(plan.capacities) != len(WINDOWS):
+        raise InputError(f"plan must be a RasterPlan with {len(WINDOWS)} capacities, got {plan!r}")
+    frags = _rasterize_jit(pos, jnp.asarray(faces_c), h, w, plan, bool(cull_backfaces), bool(derivatives))
+    if single:
+        frags = jax.tree_util.tree_map(lambda a: a[0], frags)
+    return frags

@@ -1,0 +1,273 @@
+"""``render``: a Scene to RGB, mask, depth, normals and the depth-ControlNet map, in one jit.
+
+Notation: K objects, V = sum of their vertices, F = sum of their faces, H x W pixels, B views.
+All objects are concatenated into one triangle list before rasterization, so they occlude each
+other exactly (one z-buffer). Shading modes:
+    'albedo'   : the texture (bilinear) or vertex colour, unlit; mid-grey 0.7 when a mesh has neither.
+    'official' : albedo * min(1, 0.1 + max(0, n . l)), ambient 0.1 plus a point light at the camera
+                 (l = unit vector from the surface point to the camera centre, n the interpolated
+                 vertex normal), the look of the official Image Sculpting coarse render.
+Outputs follow DESIGN.md: depth is camera-space z (> 0), 0 on background; control_depth is the
+inverse depth min-max normalised over the object pixels (nearest 1, farthest 0), background 0.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple, Optional, Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from sculptjax.core.camera import Camera
+from sculptjax.core.scene import Scene
+from sculptjax.errors import InputError
+from sculptjax.raster.antialias import _one as _antialias_one
+from sculptjax.raster.antialias import antialias_topology
+from sculptjax.raster.binning import RasterPlan, raster_plan
+from sculptjax.raster.interpolate import _one as _interp_one
+from sculptjax.raster.rasterize import MAX_RESOLUTION, _check_inputs, _rasterize_jit
+from sculptjax.raster.texture import texture
+
+__all__ = ["RenderResult", "RenderPrecompute", "render", "render_precompute", "control_depth_map",
+           "uv_clip_positions", "SHADINGS"]
+
+SHADINGS = ("albedo", "official")
+AMBIENT = 0.1
+DEFAULT_ALBEDO = 0.7
+
+
+class RenderResult(NamedTuple):
+    """Rendered channels (a leading B axis when the camera is batched).
+
+    Fields:
+        rgb: (H, W, 3) colour in [0, 1] composited over the scene background (black if none).
+        mask: (H, W) 1.0 where an object covers the pixel centre, else 0.0.
+        depth: (H, W) camera-space z (distance along the viewing axis), 0 on background.
+        normals: (H, W, 3) unit world-space surface normals (interpolated vertex normals), 0 on
+            background.
+        control_depth: (H, W) normalised inverse depth (see ``control_depth_map``).
+    """
+
+    rgb: Float[Array, "*B H W 3"]
+    mask: Float[Array, "*B H W"]
+    depth: Float[Array, "*B H W"]
+    normals: Float[Array, "*B H W 3"]
+    control_depth: Float[Array, "*B H W"]
+
+
+class RenderPrecompute(NamedTuple):
+    """Reusable data for rendering one scene topology: keep it fixed and nothing re-compiles.
+
+    Fields: faces (F, 3) int32 of all objects (offset into the concatenated vertices),
+    topology (F, 3) int32 edge adjacency for antialiasing, plan the rasterizer capacities.
+    """
+
+    faces: Int[Array, "F 3"]
+    topology: Int[Array, "F 3"]
+    plan: RasterPlan
+
+
+def uv_clip_positions(uvs: Float[Array, "T 2"]) -> Float[Array, "T 4"]:
+    """Clip positions (2u - 1, 2v - 1, 0, 1) that rasterize a mesh in UV space (texture baking).
+
+    With the rasterizer's pixel convention, image row 0 is v = 1, as in ``texture``.
+    """
+    uvs = jnp.asarray(uvs, jnp.float32)
+    if uvs.ndim != 2 or uvs.shape[1] != 2:
+        raise InputError(f"uvs must have shape (T, 2), got {uvs.shape}")
+    return jnp.concatenate([2 * uvs - 1, jnp.zeros_like(uvs[:, :1]), jnp.ones_like(uvs[:, :1])], -1)
+
+
+def control_depth_map(depth: Float[Array, "*B H W"], mask: Float[Array, "*B H W"]) -> Float[Array, "*B H W"]:
+    """Inverse depth min-max normalised over the pixels where mask > 0 (per view), background 0."""
+    m = mask > 0
+    inv = jnp.where(m, 1.0 / jnp.where(m, depth, 1.0), 0.0)
+    axes = (-2, -1)
+    lo = jnp.min(jnp.where(m, inv, jnp.inf), axis=axes, keepdims=True)
+    hi = jnp.max(jnp.where(m, inv, -jnp.inf), axis=axes, keepdims=True)
+    span = hi - lo
+    ok = jnp.isfinite(span) & (span > 0)
+    out = (inv - jnp.where(jnp.isfinite(lo), lo, 0.0)) / jnp.where(ok, span, 1.0)
+    out = jnp.where(ok, out, 1.0)  # a flat object (single depth) maps to 1
+    return jnp.where(m, out, 0.0)
+
+
+# --------------------------------------------------------------------------- helpers
+def _world_vertices(scene: Scene):
+    verts = []
+    for o in scene.objects:
+        t = o.transform
+        verts.append(o.mesh.vertices @ t[:3, :3].T + t[:3, 3])
+    return jnp.concatenate(verts, 0)
+
+
+def _vertex_normals(verts, faces):
+    v0, v1, v2 = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
+    fn = jnp.cross(v1 - v0, v2 - v0)  # area weighted
+    vn = jnp.zeros_like(verts)
+    for k in range(3):
+        vn = vn.at[faces[:, k]].add(fn)
+    return vn / jnp.maximum(jnp.linalg.norm(vn, axis=-1, keepdims=True), 1e-12)
+
+
+def _is_batched(camera: Camera) -> bool:
+    return jnp.ndim(camera.fx) == 1
+
+
+def _check_scene(scene: Scene, camera: Camera):
+    if not isinstance(scene, Scene):
+        raise InputError(f"scene must be a sculptjax.core.Scene, got {type(scene).__name__}")
+    if not scene.objects:
+        raise InputError("scene has no objects to render")
+    if not isinstance(camera, Camera):
+        raise InputError(f"camera must be a sculptjax.core.Camera, got {type(camera).__name__}")
+    if max(camera.width, camera.height) > MAX_RESOLUTION:
+        raise InputError(f"camera size {camera.width}x{camera.height} exceeds {MAX_RESOLUTION}")
+    for k, o in enumerate(scene.objects):
+        tex = o.mesh.texture
+        if tex is not None and (tex.ndim != 3 or tex.shape[2] not in (1, 3, 4)):
+            raise InputError(f"scene object {k} ({o.name}): texture must be (H, W, C) with C in 1, 3, 4, "
+                             f"got {tex.shape}")
+        if tex is not None and o.mesh.uvs is None:
+            raise InputError(f"scene object {k} ({o.name}) has a texture but no uvs/uv_faces")
+
+
+def render_precompute(scene: Scene, camera: Optional[Camera] = None, *, cull_backfaces: bool = False,
+                      headroom: float = 1.25) -> RenderPrecompute:
+    """Concatenate the scene's faces, build the antialiasing topology and measure a raster plan.
+
+    The plan is measured for ``camera`` (or the scene camera; a batched camera measures every
+    view); reuse the result for other cameras and vertex positions of the same topology.
+    """
+    camera = scene.camera if camera is None else camera
+    _check_scene(scene, camera)
+    offs, faces = 0, []
+    for o in scene.objects:
+        faces.append(np.asarray(o.mesh.faces, np.int64) + offs)
+        offs += int(o.mesh.vertices.shape[0])
+    faces = np.concatenate(faces, 0).astype(np.int32)
+    verts = _world_vertices(scene)
+    if _is_batched(camera):
+        pos = jax.vmap(lambda c: c.to_clip(verts))(camera)
+    else:
+        pos = camera.to_clip(verts)
+    plan = raster_plan(pos, faces, (camera.height, camera.width), cull_backfaces=cull_backfaces,
+                       headroom=headroom)
+    return RenderPrecompute(jnp.asarray(faces), antialias_topology(faces), plan)
+
+
+@partial(jax.jit, static_argnames=("shading", "aa", "cull_backfaces", "plan"))
+def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_backfaces, plan):
+    h, w = camera.height, camera.width
+    verts = _world_vertices(scene)
+    normals_v = _vertex_normals(verts, faces)
+
+    # Static layout of the objects in the concatenated arrays.
+    f_off, v_off = [0], [0]
+    for o in scene.objects:
+        f_off.append(f_off[-1] + o.mesh.faces.shape[0])
+        v_off.append(v_off[-1] + o.mesh.vertices.shape[0])
+    colors = []
+    for o in scene.objects:
+        vc = o.mesh.vertex_colors
+        if vc is None:
+            colors.append(jnp.full((o.mesh.vertices.shape[0], 3), DEFAULT_ALBEDO, jnp.float32))
+        else:
+            colors.append(vc[:, :3] if vc.shape[1] >= 3 else jnp.repeat(vc[:, :1], 3, 1))
+    colors = jnp.concatenate(colors, 0)
+    textured = [k for k, o in enumerate(scene.objects) if o.mesh.texture is not None]
+    if textured:
+        uvs, uv_faces, t_off = [], [], 0
+        for k, o in enumerate(scene.objects):
+            if k in textured:
+                uvs.append(o.mesh.uvs)
+                uv_faces.append(o.mesh.uv_faces + t_off)
+                t_off += o.mesh.uvs.shape[0]
+            else:
+                uv_faces.append(jnp.zeros((o.mesh.faces.shape[0], 3), jnp.int32))
+        uvs = jnp.concatenate(uvs, 0)
+        uv_faces = jnp.concatenate(uv_faces, 0)
+
+    def view(cam: Camera):
+        pos = cam.to_clip(verts)
+        fr = _rasterize_jit(pos[None], faces, h, w, plan, cull_backfaces, False)
+        fr = jax.tree_util.tree_map(lambda a: a[0], fr)
+        tri = fr.tri_id
+        hit = tri >= 0
+        interp = lambda attr, fcs: _interp_one(attr, tri, fr.bary, None, fcs)[0]
+        albedo = interp(colors, faces)
+        if textured:
+            uv = interp(uvs, uv_faces)
+            for k in textured:
+                tex = scene.objects[k].mesh.texture
+                tex = tex[..., :3] if tex.shape[2] >= 3 else jnp.repeat(tex, 3, axis=2)
+                sample = texture(tex, uv, filter="linear", wrap="clamp")
+                in_k = (tri >= f_off[k]) & (tri < f_off[k + 1])
+                albedo = jnp.where(in_k[..., None], sample, albedo)
+        n = interp(normals_v, faces)
+        n = n / jnp.maximum(jnp.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+        n = jnp.where(hit[..., None], n, 0.0)
+        zview = -cam.to_view(verts)[:, 2:3]
+        depth = jnp.where(hit, interp(zview, faces)[..., 0], 0.0)
+        if shading == "official":
+            p = interp(verts, faces)
+            l = cam.position - p
+            l = l / jnp.maximum(jnp.linalg.norm(l, axis=-1, keepdims=True), 1e-12)
+            ndl = jnp.maximum(jnp.sum(n * l, -1, keepdims=True), 0.0)
+            rgb_obj = albedo * jnp.minimum(1.0, AMBIENT + ndl)
+        else:
+            rgb_obj = albedo
+        bg = scene.background if scene.background is not None else jnp.zeros((h, w, 3), jnp.float32)
+        rgb = jnp.where(hit[..., None], rgb_obj, bg)
+        if aa:
+            rgb = _antialias_one(rgb, tri, fr.zw, pos, faces, topo)
+        mask = hit.astype(jnp.float32)
+        return RenderResult(jnp.clip(rgb, 0.0, 1.0), mask, depth, n, control_depth_map(depth, mask))
+
+    if _is_batched(camera):
+        return jax.vmap(view)(camera)
+    return view(camera)
+
+
+def render(scene: Scene, camera: Optional[Camera] = None, *, shading: str = "albedo",
+           antialias: bool = True, cull_backfaces: bool = False,
+           precomputed: Optional[RenderPrecompute] = None) -> RenderResult:
+    """Render every object of ``scene`` from ``camera`` (default: the scene's camera).
+
+    Args:
+        scene: objects (meshes with transforms), camera and optional (H, W, 3) background.
+        camera: overrides scene.camera; a batched Camera (leading axis on its traced fields, e.g.
+            from ``sample_spherical_cameras``) renders B views in one call.
+        shading: 'albedo' or 'official' (see the module notes).
+        antialias: analytic silhouette antialiasing of rgb (``antialias``).
+        cull_backfaces: skip back-facing triangles (same image for closed meshes, faster).
+        precomputed: ``render_precompute(scene)``; computed here when None. Pass it for camera or
+            vertex sweeps: with a fixed precompute the compiled program is reused.
+
+    Returns:
+        RenderResult (see its docstring). Differentiable in vertices, transforms, textures,
+        colours, background and camera (through barycentrics, texture and antialias).
+    """
+    if shading not in SHADINGS:
+        raise InputError(f"shading must be one of {SHADINGS}, got {shading!r}")
+    camera = scene.camera if camera is None else camera
+    _check_scene(scene, camera)
+    if scene.background is not None and scene.background.shape[:2] != (camera.height, camera.width):
+        raise InputError(f"background is {scene.background.shape[1]}x{scene.background.shape[0]} but "
+                         f"the camera renders {camera.width}x{camera.height}")
+    if precomputed is None:
+        precomputed = render_precompute(scene, camera, cull_backfaces=cull_backfaces)
+    elif not isinstance(precomputed, RenderPrecompute):
+        raise InputError("precomputed must come from render_precompute(scene)")
+    n_faces = sum(int(o.mesh.faces.shape[0]) for o in scene.objects)
+    if precomputed.faces.shape[0] != n_faces:
+        raise InputError(f"precomputed is for {precomputed.faces.shape[0]} faces, the scene has {n_faces}")
+    for k, o in enumerate(scene.objects):
+        v = o.mesh.vertices
+        if not isinstance(v, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(v))):
+            raise InputError(f"scene object {k} ({o.name}) has NaN or inf vertices")
+    return _render_jit(scene, camera, precomputed.faces, precomputed.topology, shading,
+                       bool(antialias), bool(cull_backfaces), precomputed.plan)
