@@ -257,3 +257,37 @@ def test_pnp_matches_diffusers_hook_reference(rng):
     free = _torch_pnp_reference(m, src, cond, tsched, 1.0, 1.0, 5.0, res_sites, att_sites)
     assert np.abs(free - ref).max() / np.abs(ref).max() > 1e-2
     assert run._cache_size() == 1
+
+
+def test_pnp_with_depth_controlnet_matches_diffusers(rng):
+    """The same parity with a tiny depth ControlNet on all three streams (scale traced)."""
+    import torch
+    from diffusers import DDIMScheduler
+
+    import tiny_sdxl as TS
+    from sculptjax.diffusion.schedules import ScheduleConfig
+    from sculptjax.models.injection import pnp_plan
+
+    m, _, (module, params) = TS.tiny_unet()
+    cn, _, (cmod, cparams) = TS.tiny_controlnet()
+    n = 6
+    tsched = DDIMScheduler(**TS.SCHEDULER_CONFIG)
+    tsched.set_timesteps(n)
+    sched = ddim_schedule(ScheduleConfig(**TS.SCHEDULER_CONFIG), n)
+    src = rng.standard_normal((n, 8, 8, 4)).astype(np.float32)
+    cond = TS.random_cond(rng, 3)
+    depth = rng.random((1, 64, 64, 3)).astype(np.float32)
+    sites = module.site_names()
+    res_sites = tuple(s for s in sites["resnets"] if s.startswith("up_blocks.0."))
+    plan = pnp_plan(res_sites, sites["attentions"])
+    eps_fn = controlled_eps_fn(TS.make_unet_fn(module, params), TS.make_control_fn(cmod, cparams),
+                               jnp.asarray(depth), 0.5)
+    ours = np.asarray(pnp_sample(eps_fn, sched, jnp.asarray(src), TS.to_jax_cond(cond), plan=plan,
+                                 tau_f=0.2, tau_A=0.5, guidance_scale=5.0).latent)
+    img = torch.from_numpy(depth.transpose(0, 3, 1, 2).copy())
+    ref = _torch_pnp_reference(m, src, cond, tsched, 0.2, 0.5, 5.0, res_sites, sites["attentions"],
+                               control=(cn, img, 0.5))
+    rel = np.abs(ours - ref).max() / np.abs(ref).max()
+    assert rel < 1e-4, rel
+    no_ctl = _torch_pnp_reference(m, src, cond, tsched, 0.2, 0.5, 5.0, res_sites, sites["attentions"])
+    assert np.abs(no_ctl - ref).max() / np.abs(ref).max() > 1e-3  # the control really acts

@@ -62,3 +62,29 @@ def torch_unet_call(m, x_nchw, t, c, **kw):
     return m(torch.from_numpy(x_nchw), int(t), torch.from_numpy(c["text"]),
              added_cond_kwargs={"text_embeds": torch.from_numpy(c["text_embeds"]),
                                 "time_ids": torch.from_numpy(c["time_ids"])}, **kw).sample
+
+
+@functools.lru_cache(maxsize=None)
+def tiny_controlnet(seed: int = 1):
+    """(torch ControlNetModel from the tiny UNet, folder, (flax module, params) via load_controlnet)."""
+    from diffusers import ControlNetModel
+
+    from sculptjax.models.load_unet import load_controlnet
+
+    m, _, _ = tiny_unet()
+    torch.manual_seed(seed)
+    cn = ControlNetModel.from_unet(m, conditioning_embedding_out_channels=(8, 16, 16, 32)).eval()
+    with torch.no_grad():  # the zero convolutions start at zero: randomise them so control matters
+        for p in cn.parameters():
+            if float(p.abs().max()) == 0.0:
+                p.normal_(0.0, 0.05)
+    d = tempfile.mkdtemp(prefix="tiny_sdxl_controlnet_")
+    cn.save_pretrained(d)
+    return cn, d, load_controlnet(d)
+
+
+def make_control_fn(module, params):
+    def control_fn(x, t, cond, image, scale):
+        return module.apply({"params": params}, x, t, cond["text"], image, conditioning_scale=scale,
+                            added_cond=cond["added"])
+    return control_fn
