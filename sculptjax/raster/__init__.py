@@ -11,7 +11,8 @@ from sculptjax.raster.binning import WINDOWS, RasterPlan, default_plan, raster_p
 from sculptjax.raster.interpolate import interpolate
 from sculptjax.raster.rasterize import MAX_RESOLUTION, Fragments, rasterize
 from sculptjax.raster.render import (RenderPrecompute, RenderResult, control_depth_map, render,
-                                     render_precompute, uv_clip_positions)
+                                     render_precompute, uv_clip_positions,
+                                     write_render_outputs)
 from sculptjax.raster.texture import FILTERS, WRAPS, MipStack, texture, texture_mipmaps
 
 __all__ = [
@@ -19,5 +20,5 @@ __all__ = [
     "interpolate", "texture", "texture_mipmaps", "MipStack", "FILTERS", "WRAPS",
     "antialias", "antialias_topology",
     "render", "render_precompute", "RenderPrecompute", "RenderResult", "control_depth_map",
-    "uv_clip_positions",
+    "uv_clip_positions", "write_render_outputs",
 ]

@@ -28,11 +28,11 @@ from sculptjax.raster.antialias import _one as _antialias_one
 from sculptjax.raster.antialias import antialias_topology
 from sculptjax.raster.binning import RasterPlan, raster_plan
 from sculptjax.raster.interpolate import _one as _interp_one
-from sculptjax.raster.rasterize import MAX_RESOLUTION, _check_inputs, _rasterize_jit
+from sculptjax.raster.rasterize import MAX_RESOLUTION, _rasterize_jit
 from sculptjax.raster.texture import texture
 
 __all__ = ["RenderResult", "RenderPrecompute", "render", "render_precompute", "control_depth_map",
-           "uv_clip_positions", "SHADINGS"]
+           "uv_clip_positions", "write_render_outputs", "SHADINGS"]
 
 SHADINGS = ("albedo", "official")
 AMBIENT = 0.1
@@ -204,7 +204,7 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
             for k in textured:
                 tex = scene.objects[k].mesh.texture
                 tex = tex[..., :3] if tex.shape[2] >= 3 else jnp.repeat(tex, 3, axis=2)
-                sample = texture(tex, uv, filter="linear", wrap="clamp")
+                sample = texture(tex, uv, filter="linear", wrap="repeat")
                 in_k = (tri >= f_off[k]) & (tri < f_off[k + 1])
                 albedo = jnp.where(in_k[..., None], sample, albedo)
         n = interp(normals_v, faces)
@@ -271,3 +271,25 @@ def render(scene: Scene, camera: Optional[Camera] = None, *, shading: str = "alb
             raise InputError(f"scene object {k} ({o.name}) has NaN or inf vertices")
     return _render_jit(scene, camera, precomputed.faces, precomputed.topology, shading,
                        bool(antialias), bool(cull_backfaces), precomputed.plan)
+
+
+def write_render_outputs(result: RenderResult, out_dir) -> dict:
+    """Write rgb.png, mask.png, depth.exr and control_depth.png of a single-view result, atomically.
+
+    Returns {name: path}. Images are written through ``sculptjax.io`` (temporary name, then rename).
+    """
+    from pathlib import Path
+
+    from sculptjax.io.depth import save_depth_exr
+    from sculptjax.io.images import save_image
+
+    if result.rgb.ndim != 3:
+        raise InputError(f"write_render_outputs takes one view, got rgb of shape {result.rgb.shape}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return {
+        "rgb": str(save_image(out / "rgb.png", np.asarray(result.rgb))),
+        "mask": str(save_image(out / "mask.png", np.asarray(result.mask))),
+        "depth": str(save_depth_exr(out / "depth.exr", np.asarray(result.depth))),
+        "control_depth": str(save_image(out / "control_depth.png", np.asarray(result.control_depth))),
+    }
