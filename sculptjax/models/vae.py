@@ -308,6 +308,14 @@ def vae_decode(module: AutoencoderKL, params, z: Float[Array, "B h w c"]) -> Flo
     return module.apply({"params": params}, z, method=AutoencoderKL.decode)
 
 
+def _decode_apply(module: AutoencoderKL, params, z):
+    return module.apply({"params": params}, z, method=AutoencoderKL.decode)
+
+
+# jit keyed on the (hashable, frozen) module: repeated tiled decodes reuse each tile shape's program
+_decode_jit = jax.jit(_decode_apply, static_argnums=0)
+
+
 def _blend(a: jax.Array, b: jax.Array, extent: int, axis: int) -> jax.Array:
     """diffusers' blend_v / blend_h: the first ``extent`` rows/cols of b fade in from a's last ones."""
     e = min(a.shape[axis], b.shape[axis], extent)
@@ -344,8 +352,7 @@ def vae_tiled_decode(module: AutoencoderKL, params, z: Float[Array, "B h w c"], 
     stride = max(int(tl * (1 - overlap)), 1)
     extent = int(ts * overlap)
     limit = ts - extent
-    dec = jax.jit(lambda p, t: module.apply({"params": p}, t, method=AutoencoderKL.decode))
-    rows = [[dec(params, z[:, i:i + tl, j:j + tl]) for j in range(0, z.shape[2], stride)]
+    rows = [[_decode_jit(module, params, z[:, i:i + tl, j:j + tl]) for j in range(0, z.shape[2], stride)]
             for i in range(0, z.shape[1], stride)]
     out_rows = []
     for i, row in enumerate(rows):

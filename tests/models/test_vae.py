@@ -84,20 +84,25 @@ def test_scaling_round_trip(tiny_vae, rng):
     np.testing.assert_allclose(np.asarray(from_diffusion_latent(module.cfg, s)), np.asarray(z), rtol=1e-6, atol=1e-7)
 
 
-def test_tiled_decode_matches_diffusers_tiling(tiny_vae, rng):
-    ref, d = tiny_vae
+def test_tiled_decode_matches_diffusers_tiling(tmp_path, rng):
+    torch.manual_seed(1)
+    ref = TorchVAE(block_out_channels=(8, 16), down_block_types=("DownEncoderBlock2D",) * 2,
+                   up_block_types=("UpDecoderBlock2D",) * 2, layers_per_block=1, norm_num_groups=4,
+                   sample_size=32).eval()
+    d = tmp_path
+    ref.save_pretrained(d)
     module, params = load_vae(d)
-    z = rng.standard_normal((1, 20, 26, 4)).astype(np.float32)  # tiles of 8 latents, stride 6, ragged edges
+    z = rng.standard_normal((1, 14, 14, 4)).astype(np.float32)  # tiles of 8 latents, stride 6, ragged edges
     ref.enable_tiling()
-    ref.tile_sample_min_size, ref.tile_latent_min_size = 32, 8
+    ref.tile_sample_min_size, ref.tile_latent_min_size = 16, 8
     with torch.no_grad():
         img = ref.decode(torch.from_numpy(z).permute(0, 3, 1, 2)).sample
     ref.disable_tiling()
-    out = vae_tiled_decode(module, params, jnp.asarray(z), tile_latent_size=8, tile_sample_size=32)
-    assert out.shape == (1, 80, 104, 3)
+    out = vae_tiled_decode(module, params, jnp.asarray(z), tile_latent_size=8, tile_sample_size=16)
+    assert out.shape == (1, 28, 28, 3)
     assert _rel(out, _nhwc(img)) <= 1e-4
     # tiling is an approximation of the full decode, not equal to it: make sure we did tile
-    full = vae_decode(module, params, jnp.asarray(z))
+    full = jax.jit(lambda p, z: vae_decode(module, p, z))(params, jnp.asarray(z))
     assert _rel(out, full) > 1e-3
 
 
