@@ -3,9 +3,16 @@ composition and YAML edit specs."""
 
 from sculptjax.deform.arap import (ArapData, ArapResult, arap, arap_energy, arap_precompute,
                                    arap_rotations, arap_solve)
+from sculptjax.deform.dual_quaternion import dual_quaternion_skinning, transforms_to_dual_quaternions
+from sculptjax.deform.fk import forward_kinematics, local_rotation_matrices, rigid_inverse
+from sculptjax.deform.lbs import lbs
+from sculptjax.deform.skinning_weights import bbw_weights_igl, bone_heat_weights, bone_segments
 from sculptjax.deform.rotations import (axis_angle_to_matrix, euler_to_matrix, fit_rotations,
                                         matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis)
 
 __all__ = ["ArapData", "ArapResult", "arap", "arap_energy", "arap_precompute", "arap_rotations",
            "arap_solve", "axis_angle_to_matrix", "euler_to_matrix", "fit_rotations",
-           "matrix_to_quaternion", "quaternion_to_matrix", "rotation_about_axis"]
+           "matrix_to_quaternion", "quaternion_to_matrix", "rotation_about_axis",
+           "dual_quaternion_skinning", "transforms_to_dual_quaternions", "forward_kinematics",
+           "local_rotation_matrices", "rigid_inverse", "lbs", "bbw_weights_igl", "bone_heat_weights",
+           "bone_segments"]

@@ -14,6 +14,8 @@ from jaxtyping import Array, Float, Int
 
 __all__ = ["face_areas", "mass_matrix"]
 
+import numpy as np
+
 
 def face_areas(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -> Float[Array, "F"]:
     """Area of each triangle."""
@@ -48,3 +50,21 @@ def mass_matrix(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"],
         from sculptjax.errors import InputError
         raise InputError(f"mass matrix kind must be 'voronoi' or 'barycentric', got {kind!r}")
     return jax.ops.segment_sum(per.reshape(-1), faces.reshape(-1), n)
+
+
+def _voronoi_numpy(vertices, faces) -> np.ndarray:
+    """Host float64 version of ``mass_matrix(..., 'voronoi')`` (for scipy systems)."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    p = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=-1)
+    l2 = np.stack([np.sum((p[:, (c + 1) % 3] - p[:, (c + 2) % 3]) ** 2, -1) for c in range(3)], -1)
+    obtuse = np.stack([l2[:, c] > l2[:, (c + 1) % 3] + l2[:, (c + 2) % 3] for c in range(3)], -1)
+    safe = np.where(area > 0, area, 1.0)[:, None]
+    cot = (np.roll(l2, -1, 1) + np.roll(l2, -2, 1) - l2) / (4.0 * safe)
+    vor = np.stack([(l2[:, (i + 2) % 3] * cot[:, (i + 2) % 3] + l2[:, (i + 1) % 3] * cot[:, (i + 1) % 3]) / 8.0
+                    for i in range(3)], -1)
+    mixed = np.where(obtuse, area[:, None] / 2.0, area[:, None] / 4.0)
+    per = np.where(np.any(obtuse, -1, keepdims=True), mixed, vor)
+    per = np.where(area[:, None] > 0, per, 0.0)
+    return np.bincount(f.reshape(-1), per.reshape(-1), minlength=v.shape[0])

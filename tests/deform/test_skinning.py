@@ -1,0 +1,105 @@
+"""FK, LBS, dual quaternions and bone-heat weights."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+from sculptjax.core import Skeleton
+from sculptjax.deform import (bone_heat_weights, dual_quaternion_skinning, forward_kinematics, lbs,
+                              rotation_about_axis)
+from sculptjax.deform.rotations import euler_to_matrix, matrix_to_quaternion, quaternion_to_matrix
+
+
+def _arm():
+    """A closed tube along +x from -0.3 to 3.3 (radius 0.3), joints at x = 0, 1.5 (elbow), 3 (wrist)."""
+    cap = trimesh.creation.cylinder(radius=0.3, segment=[[-0.3, 0, 0], [3.3, 0, 0]], sections=16)
+    v, f = trimesh.remesh.subdivide_to_size(cap.vertices, cap.faces, max_edge=0.15)
+    cap = trimesh.Trimesh(v, f)
+    sk = Skeleton.create(["shoulder", "elbow", "wrist"], [-1, 0, 1],
+                         positions=[[0, 0, 0], [1.5, 0, 0], [3.0, 0, 0]])
+    return cap, sk
+
+
+def test_fk_hand_computed_chain():
+    _, sk = _arm()
+    rot = jnp.zeros((3, 3)).at[0].set(jnp.array([0, 0, np.pi / 2])).at[1].set(jnp.array([0, 0, np.pi / 2]))
+    G, M = forward_kinematics(sk, rot)
+    # shoulder turns +90 about z: elbow at (0, 1.5, 0); elbow turns another 90: wrist at (-1.5, 1.5, 0)
+    np.testing.assert_allclose(np.asarray(G[:, :3, 3]), [[0, 0, 0], [0, 1.5, 0], [-1.5, 1.5, 0]], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(G[2, :3, :3]), np.diag([-1.0, -1.0, 1.0]), atol=1e-6)
+    # skinning transform of the wrist maps its rest position onto its posed one
+    np.testing.assert_allclose(np.asarray(M[2] @ jnp.array([3.0, 0, 0, 1]))[:3], [-1.5, 1.5, 0], atol=1e-6)
+    # the formats agree: Euler degrees, quaternions, matrices
+    eul = jnp.array([[0, 0, 90.0], [0, 0, 90.0], [0, 0, 0]])
+    Ge, _ = forward_kinematics(sk, eul, rotation_format="euler_deg")
+    q = matrix_to_quaternion(euler_to_matrix(eul))
+    Gq, _ = forward_kinematics(sk, q, rotation_format="quaternion")
+    np.testing.assert_allclose(np.asarray(Ge), np.asarray(G), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(Gq), np.asarray(G), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(quaternion_to_matrix(q)), np.asarray(euler_to_matrix(eul)), atol=1e-6)
+
+
+def test_identity_lbs_is_exact_and_rigid_equals_mesh_transform(rng):
+    cap, sk = _arm()
+    V = jnp.asarray(cap.vertices, jnp.float32)
+    W = jnp.asarray(rng.dirichlet(np.ones(3), len(V)), jnp.float32)
+    _, M = forward_kinematics(sk, jnp.zeros((3, 3)))
+    assert np.array_equal(np.asarray(lbs(V, W, M)), np.asarray(V))
+    np.testing.assert_allclose(np.asarray(dual_quaternion_skinning(V, W, M)), np.asarray(V), atol=1e-6)
+    # rotating the root and translating it moves the whole mesh rigidly, for LBS and DQS alike
+    R = rotation_about_axis(jnp.array([1.0, 2.0, 0.5]), 37.0)
+    rot = jnp.zeros((3, 3, 3)).at[:].set(jnp.eye(3)).at[0].set(R)
+    t = jnp.array([0.3, -0.2, 1.0])
+    _, M = forward_kinematics(sk, rot, rotation_format="matrix", root_translation=t)
+    expect = np.asarray(V) @ np.asarray(R).T + np.asarray(t)
+    np.testing.assert_allclose(np.asarray(lbs(V, W, M)), expect, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(dual_quaternion_skinning(V, W, M)), expect, atol=1e-5)
+
+
+def test_lbs_is_differentiable_and_batched():
+    cap, sk = _arm()
+    V = jnp.asarray(cap.vertices, jnp.float32)
+    W = jnp.asarray(bone_heat_weights(cap.vertices, cap.faces, sk))
+
+    def tip_height(angle):
+        rot = jnp.zeros((3, 3)).at[1, 2].set(angle)
+        return lbs(V, W, forward_kinematics(sk, rot)[1])[:, 1].max()
+
+    g = jax.grad(tip_height)(0.3)
+    fd = (tip_height(0.3 + 1e-2) - tip_height(0.3 - 1e-2)) / 2e-2
+    assert abs(float(g) - float(fd)) < 2e-2 * abs(float(fd))
+    angles = jnp.linspace(0, 1, 4)
+    batched = jax.vmap(lambda a: lbs(V, W, forward_kinematics(sk, jnp.zeros((3, 3)).at[1, 2].set(a))[1]))(angles)
+    assert batched.shape == (4,) + V.shape
+    np.testing.assert_allclose(np.asarray(batched[0]), np.asarray(V), atol=1e-6)
+
+
+def test_bone_heat_weights_partition_nonneg_local():
+    cap, sk = _arm()
+    W = bone_heat_weights(cap.vertices, cap.faces, sk)
+    assert W.shape == (len(cap.vertices), 3)
+    assert W.min() >= 0.0
+    np.testing.assert_allclose(W.sum(1), 1.0, atol=1e-5)
+    x = cap.vertices[:, 0]
+    # locality: the upper arm belongs to the shoulder, the forearm to the elbow, the hand to the wrist
+    assert W[x < 0.8, 0].min() > 0.95
+    assert W[(x > 2.0) & (x < 2.6), 1].min() > 0.85
+    assert W[x > 3.25, 2].min() > 0.75
+    assert W[x < 0.8, 2].max() == 0.0  # far away: exactly zero
+    assert W[x > 3.25, 0].max() == 0.0
+    # the elbow region blends
+    mid = (x > 1.4) & (x < 1.6)
+    assert mid.sum() > 0 and np.all((W[mid, 0] > 0.3) & (W[mid, 1] > 0.3))
+
+
+def test_bone_heat_pose_bends_forearm_only():
+    cap, sk = _arm()
+    W = jnp.asarray(bone_heat_weights(cap.vertices, cap.faces, sk))
+    rot = jnp.zeros((3, 3)).at[1, 2].set(np.pi / 2)
+    Vp = np.asarray(lbs(jnp.asarray(cap.vertices, jnp.float32), W, forward_kinematics(sk, rot)[1]))
+    x = cap.vertices[:, 0]
+    assert np.abs(Vp[x < 0.5] - cap.vertices[x < 0.5]).max() < 0.02
+    tip = np.argmax(x)
+    np.testing.assert_allclose(Vp[tip], [1.5, 1.5 + 0.3, 0.0], atol=1e-2)
