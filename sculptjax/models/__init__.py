@@ -14,3 +14,12 @@ from sculptjax.models.tokenizer import CLIPTokenizer, load_tokenizer  # noqa: E4
 from sculptjax.models.pipeline import (Component, Pipeline, SDXLPromptEmbeds, encode_prompt,  # noqa: E402
                                        encode_prompt_sdxl, load_pipeline, sdxl_conditioning,
                                        sdxl_refiner_time_ids, sdxl_time_ids, unet_eps_fn)
+
+# --- UNet, ControlNet, PnP injection, LoRA, and the shared torch->flax converter ---
+from sculptjax.models.convert import flax_to_torch, torch_to_flax  # noqa: E402
+from sculptjax.models.unet_config import UNetConfig  # noqa: E402
+from sculptjax.models.unet import UNet2DCondition  # noqa: E402
+from sculptjax.models.controlnet import ControlNet  # noqa: E402
+from sculptjax.models.injection import Injection, InjectionPlan, inject_site, pnp_plan  # noqa: E402
+from sculptjax.models.load_unet import load_controlnet, load_unet, unet_from_config  # noqa: E402
+from sculptjax.models.lora import LoRA, init_lora, load_lora, lora_state_dict, merge_lora, save_lora  # noqa: E402
