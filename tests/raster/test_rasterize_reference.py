@@ -1,0 +1,93 @@
+"""Triangle ids and depth against an independent renderer: embree ray casting through trimesh.
+
+Criterion (issue 3): ids and depth agree on >= 99.9 % of the pixels whose centre is not within one
+pixel of an edge of the triangle either renderer sees there; relative depth error <= 1e-4; on a
+sphere, the demo asset and a mesh of >= 100k triangles, at several cameras including ones where
+geometry crosses the near plane (and one where the camera sits inside the mesh).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+from sculptjax.core import Camera
+from sculptjax.raster import raster_plan, rasterize, interpolate
+
+from tests.raster.reference import compare
+
+
+def _bumpy_sphere(count=160):
+    m = trimesh.creation.uv_sphere(radius=1.0, count=[count, count])
+    v = m.vertices
+    r = 1.0 + 0.04 * np.sin(7 * v[:, 0]) * np.cos(5 * v[:, 1]) * np.sin(3 * v[:, 2] + 1)
+    return v * r[:, None], m.faces
+
+
+def _sphere():
+    m = trimesh.creation.icosphere(subdivisions=4)
+    return m.vertices, m.faces
+
+
+def _demo():
+    from sculptjax.demo import build_demo_asset
+
+    mesh = build_demo_asset(texture_size=16, background_size=16).mesh
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces)
+
+
+def _depth(vertices, faces, frags, cam):
+    zview = -cam.to_view(jnp.asarray(vertices, jnp.float32))[:, 2:3]
+    d = interpolate(zview, frags, jnp.asarray(faces, jnp.int32))[..., 0]
+    return np.where(np.asarray(frags.tri_id) >= 0, np.asarray(d), 0.0)
+
+
+CASES = {
+    # name: (mesh builder, resolution, [(elevation, azimuth, distance, fovy, near)])
+    "sphere": (_sphere, 192, [(10, 30, 3.8, 20, 0.1), (60, -120, 2.5, 50, 0.1),
+                              (5, 200, 1.05, 60, 0.1),   # near plane cuts the sphere open
+                              (0, 0, 0.5, 90, 0.1)]),     # camera inside the sphere
+    "demo": (_demo, 320, [(0, 0, 3.8, 20, 0.1), (30, 135, 3.0, 25, 0.1),
+                          (0, 0, 0.6, 60, 0.15)]),          # near plane through the body
+    "big": (_bumpy_sphere, 512, [(20, 40, 1.6, 45, 0.1), (-30, 250, 1.15, 70, 0.1)]),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_ids_and_depth_match_embree(name):
+    build, res, cams = CASES[name]
+    vertices, faces = build()
+    if name == "big":
+        assert len(faces) >= 100_000
+    cameras = [Camera.from_spherical(e, a, d, f, width=res, near=n) for e, a, d, f, n in cams]
+    v32 = jnp.asarray(vertices, jnp.float32)
+    f32 = jnp.asarray(faces, jnp.int32)
+    pos = jnp.stack([c.to_clip(v32) for c in cameras])
+    plan = raster_plan(pos, f32, res)
+    frags = rasterize(pos, f32, res, plan=plan)  # all cameras in one batched call
+    assert not np.any(np.isnan(np.asarray(frags.bary)))
+    for k, cam in enumerate(cameras):
+        fk = jax.tree_util.tree_map(lambda a: a[k], frags)
+        stats = compare(vertices, faces, cam, np.asarray(fk.tri_id), _depth(vertices, faces, fk, cam))
+        assert stats["kept"] > 0.15 * res * res, stats  # the test is not vacuous
+        assert stats["kept_hits"] > max(1000, 0.01 * res * res), stats
+        assert stats["id_agreement"] >= 0.999, (name, cams[k], stats)
+        assert stats["max_rel_depth"] <= 1e-4, (name, cams[k], stats)
+
+
+def test_near_plane_crossing_has_no_mirrored_geometry():
+    """A quad that passes through the eye plane: only the part in front of the near plane shows."""
+    # Ground quad z = -0.2 from x = -5 to 5; the camera stands at the origin looking along +x.
+    verts = np.array([[-5, -5, -0.2], [5, -5, -0.2], [5, 5, -0.2], [-5, 5, -0.2]], np.float32)
+    faces = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+    from sculptjax.core import look_at
+
+    cam = Camera.create(look_at((0.0, 0.0, 0.0), (1.0, 0.0, 0.0)), width=64, height=64, fovy=90, near=0.05)
+    frags = rasterize(cam.to_clip(jnp.asarray(verts)), faces, 64)
+    tid = np.asarray(frags.tri_id)
+    assert np.all(tid[:31] == -1)  # nothing above the horizon (a mirrored copy would land there)
+    assert np.all(tid[40:] >= 0)   # the floor below is there
+    assert np.all(np.isfinite(np.asarray(frags.bary)))
+    stats = compare(verts, faces, cam, tid, _depth(verts, faces, frags, cam))
+    assert stats["id_agreement"] >= 0.999 and stats["max_rel_depth"] <= 1e-4, stats
