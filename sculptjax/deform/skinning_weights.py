@@ -64,7 +64,7 @@ def _closest_on_segments(P, segs):
 
 
 def bone_heat_weights(vertices, faces, skeleton: Skeleton, *, heat: float = 1.0,
-                      threshold: float = 1e-3, visibility: bool = True) -> np.ndarray:
+                      threshold: float = 1e-2, visibility: bool = True) -> np.ndarray:
     """Skinning weights (V, J), non-negative, rows summing to one, by bone heat diffusion.
 
     vertices (V, 3), faces (F, 3) a closed or open triangle mesh; ``heat`` the constant c of
