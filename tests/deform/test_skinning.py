@@ -101,5 +101,5 @@ def test_bone_heat_pose_bends_forearm_only():
     Vp = np.asarray(lbs(jnp.asarray(cap.vertices, jnp.float32), W, forward_kinematics(sk, rot)[1]))
     x = cap.vertices[:, 0]
     assert np.abs(Vp[x < 0.5] - cap.vertices[x < 0.5]).max() < 0.03
-    tip = np.argmax(x)
+    tip = np.argmin(np.linalg.norm(cap.vertices - [3.3, 0, 0], axis=1))
     np.testing.assert_allclose(Vp[tip], [1.5, 1.5 + 0.3, 0.0], atol=1e-2)
