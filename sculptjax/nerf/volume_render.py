@@ -109,7 +109,12 @@ def render_rays(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Ar
 
 def camera_rays(camera: Camera):
     """World origins (H·W, 3) and unit directions (H·W, 3) through each pixel centre, row-major."""
-    d = camera.ray_directions().reshape(-1, 3)
+    # same pixel frame as Camera.ray_directions (centres at j + 0.5, i + 0.5; row 0 at the top)
+    j, i = jnp.meshgrid(jnp.arange(camera.width, dtype=jnp.float32) + 0.5,
+                        jnp.arange(camera.height, dtype=jnp.float32) + 0.5)
+    d = jnp.stack([(j - camera.cx) / camera.fx, -(i - camera.cy) / camera.fy, -jnp.ones_like(j)], -1)
+    d = d.reshape(-1, 3) @ camera.camera_to_world[:3, :3].T
+    d = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
     o = jnp.broadcast_to(camera.position, d.shape)
     return o, d
 

@@ -1,0 +1,186 @@
+"""Demo stage "reconstruct": photometric NeRF reconstruction of the demo asset, mesh exported.
+
+The asset is rendered (albedo, white background, alpha mask) from N views on a sphere around it;
+the field is trained on all but a few held-out views (``sculptjax.nerf.train_photometric``),
+scored on the held-out ones (PSNR), exported to a textured mesh with ``sculptjax.extract`` and
+compared to the true asset (Chamfer distance relative to its bounding radius).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Dict, List, Sequence
+
+import numpy as np
+
+from sculptjax.core.camera import Camera
+from sculptjax.core.mesh import Mesh
+
+__all__ = ["run", "view_cameras", "render_mesh_views", "chamfer", "reconstruct_asset"]
+
+
+def view_cameras(n: int, size: int, *, distance: float = 2.6, fovy: float = 32.0, seed: int = 0,
+                 elevation_range=(-20.0, 60.0)) -> List[Camera]:
+    """n cameras looking at the origin, azimuths on a golden-angle spiral, elevations stratified."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(n)
+    azi = (k * 137.50776 + rng.uniform(0, 360)) % 360.0 - 180.0
+    lo, hi = elevation_range
+    ele = lo + (hi - lo) * (k + rng.uniform(0, 1, n)) / n
+    rng.shuffle(ele)
+    return [Camera.from_spherical(float(e), float(a), distance, fovy, width=size) for e, a in zip(ele, azi)]
+
+
+def render_mesh_views(mesh: Mesh, cameras: Sequence[Camera]):
+    """Albedo renders (N, H, W, 3) on white and masks (N, H, W) of a textured mesh.
+
+    Uses ``sculptjax.raster.render`` when the rasterizer provides it, else an embree ray caster
+    (trimesh) with the mesh's texture looked up at the hit points; 2x2 supersampled either way
+    so that the masks are anti-aliased.
+    """
+    try:
+        from sculptjax.raster import render as _raster_render  # noqa: F401
+        have_raster = True
+    except ImportError:
+        have_raster = False
+    if have_raster:
+        return _render_raster(mesh, cameras)
+    return _render_embree(mesh, cameras)
+
+
+def _render_raster(mesh, cameras):
+    from sculptjax.core.scene import Scene
+    from sculptjax.raster import render
+
+    imgs, masks = [], []
+    for cam in cameras:
+        res = render(Scene.create([mesh], cam) if hasattr(Scene, "create") else Scene(mesh, cam), shading="albedo")
+        m = np.asarray(res.mask, np.float32).reshape(cam.height, cam.width)
+        rgb = np.asarray(res.rgb, np.float32).reshape(cam.height, cam.width, 3)
+        imgs.append(rgb * m[..., None] + (1.0 - m[..., None]))
+        masks.append(m)
+    return np.stack(imgs), np.stack(masks)
+
+
+def _render_embree(mesh: Mesh, cameras, ss: int = 2):
+    import trimesh
+
+    from sculptjax.extract.voxelize import mesh_colors_at
+
+    tm = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
+    caster = trimesh.ray.ray_pyembree.RayMeshIntersector(tm)
+    imgs, masks = [], []
+    for cam in cameras:
+        big = cam.resized(cam.width * ss, cam.height * ss)
+        d = np.asarray(_dirs(big), np.float64).reshape(-1, 3)
+        o = np.broadcast_to(np.asarray(big.position), d.shape)
+        tri, ray, loc = caster.intersects_id(o, d, multiple_hits=False, return_locations=True)
+        col = np.ones((d.shape[0], 3), np.float32)
+        hit = np.zeros(d.shape[0], np.float32)
+        col[ray] = mesh_colors_at(mesh, tri, loc)
+        hit[ray] = 1.0
+        h, w = cam.height, cam.width
+        imgs.append(col.reshape(h, ss, w, ss, 3).mean((1, 3)))
+        masks.append(hit.reshape(h, ss, w, ss).mean((1, 3)))
+    return np.stack(imgs), np.stack(masks)
+
+
+def _dirs(cam: Camera):
+    from sculptjax.nerf.volume_render import camera_rays
+
+    return camera_rays(cam)[1]
+
+
+def chamfer(a: np.ndarray, b: np.ndarray) -> Dict[str, float]:
+    """Symmetric Chamfer distance of two point sets: mean nearest-neighbour distance each way."""
+    from scipy.spatial import cKDTree
+
+    ab = cKDTree(b).query(a)[0]
+    ba = cKDTree(a).query(b)[0]
+    return {"a_to_b": float(ab.mean()), "b_to_a": float(ba.mean()), "chamfer": float(0.5 * (ab.mean() + ba.mean()))}
+
+
+def reconstruct_asset(mesh: Mesh, *, n_views: int = 40, n_held_out: int = 4, size: int = 64,
+                      cfg=None, progress: bool = True, extract_resolution: int = 128,
+                      texture_size: int = 512, seed: int = 0, textured: bool = True) -> dict:
+    """Render, train, score and extract. Returns a dict of metrics, the state and the mesh."""
+    import jax
+    import trimesh
+
+    from sculptjax.extract import (ExtractOptions, Field, IsosurfaceOptions, extract_isosurface,
+                                   extract_textured_mesh)
+    from sculptjax.extract.bake import BakeOptions
+    from sculptjax.nerf.config import PhotometricConfig
+    from sculptjax.nerf.field import make_field_fn
+    from sculptjax.nerf.photometric import psnr, render_eval, train_photometric
+
+    cfg = cfg or PhotometricConfig(seed=seed)
+    cams = view_cameras(n_views + n_held_out, size, seed=seed)
+    t0 = time.perf_counter()
+    images, masks = render_mesh_views(mesh, cams)
+    t_gt = time.perf_counter() - t0
+    train_c, test_c = cams[:n_views], cams[n_views:]
+    t1 = time.perf_counter()
+    state, grid, hist = train_photometric(cfg, images[:n_views], masks[:n_views], train_c, progress=progress)
+    t_train = time.perf_counter() - t1
+    ev = render_eval(state.params, cfg, test_c, grid)
+    test_psnr = [psnr(ev["rgb"][i], images[n_views + i]) for i in range(n_held_out)]
+    fcfg = cfg.field.field_config()
+    r = fcfg.radius
+    field = Field(make_field_fn(fcfg), state.params, np.array([[-r] * 3, [r] * 3], np.float32))
+    t2 = time.perf_counter()
+    opts = ExtractOptions(isosurface=IsosurfaceOptions(resolution=extract_resolution),
+                          bake=BakeOptions(texture_size=texture_size))
+    if textured:
+        geo = extract_textured_mesh(field, opts).mesh
+    else:
+        geo = extract_isosurface(field, opts.isosurface).mesh
+    t_extract = time.perf_counter() - t2
+    rec = trimesh.Trimesh(np.asarray(geo.vertices), np.asarray(geo.faces), process=False)
+    true = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
+    pa, _ = trimesh.sample.sample_surface(rec, 100_000, seed=seed)
+    pb, _ = trimesh.sample.sample_surface(true, 100_000, seed=seed)
+    cd = chamfer(np.asarray(pa), np.asarray(pb))
+    verts = np.asarray(mesh.vertices)
+    bound_r = float(np.linalg.norm(verts - 0.5 * (verts.min(0) + verts.max(0)), axis=1).max())
+    metrics = {
+        "views_train": n_views, "views_held_out": n_held_out, "size": size, "steps": cfg.steps,
+        "psnr_held_out": float(np.mean(test_psnr)), "psnr_per_view": test_psnr,
+        "chamfer": cd["chamfer"], "chamfer_rel": cd["chamfer"] / bound_r, "chamfer_dirs": cd,
+        "bounding_radius": bound_r, "faces": int(geo.num_faces),
+        "seconds_gt_render": t_gt, "seconds_train": t_train, "seconds_extract": t_extract,
+        "backend": jax.default_backend(),
+    }
+    return {"metrics": metrics, "state": state, "grid": grid, "mesh": geo, "history": hist,
+            "eval": ev, "images": images, "masks": masks, "cameras": cams}
+
+
+def run(ctx) -> Dict[str, str]:
+    """Demo hook: reconstruct the demo asset photometrically and export the mesh."""
+    from sculptjax.extract import export_mesh
+    from sculptjax.io.atomic import atomic_path
+    from sculptjax.io.images import save_image
+    from sculptjax.nerf.config import PhotometricConfig
+
+    if ctx.quick:
+        cfg = PhotometricConfig(seed=ctx.seed, steps=60, rays_per_step=1024, num_samples=32,
+                                num_importance=16, scan_chunk=30, occupancy_every=30)
+        out = reconstruct_asset(ctx.asset.mesh, n_views=8, n_held_out=1, size=32, cfg=cfg, progress=False,
+                                extract_resolution=64, texture_size=128, seed=ctx.seed)
+    else:
+        out = reconstruct_asset(ctx.asset.mesh, n_views=40, n_held_out=4, size=64, seed=ctx.seed)
+    files = {}
+    files.update({f"reconstruct_{k}": v for k, v in
+                  export_mesh(out["mesh"], ctx.path("reconstruct"), name="reconstruction").items()})
+    n = out["metrics"]["views_train"]
+    side = np.concatenate([out["images"][n], np.asarray(out["eval"]["rgb"][0])], axis=1)
+    files["reconstruct_heldout"] = str(save_image(ctx.path("reconstruct", "held_out_gt_vs_nerf.png"), side))
+    mpath = ctx.path("reconstruct", "metrics.json")
+    with atomic_path(mpath) as tmp:
+        tmp.write_text(json.dumps(out["metrics"], indent=1))
+    files["reconstruct_metrics"] = str(mpath)
+    m = out["metrics"]
+    ctx.notes["reconstruct"] = (f"held-out PSNR {m['psnr_held_out']:.2f} dB, Chamfer {100 * m['chamfer_rel']:.2f}% "
+                                f"of the bounding radius, train {m['seconds_train']:.0f} s")
+    return files
