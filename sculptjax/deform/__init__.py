@@ -3,6 +3,10 @@ composition and YAML edit specs."""
 
 from sculptjax.deform.arap import (ArapData, ArapResult, arap, arap_energy, arap_precompute,
                                    arap_rotations, arap_solve)
+from sculptjax.deform.cage import cage_deform, mean_value_coordinates
+from sculptjax.deform.lattice import ffd, lattice_rest, lattice_weights
+from sculptjax.deform.rigid import (apply_transform, axis_vector, rotation_transform, scale_transform,
+                                    surface_centroid, translation_transform)
 from sculptjax.deform.dual_quaternion import dual_quaternion_skinning, transforms_to_dual_quaternions
 from sculptjax.deform.fk import forward_kinematics, local_rotation_matrices, rigid_inverse
 from sculptjax.deform.lbs import lbs
@@ -15,4 +19,6 @@ __all__ = ["ArapData", "ArapResult", "arap", "arap_energy", "arap_precompute", "
            "matrix_to_quaternion", "quaternion_to_matrix", "rotation_about_axis",
            "dual_quaternion_skinning", "transforms_to_dual_quaternions", "forward_kinematics",
            "local_rotation_matrices", "rigid_inverse", "lbs", "bbw_weights_igl", "bone_heat_weights",
-           "bone_segments"]
+           "bone_segments", "cage_deform", "mean_value_coordinates", "ffd", "lattice_rest",
+           "lattice_weights", "apply_transform", "axis_vector", "rotation_transform", "scale_transform",
+           "surface_centroid", "translation_transform"]
