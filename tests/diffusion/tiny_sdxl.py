@@ -19,15 +19,21 @@ SCHEDULER_CONFIG = dict(beta_start=0.00085, beta_end=0.012, beta_schedule="scale
 L, D, P = 5, 32, 32  # text tokens, cross-attention dim, pooled text dim
 
 
+MICRO_UNET_CONFIG = dict(UNET_CONFIG, block_out_channels=(16, 32), layers_per_block=1,
+                         transformer_layers_per_block=(1, 1), attention_head_dim=(2, 2))
+
+
 @functools.lru_cache(maxsize=None)
-def tiny_unet(seed: int = 0):
-    """(torch UNet2DConditionModel, saved folder, (flax module, params) loaded through load_unet)."""
+def tiny_unet(seed: int = 0, micro: bool = False):
+    """(torch UNet2DConditionModel, saved folder, (flax module, params) loaded through load_unet).
+
+    ``micro``: an even smaller config (one layer per block) for training tests."""
     from diffusers import UNet2DConditionModel
 
     from sculptjax.models.load_unet import load_unet
 
     torch.manual_seed(seed)
-    m = UNet2DConditionModel(**UNET_CONFIG).eval()
+    m = UNet2DConditionModel(**(MICRO_UNET_CONFIG if micro else UNET_CONFIG)).eval()
     # diffusers zero-initialises conv_out; give every weight a random value so outputs are not trivial
     with torch.no_grad():
         for p in m.parameters():

@@ -1,0 +1,137 @@
+"""One-shot DreamBooth with LoRA (Ruiz et al. 2023; Hu et al. 2021), as Image Sculpting uses it.
+
+Notation (DreamBooth eq. 1-2, DDPM epsilon-prediction loss):
+
+    z_0       latent of the single instance image (VAE posterior mean x scaling factor)
+    c_inst    conditioning of the instance prompt ``a photo of sks <class>``
+    t ~ U{0..T-1}, n ~ N(0, I),  z_t = sqrt(abar_t) z_0 + sqrt(1 - abar_t) n
+    L(phi)    = || eps_{theta + LoRA(phi)}(z_t, t, c_inst) - n ||^2
+                + lambda_prior || eps(z^cls_t, t, c_cls) - n' ||^2    (prior preservation, optional)
+
+Only the LoRA tree phi is trained (optax AdamW), the UNet params theta stay frozen. Defaults are
+the authors' reply in their tracker: 500 steps, lr 1e-4, rank 4, batch 1 with 4 accumulation
+steps (the paper says 800 steps at lr 1e-5). ``remat`` and ``compute_dtype='bfloat16'`` rebuild the
+UNet with activation checkpointing and bf16 compute (frozen params cast to bf16, LoRA and
+optimizer state kept in float32), which is how SDXL fits on one 80 GB GPU. The whole loop is one
+``lax.scan``; the result saves in the diffusers LoRA format (``save_dreambooth_lora``) that
+``pipe.load_lora_weights`` and :func:`sculptjax.models.lora.load_lora` read.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import optax
+from jax import lax
+from jaxtyping import Array, Float
+
+from sculptjax.diffusion.ddim import add_noise
+from sculptjax.errors import ConfigError, InputError
+from sculptjax.models.lora import ATTENTION_TARGETS, LoRA, init_lora, load_lora, merge_lora, save_lora
+
+__all__ = ["DreamBoothConfig", "DreamBoothResult", "denoising_loss", "train_dreambooth", "save_dreambooth_lora",
+           "load_dreambooth_lora"]
+
+
+@dataclasses.dataclass
+class DreamBoothConfig:
+    """LoRA DreamBooth knobs (defaults: the authors' recommended 500 steps, lr 1e-4, rank 4, accumulation 4)."""
+
+    steps: int = 500
+    learning_rate: float = 1e-4
+    rank: int = 4
+    alpha: Optional[float] = None
+    grad_accumulation: int = 4
+    weight_decay: float = 1e-4
+    prior_loss_weight: float = 1.0
+    targets: tuple = ATTENTION_TARGETS
+    remat: bool = False
+    compute_dtype: str = "float32"
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.steps < 1 or self.grad_accumulation < 1 or self.rank < 1:
+            raise ConfigError("dreambooth: steps, grad_accumulation and rank must be >= 1")
+        if self.compute_dtype not in ("float32", "bfloat16"):
+            raise ConfigError(f"dreambooth.compute_dtype={self.compute_dtype!r} must be 'float32' or 'bfloat16'")
+
+
+class DreamBoothResult(NamedTuple):
+    """``lora``: the trained adapters; ``losses`` (steps,): the mean loss of each optimizer step."""
+
+    lora: LoRA
+    losses: Float[Array, "S"]
+
+
+def denoising_loss(module, params, lora: LoRA, z0: Float[Array, "B h w C"], cond: dict, t, noise,
+                   alphas_cumprod: Float[Array, "T"]) -> Float[Array, ""]:
+    """Mean squared epsilon error of the LoRA-merged UNet at timesteps t (B,) with noise (B, h, w, C)."""
+    p = merge_lora(params, lora)
+    zt = add_noise(alphas_cumprod, z0, noise, t)
+    added = {"text_embeds": cond["text_embeds"], "time_ids": cond["time_ids"]} if "text_embeds" in cond else None
+    eps = module.apply({"params": p}, zt.astype(module.dtype), t, cond["encoder_hidden_states"], added_cond=added)
+    return jnp.mean((eps.astype(jnp.float32) - noise.astype(jnp.float32)) ** 2)
+
+
+def train_dreambooth(module, params, instance_latent: Float[Array, "h w C"], instance_cond: dict,
+                     alphas_cumprod: Float[Array, "T"], cfg: DreamBoothConfig, key: jax.Array, *,
+                     class_latents: Optional[Float[Array, "K h w C"]] = None, class_cond: Optional[dict] = None,
+                     lora: Optional[LoRA] = None) -> DreamBoothResult:
+    """Fine-tune LoRA adapters of a UNet (module, params) on one image; returns the adapters and losses.
+
+    ``instance_cond`` / ``class_cond``: conditioning dicts (``sdxl_conditioning`` layout) with leading
+    axis 1. ``class_latents``: K prior-preservation images (one is drawn per micro-step), or None.
+    """
+    if instance_latent.ndim != 3:
+        raise InputError(f"train_dreambooth: instance latent must be (h, w, C), got {instance_latent.shape}")
+    if (class_latents is None) != (class_cond is None):
+        raise InputError("train_dreambooth: prior preservation needs both class_latents and class_cond")
+    dt = jnp.bfloat16 if cfg.compute_dtype == "bfloat16" else jnp.float32
+    mod = module.clone(dtype=dt, remat=cfg.remat)
+    frozen = jax.tree_util.tree_map(lambda a: a.astype(dt), params)
+    k_init, k_loop = jax.random.split(key)
+    lora = init_lora(k_init, params, cfg.rank, cfg.alpha, cfg.targets) if lora is None else lora
+    opt = optax.MultiSteps(optax.adamw(cfg.learning_rate, weight_decay=cfg.weight_decay),
+                           every_k_schedule=cfg.grad_accumulation)
+    opt_state = opt.init(lora.weights)
+    T = alphas_cumprod.shape[0]
+    z_inst = instance_latent[None].astype(jnp.float32)
+    lam = jnp.float32(cfg.prior_loss_weight)
+
+    def loss_fn(weights, k):
+        lr = LoRA(weights, lora.scales)
+        k1, k2, k3, k4, k5 = jax.random.split(k, 5)
+        t = jax.random.randint(k1, (1,), 0, T)
+        loss = denoising_loss(mod, frozen, lr, z_inst, instance_cond, t, jax.random.normal(k2, z_inst.shape),
+                              alphas_cumprod)
+        if class_latents is not None:
+            j = jax.random.randint(k3, (), 0, class_latents.shape[0])
+            zc = lax.dynamic_index_in_dim(class_latents, j, keepdims=True).astype(jnp.float32)
+            tc = jax.random.randint(k4, (1,), 0, T)
+            loss = loss + lam * denoising_loss(mod, frozen, lr, zc, class_cond, tc,
+                                               jax.random.normal(k5, zc.shape), alphas_cumprod)
+        return loss
+
+    def micro(carry, k):
+        weights, st = carry
+        loss, g = jax.value_and_grad(loss_fn)(weights, k)
+        with jax.numpy_dtype_promotion("standard"):  # optax's bias correction mixes float and int32
+            upd, st = opt.update(g, st, weights)
+        return (optax.apply_updates(weights, upd), st), loss
+
+    n_micro = cfg.steps * cfg.grad_accumulation
+    (weights, _), losses = lax.scan(micro, (lora.weights, opt_state), jax.random.split(k_loop, n_micro))
+    return DreamBoothResult(LoRA(weights, lora.scales), losses.reshape(cfg.steps, cfg.grad_accumulation).mean(1))
+
+
+def save_dreambooth_lora(path, lora: LoRA) -> None:
+    """Write the UNet adapters as ``pytorch_lora_weights.safetensors`` (diffusers / PEFT keys)."""
+    save_lora(path, {"unet": lora})
+
+
+def load_dreambooth_lora(path, unet_params) -> LoRA:
+    """Read UNet adapters from a diffusers LoRA file (text-encoder adapters in it are skipped)."""
+    return load_lora(path, {"unet": unet_params}, skip=("text_encoder", "text_encoder_2"))["unet"]

@@ -1,0 +1,100 @@
+"""One-shot LoRA DreamBooth on a tiny SDXL-like UNet: the loss drops, the saved LoRA reloads
+exactly, diffusers reads the file to the same outputs, remat/bf16/prior preservation run."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import torch
+
+import tiny_sdxl as TS
+from sculptjax.diffusion.dreambooth import (DreamBoothConfig, denoising_loss, load_dreambooth_lora,
+                                            save_dreambooth_lora, train_dreambooth)
+from sculptjax.diffusion.schedules import ScheduleConfig, alphas_cumprod_from_config
+from sculptjax.errors import ConfigError, InputError
+from sculptjax.models.lora import merge_lora
+
+
+def _cond(rng):
+    c = TS.random_cond(rng, 1)
+    return {"encoder_hidden_states": jnp.asarray(c["text"]), "text_embeds": jnp.asarray(c["text_embeds"]),
+            "time_ids": jnp.asarray(c["time_ids"])}, c
+
+
+def _eval_loss(module, params, lora, z, cond, ac, n=8):
+    ks = jax.random.split(jax.random.PRNGKey(123), n)
+    ts = jnp.linspace(50, 950, n).astype(jnp.int32)
+    f = jax.jit(lambda lr, k, t: denoising_loss(module, params, lr, z[None], cond, t[None],
+                                                jax.random.normal(k, (1,) + z.shape), ac))
+    return float(np.mean([f(lora, k, t) for k, t in zip(ks, ts)]))
+
+
+def test_lora_training_reduces_loss_and_reloads_exactly(rng, tmp_path):
+    m, _, (module, params) = TS.tiny_unet(micro=True)
+    ac = jnp.asarray(alphas_cumprod_from_config(ScheduleConfig(**TS.SCHEDULER_CONFIG)))
+    z = jnp.asarray(0.8 * rng.standard_normal((8, 8, 4)).astype(np.float32))
+    cond, cond_np = _cond(rng)
+    # attention projections (diffusers' DreamBooth targets) plus conv_in / conv_out: a random tiny UNet
+    # needs the extra capacity to fit one image in a few steps
+    cfg = DreamBoothConfig(steps=20, learning_rate=1e-2, rank=4, grad_accumulation=1,
+                           targets=("to_q", "to_k", "to_v", "to_out_0", "conv_in", "conv_out"))
+    res = jax.jit(lambda k: train_dreambooth(module, params, z, cond, ac, cfg, k))(jax.random.PRNGKey(0))
+    assert res.losses.shape == (20,) and np.isfinite(np.asarray(res.losses)).all()
+    zero = res.lora.replace(weights={p: {"down": w["down"], "up": jnp.zeros_like(w["up"])}
+                                     for p, w in res.lora.weights.items()})
+    before = _eval_loss(module, params, zero, z, cond, ac)
+    after = _eval_loss(module, params, res.lora, z, cond, ac)
+    assert after < 0.9 * before, (before, after)
+
+    save_dreambooth_lora(tmp_path / "pytorch_lora_weights.safetensors", res.lora)
+    back = load_dreambooth_lora(tmp_path, params)
+    x = jnp.asarray(rng.standard_normal((1, 8, 8, 4)).astype(np.float32))
+    run = jax.jit(lambda p: module.apply({"params": p}, x, jnp.int32(400), cond["encoder_hidden_states"],
+                                         added_cond={"text_embeds": cond["text_embeds"], "time_ids": cond["time_ids"]}))
+    ours = np.asarray(run(merge_lora(params, res.lora)))
+    np.testing.assert_array_equal(np.asarray(run(merge_lora(params, back))), ours)
+
+    # the file is diffusers' format: a torch UNet loads it and predicts the same noise
+    m.load_lora_adapter(str(tmp_path / "pytorch_lora_weights.safetensors"), prefix="unet", adapter_name="sks")
+    try:
+        with torch.no_grad():
+            ref = TS.torch_unet_call(m, np.asarray(x).transpose(0, 3, 1, 2).copy(), 400, cond_np).numpy()
+    finally:
+        m.delete_adapters("sks")
+    ref = ref.transpose(0, 2, 3, 1)
+    assert np.abs(ours - ref).max() / np.abs(ref).max() < 1e-4
+    base = np.asarray(run(params))
+    assert np.abs(ours - base).max() > 1e-3  # the adapters changed the model
+
+
+def test_remat_bf16_and_prior_preservation(rng):
+    _, _, (module, params) = TS.tiny_unet(micro=True)
+    ac = jnp.asarray(alphas_cumprod_from_config(ScheduleConfig(**TS.SCHEDULER_CONFIG)))
+    z = jnp.asarray(rng.standard_normal((8, 8, 4)).astype(np.float32))
+    cond, _ = _cond(rng)
+    cls = jnp.asarray(rng.standard_normal((3, 8, 8, 4)).astype(np.float32))
+    ccond, _ = _cond(rng)
+    key = jax.random.PRNGKey(4)
+    f32 = train_dreambooth(module, params, z, cond, ac, DreamBoothConfig(steps=1, grad_accumulation=2), key,
+                           class_latents=cls, class_cond=ccond)
+    low = train_dreambooth(module, params, z, cond, ac,
+                           DreamBoothConfig(steps=1, grad_accumulation=2, remat=True, compute_dtype="bfloat16"),
+                           key, class_latents=cls, class_cond=ccond)
+    l32, l16 = np.asarray(f32.losses), np.asarray(low.losses)
+    assert np.isfinite(l16).all()
+    np.testing.assert_allclose(l16[0], l32[0], rtol=5e-2)  # same draws, bf16 compute
+    assert jax.tree_util.tree_leaves(low.lora.weights)[0].dtype == jnp.float32  # master weights stay f32
+    # accumulation: one optimizer step over 2 micro-steps; the adapters moved
+    moved = [np.abs(np.asarray(w["up"])).max() for w in low.lora.weights.values()]
+    assert max(moved) > 0
+
+
+def test_dreambooth_errors():
+    with pytest.raises(ConfigError):
+        DreamBoothConfig(compute_dtype="float16")
+    with pytest.raises(ConfigError):
+        DreamBoothConfig(steps=0)
+    _, _, (module, params) = TS.tiny_unet(micro=True)
+    with pytest.raises(InputError, match="both"):
+        train_dreambooth(module, params, jnp.zeros((8, 8, 4)), {}, jnp.ones((10,)), DreamBoothConfig(steps=1),
+                         jax.random.PRNGKey(0), class_latents=jnp.zeros((1, 8, 8, 4)))
