@@ -36,7 +36,7 @@ from sculptjax.diffusion.euler import euler_schedule
 from sculptjax.diffusion.inversion import invert_latent
 from sculptjax.diffusion.pnp import BlendIn, controlled_eps_fn, make_pnp_cond, pnp_sample
 from sculptjax.diffusion.refiner import base_steps, handoff_cutoff, refine, refiner_start_index
-from sculptjax.diffusion.schedules import ScheduleConfig
+from sculptjax.diffusion.schedules import ScheduleConfig, discrete_timesteps
 from sculptjax.diffusion.sdedit import sdedit_sample
 from sculptjax.errors import ConfigError, InputError
 from sculptjax.models.injection import InjectionPlan
@@ -266,7 +266,7 @@ def enhance_latents(models: EnhanceModels, conds: EnhanceConds, cfg: EnhanceConf
     inverted = invert_latent(models.unet_fn, ddim_inverse_schedule(models.schedule_config, N), z0, conds.source,
                              control_fn=control_fn, control_image=control_image, control_scale=s_c)
     plan = select_injection_plan(models.site_names, cfg)
-    n_base = base_steps(sched.timesteps, cutoff) if use_refiner else N
+    n_base = base_steps(discrete_timesteps(models.schedule_config, N), cutoff) if use_refiner else N
     if n_base < 1:
         raise ConfigError(f"enhance: high_noise_frac={cfg.high_noise_frac} leaves no base step")
     cond3 = make_pnp_cond(conds.source, conds.uncond, conds.cond)
@@ -274,8 +274,13 @@ def enhance_latents(models: EnhanceModels, conds: EnhanceConds, cfg: EnhanceConf
                      blend=blend, num_steps=n_base)
     z = res.latent
     if use_refiner and n_base < N:
-        rs = euler_schedule(models.refiner_schedule_config or models.schedule_config, N)
+        rcfg = models.refiner_schedule_config or models.schedule_config
+        if rcfg.use_karras_sigmas:
+            raise ConfigError("enhance: a refiner scheduler with use_karras_sigmas is not supported for the "
+                              "handoff (its timesteps are not the discrete grid); use the default sigmas")
+        rs = euler_schedule(rcfg, N)
+        start = refiner_start_index(discrete_timesteps(rcfg, N, dtype=np.float32), cutoff)
         z = refine(models.refiner_eps_fn, rs, z, conds.refiner_cond, conds.refiner_uncond,
-                   start_index=refiner_start_index(rs, cutoff), guidance_scale=cfg.refiner_guidance_scale,
+                   start_index=start, guidance_scale=cfg.refiner_guidance_scale,
                    blend=blend)
     return EnhanceResult(z, inverted)

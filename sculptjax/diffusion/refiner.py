@@ -43,9 +43,12 @@ def base_steps(timesteps, cutoff: int) -> int:
     return int((np.asarray(timesteps) >= cutoff).sum())
 
 
-def refiner_start_index(schedule: EulerSchedule, cutoff: int) -> int:
-    """Index of the refiner's first timestep below the cutoff (diffusers' ``denoising_start``)."""
-    ts = np.asarray(schedule.timesteps)
+def refiner_start_index(timesteps, cutoff: int) -> int:
+    """Index of the refiner's first timestep below the cutoff (diffusers' ``denoising_start``).
+
+    ``timesteps``: the refiner schedule's concrete timesteps (numpy, e.g. ``discrete_timesteps(cfg, N,
+    dtype=np.float32)``, or ``EulerSchedule.timesteps`` outside jit)."""
+    ts = np.asarray(timesteps)
     below = np.nonzero(ts < cutoff)[0]
     if below.size == 0:
         raise InputError(f"the refiner schedule has no timestep below {cutoff}")

@@ -94,3 +94,54 @@ def make_control_fn(module, params):
         return module.apply({"params": params}, x, t, cond["text"], image, conditioning_scale=scale,
                             added_cond=cond["added"])
     return control_fn
+
+
+@functools.lru_cache(maxsize=None)
+def tiny_refiner_unet(seed: int = 2):
+    """A micro UNet with the refiner's 5 micro-conditioning ids (projection 32 + 5 * 8)."""
+    from diffusers import UNet2DConditionModel
+
+    from sculptjax.models.load_unet import load_unet
+
+    torch.manual_seed(seed)
+    m = UNet2DConditionModel(**dict(MICRO_UNET_CONFIG, projection_class_embeddings_input_dim=72)).eval()
+    d = tempfile.mkdtemp(prefix="tiny_refiner_unet_")
+    m.save_pretrained(d)
+    return load_unet(d)
+
+
+@functools.lru_cache(maxsize=None)
+def tiny_vae(seed: int = 3):
+    """A diffusers AutoencoderKL with the SD downscale of 8, loaded through load_vae."""
+    from diffusers import AutoencoderKL
+
+    from sculptjax.models.vae import load_vae
+
+    torch.manual_seed(seed)
+    v = AutoencoderKL(block_out_channels=(8, 16, 16, 16), down_block_types=("DownEncoderBlock2D",) * 4,
+                      up_block_types=("UpDecoderBlock2D",) * 4, latent_channels=4, norm_num_groups=4,
+                      layers_per_block=1, sample_size=64).eval()
+    d = tempfile.mkdtemp(prefix="tiny_vae_")
+    v.save_pretrained(d)
+    return load_vae(d)
+
+
+def fake_encoder(seed: int):
+    """encode(prompt, negative, cfg_on) -> SDXLPromptEmbeds: deterministic embeddings per prompt text."""
+    import zlib
+
+    from sculptjax.models.pipeline import SDXLPromptEmbeds
+
+    def emb(text):
+        r = np.random.default_rng(zlib.crc32(text.encode()) + seed)
+        return (jnp.asarray(r.standard_normal((1, L, D)).astype(np.float32)),
+                jnp.asarray(r.standard_normal((1, P)).astype(np.float32)))
+
+    def encode(prompt, negative, cfg_on):
+        pe, pp = emb(prompt)
+        if not cfg_on:
+            return SDXLPromptEmbeds(pe, None, pp, None)
+        ne, npool = emb(negative or "")
+        return SDXLPromptEmbeds(pe, ne, pp, npool)
+
+    return encode

@@ -1,0 +1,129 @@
+"""The enhancement stage on images: prompts, VAE, background inpainting around ``enhance_latents``.
+
+Inputs are images of one size (H, W multiples of 8; 1024 for SDXL): the photo, the coarse render
+of the edited mesh, its control depth (the ControlNet input, (H, W) or (H, W, 3) in [0, 1]), the
+edited object's mask and, optionally, the original object's mask in the photo (the area the
+background inpainting fills; default the edited mask) or a ready background.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from sculptjax.diffusion.enhance import (EnhanceConds, EnhanceConfig, EnhanceModels, enhance_latents,
+                                         instance_prompt, inversion_prompt, sdxl_control_fn, sdxl_unet_fn,
+                                         view_prompts)
+from sculptjax.diffusion.inpaint import inpaint_background
+from sculptjax.diffusion.schedules import ScheduleConfig
+from sculptjax.errors import InputError
+
+__all__ = ["EnhancedImage", "enhance_photo"]
+
+
+class EnhancedImage(NamedTuple):
+    """``image`` (H, W, 3) float32 in [0, 1]; ``background`` (H, W, 3) the inpainted background;
+    ``prompt`` / ``negative_prompt`` the target prompts used."""
+
+    image: np.ndarray
+    background: np.ndarray
+    prompt: str
+    negative_prompt: str
+
+
+def _latent(vae, x):
+    from sculptjax.models.vae import to_diffusion_latent, vae_encode
+
+    post = vae_encode(vae.module, vae.params, jnp.asarray(x, jnp.float32)[None] * 2.0 - 1.0)
+    return to_diffusion_latent(vae.module.cfg, post.mean)[0]
+
+
+def _conds(encode, refiner_encode, cfg: EnhanceConfig, size):
+    from sculptjax.models.pipeline import sdxl_conditioning, sdxl_refiner_time_ids, sdxl_time_ids
+
+    prompt, negative = instance_prompt(cfg.class_name, cfg.rare_token), cfg.negative_prompt
+    if cfg.view_suffix:
+        prompt, negative = view_prompts(prompt, negative, cfg.azimuth)
+    tid = sdxl_time_ids(size)
+    cond, uncond = sdxl_conditioning(encode(prompt, negative, True), tid)
+    source, _ = sdxl_conditioning(encode(inversion_prompt(cfg.class_name), None, False), tid)
+    rc = ru = None
+    if refiner_encode is not None:
+        rprompt = prompt.replace(f"{cfg.rare_token} ", "")
+        rc, ru = sdxl_conditioning(refiner_encode(rprompt, negative, True), sdxl_refiner_time_ids(size, (0, 0), 6.0),
+                                   sdxl_refiner_time_ids(size, (0, 0), 2.5))
+    return EnhanceConds(source, uncond, cond, rc, ru), prompt, negative
+
+
+def enhance_photo(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, controlnet=None, refiner=None,
+                  lora=None, photo_mask=None, background=None, encode: Optional[Callable] = None,
+                  refiner_encode: Optional[Callable] = None) -> EnhancedImage:
+    """Run Algorithm 1 on images with loaded models.
+
+    Args:
+        base: the SDXL ``Pipeline`` (unet, vae, text encoders); ``controlnet`` / ``refiner``:
+            a ControlNet ``Component`` and the refiner ``Pipeline``, or None.
+        lora: DreamBooth adapters (``sculptjax.models.lora.LoRA``) merged into the base UNet, or None.
+        encode(prompt, negative, cfg_on) -> SDXLPromptEmbeds; default ``encode_prompt_sdxl(base, ...)``
+            (``refiner_encode`` likewise for the refiner).
+    """
+    from sculptjax.models.lora import merge_lora
+    from sculptjax.models.pipeline import Component, encode_prompt_sdxl
+    from sculptjax.models.vae import from_diffusion_latent, vae_decode
+
+    photo, coarse = np.asarray(photo, np.float32), np.asarray(coarse, np.float32)
+    H, W = coarse.shape[:2]
+    if photo.shape != coarse.shape or photo.ndim != 3 or H % 8 or W % 8:
+        raise InputError(f"enhance: photo {photo.shape} and coarse render {coarse.shape} must be equal (H, W, 3) "
+                         "with H, W multiples of 8")
+    mask = np.asarray(mask, np.float32)
+    if mask.shape != (H, W):
+        raise InputError(f"enhance: mask shape {mask.shape} does not match the images' {(H, W)}")
+    depth = np.asarray(control_depth, np.float32)
+    depth = np.repeat(depth[..., None], 3, -1) if depth.ndim == 2 else depth
+    if depth.shape != (H, W, 3):
+        raise InputError(f"enhance: control depth shape {depth.shape} does not match the images' {(H, W)}")
+    if base.vae is None:
+        raise InputError(f"enhance: the base pipeline at {base.folder} has no vae")
+    if encode is None:
+        encode = lambda p, n, g: encode_prompt_sdxl(base, [p], None if n is None else [n],  # noqa: E731
+                                                    do_classifier_free_guidance=g)
+    if refiner is not None and refiner_encode is None:
+        refiner_encode = lambda p, n, g: encode_prompt_sdxl(refiner, [p], [n], do_classifier_free_guidance=g)  # noqa: E731
+    if background is None:
+        background = inpaint_background(photo, mask if photo_mask is None else photo_mask,
+                                        method=cfg.inpaint_method, dilation=cfg.mask_dilation)
+    background = np.asarray(background, np.float32)
+    conds, prompt, negative = _conds(encode, refiner_encode if cfg.use_refiner else None, cfg, (H, W))
+    unet_params = base.unet.params if lora is None else merge_lora(base.unet.params, lora)
+    sched_cfg = ScheduleConfig.from_dict(base.scheduler_config or {}, source=f"{base.folder}/scheduler")
+    r_cfg = None
+    if refiner is not None:
+        r_cfg = ScheduleConfig.from_dict(refiner.scheduler_config or {}, source=f"{refiner.folder}/scheduler")
+    z0, bg = _latent(base.vae, coarse), _latent(base.vae, background)
+    sites = base.unet.module.site_names()
+
+    @jax.jit
+    def run(up, cp, rp, z0, bg, img, m, conds, key):
+        # params are arguments, not closed-over constants: one compilation, no constant folding of GBs
+        models = EnhanceModels(
+            sdxl_unet_fn(Component(base.unet.module, up)),
+            None if controlnet is None else sdxl_control_fn(Component(controlnet.module, cp)), sites, sched_cfg,
+            None if refiner is None else _refiner_eps(refiner.unet.module, rp), r_cfg)
+        return enhance_latents(models, conds, cfg, z0, img, m, bg, key).latent
+
+    z = run(unet_params, None if controlnet is None else controlnet.params,
+            None if refiner is None else refiner.unet.params, z0, bg, jnp.asarray(depth)[None], jnp.asarray(mask),
+            conds, jax.random.PRNGKey(cfg.seed))
+    img = vae_decode(base.vae.module, base.vae.params, from_diffusion_latent(base.vae.module.cfg, z[None]))[0]
+    image = np.clip((np.asarray(img, np.float32) + 1.0) / 2.0, 0.0, 1.0)
+    return EnhancedImage(image, background, prompt, negative)
+
+
+def _refiner_eps(module, params):
+    from sculptjax.models.pipeline import Component, unet_eps_fn
+
+    return unet_eps_fn(Component(module, params))

@@ -1,0 +1,128 @@
+"""The composed enhancement stage: view rule, ablation switches, end to end on tiny components
+(UNet, depth ControlNet, VAE, refiner built with diffusers) with blend-in exactness, and the CLI."""
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import tiny_sdxl as TS
+from sculptjax.diffusion.enhance import (ABLATIONS, OFFICIAL_NEGATIVE_PROMPT, EnhanceConfig, ablation_config,
+                                         select_injection_plan, view_of_azimuth, view_prompts)
+from sculptjax.errors import ConfigError, InputError
+
+
+@pytest.mark.parametrize("az,view", [(0, "front"), (44.9, "front"), (-44.9, "front"), (45, "side"), (90, "side"),
+                                     (135, "side"), (135.1, "back"), (180, "back"), (-170, "back"), (350, "front"),
+                                     (-90, "side"), (540, "back")])
+def test_view_suffix_rule(az, view):
+    assert view_of_azimuth(az) == view
+    p, n = view_prompts("a photo of sks dog", OFFICIAL_NEGATIVE_PROMPT, az)
+    assert p == f"a photo of sks dog, {view} view"
+    assert n == ("" if view == "back" else OFFICIAL_NEGATIVE_PROMPT)
+
+
+def test_ablations_and_injection_layer_selection():
+    _, _, (module, _) = TS.tiny_unet()
+    sites = module.site_names()
+    ours = select_injection_plan(sites, EnhanceConfig())
+    assert ours.resnets == ("up_blocks.0.resnets.0", "up_blocks.0.resnets.1", "up_blocks.0.resnets.2")
+    assert ours.attentions == sites["attentions"]  # every decoder self-attention
+    for name in ABLATIONS:
+        ablation_config(name)
+    assert select_injection_plan(sites, ablation_config("no_feature_injection")).resnets == ()
+    assert select_injection_plan(sites, ablation_config("no_attention_injection")).attentions == ()
+    db = select_injection_plan(sites, ablation_config("dreambooth"))
+    assert db.resnets == () and db.attentions == ()
+    assert len(select_injection_plan(sites, ablation_config("inject_up01_resnets")).resnets) == 6
+    with pytest.raises(ConfigError, match="unknown ablation"):
+        ablation_config("nope")
+    with pytest.raises(ConfigError, match="match no resnet"):
+        select_injection_plan(sites, EnhanceConfig(feature_layers=("down_blocks.9",)))
+    with pytest.raises(ConfigError, match="tau_f"):
+        EnhanceConfig(tau_f=1.5)
+
+
+def _models():
+    from sculptjax.models.pipeline import Component, Pipeline
+
+    _, _, (um, up) = TS.tiny_unet(micro=True)
+    vm, vp = TS.tiny_vae()
+    sched = dict(TS.SCHEDULER_CONFIG, _class_name="DDIMScheduler")
+    base = Pipeline(Component(um, up), Component(vm, vp), None, None, None, None, None, sched, {}, Path("tiny"))
+    rm, rp = TS.tiny_refiner_unet()
+    euler = dict(TS.SCHEDULER_CONFIG, _class_name="EulerDiscreteScheduler")
+    refiner = Pipeline(Component(rm, rp), None, None, None, None, None, None, euler, {}, Path("tiny-refiner"))
+    from diffusers import ControlNetModel
+
+    from sculptjax.models.load_unet import load_controlnet
+    import tempfile
+    import torch
+
+    torch.manual_seed(5)
+    m, _, _ = TS.tiny_unet(micro=True)
+    cn = ControlNetModel.from_unet(m, conditioning_embedding_out_channels=(8, 16, 16, 32))
+    with torch.no_grad():
+        for p in cn.parameters():
+            if float(p.abs().max()) == 0.0:
+                p.normal_(0.0, 0.05)
+    d = tempfile.mkdtemp()
+    cn.save_pretrained(d)
+    return base, refiner, Component(*load_controlnet(d))
+
+
+def test_enhance_end_to_end_blend_in_is_exact(rng):
+    from sculptjax.diffusion.blend import latent_mask
+    from sculptjax.diffusion.enhance_photo import _latent, enhance_photo
+
+    base, refiner, controlnet = _models()
+    H = W = 64
+    photo = rng.random((H, W, 3)).astype(np.float32)
+    coarse = rng.random((H, W, 3)).astype(np.float32)
+    depth = rng.random((H, W)).astype(np.float32)
+    mask = np.zeros((H, W), np.float32)
+    mask[24:40, 20:44] = 1.0
+    cfg = EnhanceConfig(class_name="dog", num_inference_steps=10, mask_dilation=9, azimuth=170.0)
+    enc = TS.fake_encoder(0)
+    out = enhance_photo(base, photo=photo, coarse=coarse, control_depth=depth, mask=mask, cfg=cfg,
+                        controlnet=controlnet, refiner=refiner, encode=enc, refiner_encode=TS.fake_encoder(1))
+    assert out.image.shape == (H, W, 3) and np.isfinite(out.image).all()
+    assert out.prompt == "a photo of sks dog, back view" and out.negative_prompt == ""
+    # outside the dilated mask the final latent is the background's latent exactly: re-encode the
+    # same way and check through the latent path (the decode of identical latents is identical)
+    from sculptjax.diffusion.enhance import EnhanceModels, enhance_latents, sdxl_control_fn, sdxl_unet_fn
+    from sculptjax.diffusion.enhance_photo import _conds, _refiner_eps
+    from sculptjax.diffusion.schedules import ScheduleConfig
+
+    conds, _, _ = _conds(enc, TS.fake_encoder(1), cfg, (H, W))
+    models = EnhanceModels(sdxl_unet_fn(base.unet), sdxl_control_fn(controlnet), base.unet.module.site_names(),
+                           ScheduleConfig.from_dict(base.scheduler_config),
+                           _refiner_eps(refiner.unet.module, refiner.unet.params),
+                           ScheduleConfig.from_dict(refiner.scheduler_config))
+    z0, bg = _latent(base.vae, coarse), _latent(base.vae, out.background)
+    img = jnp.asarray(np.repeat(depth[None, ..., None], 3, -1))
+    run = jax.jit(lambda key: enhance_latents(models, conds, cfg, z0, img, jnp.asarray(mask), bg, key).latent)
+    z = np.asarray(run(jax.random.PRNGKey(cfg.seed)))
+    m = np.asarray(latent_mask(jnp.asarray(mask), (8, 8), 9), bool)
+    assert 0 < m.sum() < 64
+    np.testing.assert_array_equal(z[~m], np.asarray(bg)[~m])
+    assert np.abs(z[m] - np.asarray(bg)[m]).max() > 1e-3
+    # the background inpainting kept the photo outside the (dilated) hole
+    far = np.ones((H, W), bool)
+    far[19:45, 15:49] = False
+    np.testing.assert_array_equal(out.background[far], photo[far])
+
+
+def test_enhance_input_errors(rng):
+    from sculptjax.diffusion.enhance_photo import enhance_photo
+
+    base, _, _ = _models()
+    img = np.zeros((64, 64, 3), np.float32)
+    with pytest.raises(InputError, match="mask shape"):
+        enhance_photo(base, photo=img, coarse=img, control_depth=img[..., 0], mask=np.zeros((8, 8)),
+                      cfg=EnhanceConfig(), encode=TS.fake_encoder(0))
+    with pytest.raises(InputError, match="multiples of 8"):
+        enhance_photo(base, photo=img[:60], coarse=img[:60], control_depth=img[:60, :, 0], mask=np.zeros((60, 64)),
+                      cfg=EnhanceConfig(), encode=TS.fake_encoder(0))
