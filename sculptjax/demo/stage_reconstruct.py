@@ -35,61 +35,36 @@ def view_cameras(n: int, size: int, *, distance: float = 2.6, fovy: float = 32.0
 def render_mesh_views(mesh: Mesh, cameras: Sequence[Camera]):
     """Albedo renders (N, H, W, 3) on white and masks (N, H, W) of a textured mesh.
 
-    Uses ``sculptjax.raster.render`` when the rasterizer provides it, else an embree ray caster
-    (trimesh) with the mesh's texture looked up at the hit points; 2x2 supersampled either way
-    so that the masks are anti-aliased.
+    Rendered with ``sculptjax.raster.render`` (albedo shading) 2x2 supersampled, so that the
+    masks (coverage) and colours are anti-aliased like a photo.
     """
-    try:
-        from sculptjax.raster import render as _raster_render  # noqa: F401
-        have_raster = True
-    except ImportError:
-        have_raster = False
-    if have_raster:
-        return _render_raster(mesh, cameras)
-    return _render_embree(mesh, cameras)
+    return _render_raster(mesh, cameras)
 
 
-def _render_raster(mesh, cameras):
+def _render_raster(mesh: Mesh, cameras, ss: int = 2):
+    import jax
+    import jax.numpy as jnp
+
     from sculptjax.core.scene import Scene
-    from sculptjax.raster import render
+    from sculptjax.raster import render, render_precompute
 
+    big = [c.resized(c.width * ss, c.height * ss) for c in cameras]
+    h, w = cameras[0].height, cameras[0].width
+    batched = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *big)
+    scene = Scene.create([mesh], big[0], background=np.ones((h * ss, w * ss, 3), np.float32))
+    pre = render_precompute(scene, batched)
     imgs, masks = [], []
-    for cam in cameras:
-        res = render(Scene.create([mesh], cam) if hasattr(Scene, "create") else Scene(mesh, cam), shading="albedo")
-        m = np.asarray(res.mask, np.float32).reshape(cam.height, cam.width)
-        rgb = np.asarray(res.rgb, np.float32).reshape(cam.height, cam.width, 3)
-        imgs.append(rgb * m[..., None] + (1.0 - m[..., None]))
-        masks.append(m)
-    return np.stack(imgs), np.stack(masks)
-
-
-def _render_embree(mesh: Mesh, cameras, ss: int = 2):
-    import trimesh
-
-    from sculptjax.extract.voxelize import mesh_colors_at
-
-    tm = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
-    caster = trimesh.ray.ray_pyembree.RayMeshIntersector(tm)
-    imgs, masks = [], []
-    for cam in cameras:
-        big = cam.resized(cam.width * ss, cam.height * ss)
-        d = np.asarray(_dirs(big), np.float64).reshape(-1, 3)
-        o = np.broadcast_to(np.asarray(big.position), d.shape)
-        tri, ray, loc = caster.intersects_id(o, d, multiple_hits=False, return_locations=True)
-        col = np.ones((d.shape[0], 3), np.float32)
-        hit = np.zeros(d.shape[0], np.float32)
-        col[ray] = mesh_colors_at(mesh, tri, loc)
-        hit[ray] = 1.0
-        h, w = cam.height, cam.width
-        imgs.append(col.reshape(h, ss, w, ss, 3).mean((1, 3)))
-        masks.append(hit.reshape(h, ss, w, ss).mean((1, 3)))
-    return np.stack(imgs), np.stack(masks)
-
-
-def _dirs(cam: Camera):
-    from sculptjax.nerf.volume_render import camera_rays
-
-    return camera_rays(cam)[1]
+    for i in range(0, len(big), 8):   # 8 views per call: bounded memory, one compilation
+        sl = jax.tree_util.tree_map(lambda x: x[i:i + 8], batched)
+        if sl.fx.shape[0] < 8:         # pad the last call to the same shape
+            n = sl.fx.shape[0]
+            sl = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], 8 - n, 0)]), sl)
+        res = render(scene, sl, shading="albedo", precomputed=pre)
+        imgs.append(np.asarray(res.rgb, np.float32))
+        masks.append(np.asarray(res.mask, np.float32))
+    rgb = np.concatenate(imgs)[:len(big)].reshape(len(big), h, ss, w, ss, 3).mean((2, 4))
+    m = np.concatenate(masks)[:len(big)].reshape(len(big), h, ss, w, ss).mean((2, 4))
+    return rgb, m
 
 
 def chamfer(a: np.ndarray, b: np.ndarray) -> Dict[str, float]:

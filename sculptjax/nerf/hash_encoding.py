@@ -116,12 +116,17 @@ def _level_encode(table_l: Float[Array, "S F"], x: Float[Array, "N 3"], lv: _Lev
     return jnp.einsum("nc,ncf->nf", w, feats)
 
 
-def hash_encode(table: Float[Array, "R F"], x: Float[Array, "N 3"], cfg: HashEncodingConfig) -> Float[Array, "N LF"]:
-    """Encode points x in [0, 1]^3 (clamped) to (N, L·F) features, level-major (level 0 first)."""
+def hash_encode(table: Float[Array, "R F"], x: Float[Array, "N 3"], cfg: HashEncodingConfig,
+                lean: bool = True) -> Float[Array, "N LF"]:
+    """Encode points x in [0, 1]^3 (clamped) to (N, L·F) features, level-major (level 0 first).
+
+    ``lean`` (default) recomputes corner indices and weights in the backward pass (jax.checkpoint
+    per level) instead of storing them; ``lean=False`` is the plain autodiff version (benchmarks).
+    """
     x = jnp.clip(x, 0.0, 1.0)
     outs = []
     for lv in hash_encoding_layout(cfg):
         table_l = jax.lax.dynamic_slice_in_dim(table, lv.offset, lv.size, axis=0)
-        f = jax.checkpoint(lambda t, p, lv=lv: _level_encode(t, p, lv))
-        outs.append(f(table_l, x))
+        f = lambda t, p, lv=lv: _level_encode(t, p, lv)
+        outs.append((jax.checkpoint(f) if lean else f)(table_l, x))
     return jnp.concatenate(outs, axis=-1)

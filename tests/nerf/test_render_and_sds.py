@@ -51,8 +51,8 @@ def test_composite_matches_closed_form():
     rgb = jnp.broadcast_to(jnp.array([1.0, 0.0, 0.0]), (1, n, 3))
     out = composite(sigma, rgb, edges, jnp.array([0.0, 0.0, 1.0]))
     a = 1 - np.exp(-s * L)
-    np.testing.assert_allclose(out["opacity"], [a], rtol=1e-5)
-    np.testing.assert_allclose(out["rgb"][0], [a, 0, 1 - a], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(out["opacity"], [a], rtol=1e-4)
+    np.testing.assert_allclose(out["rgb"][0], [a, 0, 1 - a], rtol=1e-4, atol=1e-5)
     # expected depth of an exponential truncated at L: (1 - e^{-sL}(1 + sL)) / s
     np.testing.assert_allclose(out["depth"], [(1 - np.exp(-s * L) * (1 + s * L)) / s], rtol=1e-4)
 

@@ -1,0 +1,87 @@
+"""`sculptjax reconstruct IMAGE --config ... --out DIR`: single-view NeRF with Zero-1-to-3 SDS."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "reconstruct", help="lift the object in an RGBA image to a NeRF (Zero-1-to-3 SDS) and export a mesh",
+        description="Train a hash-grid NeRF whose reference view matches IMAGE and whose other views "
+                    "satisfy Zero-1-to-3 through score distillation (the official Image Sculpting run: "
+                    "configs/reconstruct/zero123.yaml), then export a textured mesh with sculptjax.extract. "
+                    "IMAGE must carry the object mask as its alpha channel, or pass --mask. Checkpoints "
+                    "go to OUT/checkpoints; --resume continues bit-identically.")
+    p.add_argument("image", help="RGBA image of the object (alpha = mask), square, object centred")
+    p.add_argument("--mask", default=None, help="mask image (white = object) when IMAGE has no alpha")
+    p.add_argument("--config", default=None, help="YAML config (default: the schema defaults = "
+                                                  "configs/reconstruct/zero123.yaml)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in OUT")
+    p.add_argument("--no-export", action="store_true", help="skip the mesh export")
+    p.add_argument("overrides", nargs="*", help="key=value config overrides, e.g. steps=500 guidance.guidance_scale=5")
+    p.set_defaults(func=run)
+
+
+def load_input(image_path, mask_path=None):
+    """(rgb (H, W, 3), mask (H, W)) of the input, with clear errors for a missing or empty mask."""
+    import numpy as np
+
+    from sculptjax.errors import InputError
+    from sculptjax.io.images import load_image, load_mask
+
+    rgb, mask = load_image(image_path)
+    if mask_path is not None:
+        mask = load_mask(mask_path)
+    if mask is None:
+        raise InputError(f"{image_path} has no alpha channel, so the object is not segmented: save it as an "
+                         "RGBA PNG whose alpha is the object mask, or pass --mask MASK.png (white = object, "
+                         "same size as the image)")
+    if mask.shape != rgb.shape[:2]:
+        raise InputError(f"mask is {mask.shape[1]}x{mask.shape[0]} but the image is {rgb.shape[1]}x{rgb.shape[0]}")
+    if float(np.max(mask)) <= 0.0:
+        raise InputError(f"the object mask of {image_path} is empty (all zero): nothing to reconstruct; "
+                         "check the alpha channel / --mask")
+    if rgb.shape[0] != rgb.shape[1]:
+        raise InputError(f"{image_path} is {rgb.shape[1]}x{rgb.shape[0]}; the reference view is square: crop or "
+                         "pad it around the object first")
+    return rgb, mask
+
+
+def run(args) -> int:
+    import json
+
+    import numpy as np
+    from rich.console import Console
+
+    from sculptjax.config import config_to_yaml, load_config
+    from sculptjax.io.atomic import atomic_path, ensure_writable_dir
+    from sculptjax.nerf.config import ReconstructConfig
+    from sculptjax.nerf.train import train_guided
+    from sculptjax.nerf.zero123 import load_zero123_guidance
+
+    console = Console(stderr=True)
+    cfg = load_config(ReconstructConfig, args.config, args.overrides).validate()
+    rgb, mask = load_input(args.image, args.mask)
+    out = ensure_writable_dir(args.out)
+    r = cfg.reference
+    guidance = load_zero123_guidance(cfg.guidance.model, rgb, mask, elevation=r.elevation, azimuth=r.azimuth,
+                                     distance=r.distance, guidance_scale=cfg.guidance.guidance_scale,
+                                     sds=cfg.guidance.sds_config())
+    with atomic_path(out / "config.yaml") as tmp:
+        tmp.write_text(config_to_yaml(cfg))
+    state, history = train_guided(cfg, rgb, mask, guidance, out_dir=out, resume=args.resume)
+    with atomic_path(out / "losses.json") as tmp:
+        tmp.write_text(json.dumps(history))
+    console.print(f"trained {int(state.step)} steps; checkpoints in {out / 'checkpoints'}")
+    if not args.no_export:
+        from sculptjax.extract import Field, export_mesh, extract_textured_mesh
+        from sculptjax.nerf.field import make_field_fn
+
+        fcfg = cfg.field.field_config()
+        rad = fcfg.radius
+        field = Field(make_field_fn(fcfg), state.params, np.array([[-rad] * 3, [rad] * 3], np.float32))
+        files = export_mesh(extract_textured_mesh(field).mesh, Path(out) / "mesh", name="reconstruction")
+        console.print("mesh: " + ", ".join(files.values()))
+    return 0
