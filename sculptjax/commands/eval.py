@@ -22,6 +22,8 @@ def add_parser(sub) -> None:
                    help="what transparent pixels of RGBA images are composited onto")
     p.add_argument("--metrics", default="dino,clip_i,d_rmse", help="comma-separated subset to compute")
     p.add_argument("--batch-size", type=int, default=8, help="images per network call")
+    p.add_argument("--allow-pickle", action="store_true",
+                   help="also read pytorch_model.bin (torch weights_only) from folders without safetensors")
     p.set_defaults(func=run)
 
 
@@ -34,7 +36,8 @@ def run(args) -> int:
     metrics = tuple(m.strip() for m in args.metrics.split(",") if m.strip())
     examples = load_manifest(args.manifest)
     rows = evaluate(examples, dino=args.dino, clip=args.clip, midas=args.midas, depth_scaling=args.depth_scaling,
-                    background=args.background, metrics=metrics, batch_size=args.batch_size)
+                    background=args.background, metrics=metrics, batch_size=args.batch_size,
+                    allow_pickle=args.allow_pickle)
     paths = write_tables(rows, args.out)
     print(summary_markdown(rows), end="")
     for name, path in paths.items():

@@ -66,11 +66,12 @@ def _name(x) -> str:
 
 def evaluate(pairs: Sequence, *, dino=None, clip=None, midas=None, depth_scaling: str = "raw",
              background: str = "white", metrics: Sequence[str] = METRICS,
-             batch_size: int = 8) -> List[Dict[str, object]]:
+             batch_size: int = 8, allow_pickle: bool = False) -> List[Dict[str, object]]:
     """Compute DINO, CLIP-I and D-RMSE for every example; one model load per network.
 
     pairs: examples (see :func:`as_examples`). dino / clip / midas: as the ``model`` argument of
-    the single metrics (None: the default repo ids in the local HF cache). Every image is read
+    the single metrics (None: the default repo ids in the local HF cache); ``allow_pickle`` lets
+    folders with only ``pytorch_model.bin`` load. Every image is read
     and checked before any network runs, so a bad file fails fast with its name.
     Returns one dict per example: input, coarse, enhanced, category, method and the metric values.
     """
@@ -87,12 +88,12 @@ def evaluate(pairs: Sequence, *, dino=None, clip=None, midas=None, depth_scaling
     for kind, key in (("dino", "dino"), ("clip", "clip_i")):
         if key not in metrics:
             continue
-        m = resolve(dino if kind == "dino" else clip, kind, background)
+        m = resolve(dino if kind == "dino" else clip, kind, background, allow_pickle)
         emb = embed_batch(m, prepare(rgb["input"] + rgb["enhanced"], m.spec), batch_size)
         for r, v in zip(rows, cosine_similarity(emb[:n], emb[n:])):
             r[key] = float(v)
     if "d_rmse" in metrics:
-        m = resolve(midas, "midas", background)
+        m = resolve(midas, "midas", background, allow_pickle)
         d = depth_batch(m, prepare(rgb["coarse"] + rgb["enhanced"], m.spec), batch_size)
         for r, v in zip(rows, np.asarray(depth_rmse(d[:n], d[n:], depth_scaling))):
             r["d_rmse"] = float(v)

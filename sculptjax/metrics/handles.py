@@ -55,9 +55,10 @@ def _spec(kind: str, module, background: str) -> PreprocessSpec:
     return dataclasses.replace(spec, background=background)
 
 
-def resolve(model, kind: str, background: str = "white") -> MetricModel:
+def resolve(model, kind: str, background: str = "white", allow_pickle: bool = False) -> MetricModel:
     """``model``: None (the default repo id in the local HF cache), a path / repo id, a
-    ``(module, params)`` pair from the loaders, or a MetricModel. ``kind``: 'dino', 'clip', 'midas'."""
+    ``(module, params)`` pair from the loaders, or a MetricModel. ``kind``: 'dino', 'clip', 'midas'.
+    ``allow_pickle`` lets the loader read a ``pytorch_model.bin`` when a folder has no safetensors."""
     from sculptjax.models import load_clip_vision, load_dino, load_midas
 
     loaders = {"dino": load_dino, "clip": load_clip_vision, "midas": load_midas}
@@ -66,7 +67,7 @@ def resolve(model, kind: str, background: str = "white") -> MetricModel:
     if isinstance(model, MetricModel):
         module, params = model.module, model.params
     elif model is None or isinstance(model, (str, Path)):
-        module, params = loaders[kind](DEFAULT_REPOS[kind] if model is None else model)
+        module, params = loaders[kind](DEFAULT_REPOS[kind] if model is None else model, allow_pickle=allow_pickle)
     elif isinstance(model, tuple) and len(model) == 2:
         module, params = model
     else:

@@ -72,3 +72,16 @@ def test_dino_names_missing_key(tmp_path):
     save_file(sd, str(d / "model.safetensors"))
     with pytest.raises(WeightsError, match=r"missing.*encoder\.layer\.1\.layernorm_after"):
         load_dino(d)
+
+
+def test_dino_pickle_only_folder_needs_opt_in(tmp_path, rng):
+    m = vit_folder(tmp_path / "a")
+    d = tmp_path / "b"
+    d.mkdir()
+    (d / "config.json").write_text((tmp_path / "a" / "config.json").read_text())
+    torch.save(m.state_dict(), d / "pytorch_model.bin")
+    with pytest.raises(WeightsError, match="pickle"):
+        load_dino(d)
+    module, params = load_dino(d, allow_pickle=True)
+    x = rng.standard_normal((1, 3, 32, 32)).astype(np.float32)
+    assert rel_err(_ours(module, params, x), _ref(m, x)) < 1e-4
