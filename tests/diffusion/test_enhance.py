@@ -126,3 +126,25 @@ def test_enhance_input_errors(rng):
     with pytest.raises(InputError, match="multiples of 8"):
         enhance_photo(base, photo=img[:60], coarse=img[:60], control_depth=img[:60, :, 0], mask=np.zeros((60, 64)),
                       cfg=EnhanceConfig(), encode=TS.fake_encoder(0))
+
+
+def test_cli_without_weights_names_folders_and_exits_2(tmp_path):
+    import subprocess
+    import sys
+
+    from PIL import Image
+
+    img = tmp_path / "p.png"
+    Image.fromarray((np.random.default_rng(0).random((64, 64, 3)) * 255).astype(np.uint8)).save(img)
+    out = tmp_path / "out"
+    base = [sys.executable, "-m", "sculptjax.cli", "enhance", "--input", str(img), "--coarse", str(img), "--depth",
+            str(img), "--mask", str(img), "--class", "dog", "--out", str(out)]
+    r = subprocess.run(base + ["--weights", str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode == 2, r.stderr
+    assert "stable-diffusion-xl-base-1.0" in r.stderr and "controlnet-depth-sdxl-1.0" in r.stderr
+    assert "stable-diffusion-xl-refiner-1.0" in r.stderr and "Traceback" not in r.stderr
+    assert not out.exists()  # nothing written
+    r = subprocess.run(base + ["use_refiner=false", "use_depth_control=false"], capture_output=True, text=True)
+    assert r.returncode == 2 and "refiner" not in r.stderr.split("must hold")[1].split("Weights")[0]
+    r = subprocess.run(base + ["tau_A=3"], capture_output=True, text=True)
+    assert r.returncode == 2 and "tau_A" in r.stderr
