@@ -63,7 +63,8 @@ def dpt_folder(path, seed=0, hybrid=False, **kw):
     from transformers import DPTConfig, DPTForDepthEstimation
 
     if hybrid:
-        base = dict(TINY_VIT, num_hidden_layers=4, image_size=64, patch_size=16, is_hybrid=True, backbone_config=dict(TINY_BIT),
+        base = dict(TINY_VIT, num_hidden_layers=4, image_size=64, patch_size=16, is_hybrid=True,
+                    backbone_config=dict(TINY_BIT),
                     backbone_featmap_shape=[1, 64, 4, 4], backbone_out_indices=[0, 1, 2, 3],
                     neck_hidden_sizes=[16, 32, 24, 32], fusion_hidden_size=16, reassemble_factors=[1, 1, 1, 0.5])
     else:

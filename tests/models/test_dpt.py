@@ -8,7 +8,7 @@ import torch
 
 from sculptjax.errors import InputError, MissingWeightsError, WeightsError
 from sculptjax.models import load_midas
-from tests.metrics.helpers import rel_err, vit_folder, dpt_folder
+from tests.metrics.helpers import dpt_folder, rel_err, vit_folder
 
 CONFIGS = {
     "large-like": dict(),
@@ -21,7 +21,8 @@ CONFIGS = {
 
 
 def _depth(module, params, x):
-    return np.asarray(jax.jit(lambda p, a: module.apply({"params": p}, a))(params, jnp.asarray(x.transpose(0, 2, 3, 1))))
+    fwd = jax.jit(lambda p, a: module.apply({"params": p}, a))
+    return np.asarray(fwd(params, jnp.asarray(x.transpose(0, 2, 3, 1))))
 
 
 @pytest.mark.parametrize("name", list(CONFIGS))
