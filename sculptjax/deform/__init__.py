@@ -4,6 +4,9 @@ composition and YAML edit specs."""
 from sculptjax.deform.arap import (ArapData, ArapResult, arap, arap_energy, arap_precompute,
                                    arap_rotations, arap_solve)
 from sculptjax.deform.carve import MOLDS, carve, mold_mesh, to_manifold
+from sculptjax.deform.compose import PRIMITIVES, add_object, merge_meshes, primitive_mesh
+from sculptjax.deform.edit_spec import (OPS, EditOp, EditResult, EditSpec, apply_edits, load_edit_spec,
+                                        parse_edit_spec, spec_camera)
 from sculptjax.deform.cage import cage_deform, mean_value_coordinates
 from sculptjax.deform.lattice import ffd, lattice_rest, lattice_weights
 from sculptjax.deform.rigid import (apply_transform, axis_vector, rotation_transform, scale_transform,
@@ -22,4 +25,6 @@ __all__ = ["ArapData", "ArapResult", "arap", "arap_energy", "arap_precompute", "
            "local_rotation_matrices", "rigid_inverse", "lbs", "bbw_weights_igl", "bone_heat_weights",
            "bone_segments", "cage_deform", "mean_value_coordinates", "ffd", "lattice_rest",
            "lattice_weights", "apply_transform", "axis_vector", "rotation_transform", "scale_transform",
-           "surface_centroid", "translation_transform", "MOLDS", "carve", "mold_mesh", "to_manifold"]
+           "surface_centroid", "translation_transform", "MOLDS", "carve", "mold_mesh", "to_manifold",
+           "PRIMITIVES", "add_object", "merge_meshes", "primitive_mesh", "OPS", "EditOp", "EditResult",
+           "EditSpec", "apply_edits", "load_edit_spec", "parse_edit_spec", "spec_camera"]
