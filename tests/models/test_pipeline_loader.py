@@ -160,3 +160,32 @@ def test_bad_pipeline_folders(tiny, tmp_path):
         load_pipeline(tmp_path)
     with pytest.raises(MissingWeightsError, match="not on this machine"):
         load_pipeline("nobody/no-such-sdxl-repo")
+
+
+def test_refiner_layout_and_sd1_encoding(tiny, tmp_path):
+    """A refiner-style folder (no first text encoder, text_encoder: [null, null]) loads and encodes
+    like diffusers' img2img pipeline; SD 1.x-style encoding is the last hidden state."""
+    from diffusers import StableDiffusionXLImg2ImgPipeline
+
+    ref, _, pipe = tiny
+    r2 = StableDiffusionXLImg2ImgPipeline(vae=ref.vae, text_encoder=None, tokenizer=None,
+                                          text_encoder_2=ref.text_encoder_2, tokenizer_2=ref.tokenizer_2,
+                                          unet=ref.unet, scheduler=ref.scheduler, requires_aesthetics_score=True,
+                                          force_zeros_for_empty_prompt=False)
+    r2.save_pretrained(tmp_path / "refiner")
+    p2 = load_pipeline(tmp_path / "refiner")
+    assert p2.text_encoder is None and p2.tokenizer is None and not p2.force_zeros_for_empty_prompt
+    with torch.no_grad():
+        r = r2.encode_prompt(["a photo of a cat"], device="cpu", num_images_per_prompt=1,
+                             do_classifier_free_guidance=True)
+    o = encode_prompt_sdxl(p2, ["a photo of a cat"])
+    assert o.prompt_embeds.shape == (1, 77, 32)
+    for a, b in zip(o, r):
+        assert _rel(a, b.numpy()) <= 1e-4
+    from sculptjax.models.pipeline import encode_prompt
+
+    ids = ref.tokenizer(["a photo of a cat"], padding="max_length", max_length=77, truncation=True,
+                        return_tensors="pt").input_ids
+    with torch.no_grad():
+        want = ref.text_encoder(ids).last_hidden_state.numpy()
+    assert _rel(encode_prompt(pipe.tokenizer, pipe.text_encoder, "a photo of a cat"), want) <= 1e-4
