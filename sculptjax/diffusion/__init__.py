@@ -13,6 +13,15 @@ from sculptjax.diffusion.inpaint import INPAINT_METHODS, inpaint_background
 from sculptjax.diffusion.pnp import (BlendIn, ControlFn, PnPResult, UNetFn, controlled_eps_fn, injection_gates,
                                      make_pnp_cond, pnp_sample)
 from sculptjax.diffusion.inversion import invert_latent
+from sculptjax.diffusion.refiner import base_steps, handoff_cutoff, refine, refiner_start_index
+from sculptjax.diffusion.sdedit import sdedit_sample, sdedit_start_index
+from sculptjax.diffusion.dreambooth import (DreamBoothConfig, DreamBoothResult, denoising_loss, load_dreambooth_lora,
+                                            save_dreambooth_lora, train_dreambooth)
+from sculptjax.diffusion.enhance import (ABLATIONS, OFFICIAL_NEGATIVE_PROMPT, EnhanceConds, EnhanceConfig,
+                                         EnhanceModels, EnhanceResult, ablation_config, enhance_latents,
+                                         inversion_prompt, instance_prompt, sdxl_control_fn, sdxl_unet_fn,
+                                         select_injection_plan, view_of_azimuth, view_prompts)
+from sculptjax.diffusion.enhance_photo import EnhancedImage, enhance_photo
 from sculptjax.diffusion.schedules import (ScheduleConfig, alphas_cumprod_from_config, betas_from_config,
                                            discrete_timesteps, load_schedule_config)
 
@@ -33,4 +42,13 @@ __all__ = [
     # Plug-and-Play injection sampling and latent inversion
     "BlendIn", "PnPResult", "pnp_sample", "make_pnp_cond", "injection_gates", "controlled_eps_fn", "UNetFn",
     "ControlFn", "invert_latent",
+    # SDXL refiner hand-off and SDEdit
+    "handoff_cutoff", "base_steps", "refiner_start_index", "refine", "sdedit_start_index", "sdedit_sample",
+    # one-shot DreamBooth LoRA
+    "DreamBoothConfig", "DreamBoothResult", "denoising_loss", "train_dreambooth", "save_dreambooth_lora",
+    "load_dreambooth_lora",
+    # the enhancement stage (paper sec. 3.3)
+    "EnhanceConfig", "ABLATIONS", "ablation_config", "OFFICIAL_NEGATIVE_PROMPT", "view_of_azimuth", "view_prompts",
+    "instance_prompt", "inversion_prompt", "sdxl_unet_fn", "sdxl_control_fn", "select_injection_plan",
+    "EnhanceModels", "EnhanceConds", "EnhanceResult", "enhance_latents", "EnhancedImage", "enhance_photo",
 ]
