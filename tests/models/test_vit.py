@@ -85,3 +85,14 @@ def test_dino_pickle_only_folder_needs_opt_in(tmp_path, rng):
     module, params = load_dino(d, allow_pickle=True)
     x = rng.standard_normal((1, 3, 32, 32)).astype(np.float32)
     assert rel_err(_ours(module, params, x), _ref(m, x)) < 1e-4
+
+
+def test_dino_repo_id_from_local_hf_cache(tmp_path, monkeypatch, rng):
+    snap = tmp_path / "hub" / "models--facebook--dino-vits16" / "snapshots" / "abc123"
+    m = vit_folder(snap)
+    (snap.parents[1] / "refs").mkdir()
+    (snap.parents[1] / "refs" / "main").write_text("abc123")
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+    module, params = load_dino()  # the default repo id, resolved offline
+    x = rng.standard_normal((1, 3, 32, 32)).astype(np.float32)
+    assert rel_err(_ours(module, params, x), _ref(m, x)) < 1e-4
