@@ -189,3 +189,22 @@ def test_refiner_layout_and_sd1_encoding(tiny, tmp_path):
     with torch.no_grad():
         want = ref.text_encoder(ids).last_hidden_state.numpy()
     assert _rel(encode_prompt(pipe.tokenizer, pipe.text_encoder, "a photo of a cat"), want) <= 1e-4
+
+
+def test_repo_id_from_local_cache(tiny, tmp_path, monkeypatch):
+    """A repo id resolves through the local Hugging Face cache layout (offline), for the pipeline and
+    for a single component inside it."""
+    from sculptjax.models.vae import load_vae
+
+    _, root, pipe = tiny
+    snap = tmp_path / "hub" / "models--tiny--sdxl" / "snapshots" / "0123abc"
+    snap.parent.mkdir(parents=True)
+    snap.symlink_to(root, target_is_directory=True)
+    (tmp_path / "hub" / "models--tiny--sdxl" / "refs").mkdir()
+    (tmp_path / "hub" / "models--tiny--sdxl" / "refs" / "main").write_text("0123abc")
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub"))
+    _, vparams = load_vae("tiny/sdxl")
+    for a, b in zip(jax.tree_util.tree_leaves(vparams), jax.tree_util.tree_leaves(pipe.vae.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    p2 = load_pipeline("tiny/sdxl")
+    assert p2.folder == snap and p2.tokenizer_2.pad_token == "!"
