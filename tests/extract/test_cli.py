@@ -21,11 +21,6 @@ def sphere_obj(tmp_path_factory):
 
 
 def test_extract_mesh_to_obj_and_glb(sphere_obj, tmp_path, capsys):
-    pytest.importorskip("sculptjax.raster", reason="needs the rasterizer")
-    from sculptjax import raster
-
-    if not hasattr(raster, "interpolate"):
-        pytest.skip("rasterizer not landed yet")
     rc = main(["extract", str(sphere_obj), *SMALL, "--out", str(tmp_path), "--no-progress"])
     assert rc == 0
     rep = json.loads((tmp_path / "extract.json").read_text())
