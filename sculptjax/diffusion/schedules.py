@@ -21,7 +21,7 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Any, Mapping, Optional, Sequence
+from typing import Any, Mapping, Optional
 
 import numpy as np
 
@@ -79,7 +79,8 @@ class ScheduleConfig:
         if self.timestep_spacing not in _SPACINGS:
             raise ConfigError(f"scheduler timestep_spacing={self.timestep_spacing!r} is not one of {_SPACINGS}")
         if self.interpolation_type not in ("linear", "log_linear"):
-            raise ConfigError(f"scheduler interpolation_type={self.interpolation_type!r} is not 'linear' or 'log_linear'")
+            raise ConfigError(f"scheduler interpolation_type={self.interpolation_type!r} is not 'linear' or "
+                              "'log_linear'")
         if self.final_sigmas_type not in ("zero", "sigma_min"):
             raise ConfigError(f"scheduler final_sigmas_type={self.final_sigmas_type!r} is not 'zero' or 'sigma_min'")
         if self.timestep_type not in ("discrete", "continuous"):
@@ -197,7 +198,3 @@ def discrete_timesteps(cfg: ScheduleConfig, num_inference_steps: int, *, descend
     ts = (np.round(np.arange(T, 0, -T / N)).astype(dtype) - 1).astype(dtype)  # trailing: born descending
     return ts.copy() if descending else ts[::-1].copy()
 
-
-def as_int_tuple(x: Sequence[int]) -> tuple:
-    """A tuple of Python ints (static data, e.g. for building a schedule from explicit timesteps)."""
-    return tuple(int(v) for v in x)

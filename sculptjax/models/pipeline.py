@@ -23,7 +23,6 @@ from typing import Any, Dict, NamedTuple, Optional, Sequence, Tuple, Union
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from sculptjax.errors import ConfigError, InputError, MissingWeightsError
 

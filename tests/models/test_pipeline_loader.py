@@ -2,7 +2,6 @@
 10-step classifier-free-guided DDIM loop against StableDiffusionXLPipeline (output_type='latent')."""
 
 import json
-import warnings
 
 import jax
 import jax.numpy as jnp
