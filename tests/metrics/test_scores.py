@@ -21,7 +21,11 @@ def _images(rng, n, sizes=((40, 56), (33, 33), (64, 48))):
 
 @pytest.mark.parametrize("kind", ["dino", "clip", "midas"])
 def test_identity_symmetry_batching(tiny_models, rng, kind):
-    f, model = SCORES[kind], tiny_models[kind]
+    f0, model = SCORES[kind], tiny_models[kind]
+
+    def f(x, y, m):  # batch_size 2: every call below runs one compiled batch shape
+        return f0(x, y, m, batch_size=2)
+
     a, b = _images(rng, 3), _images(rng, 3)
     same = f(a, a, model)
     if kind == "midas":
