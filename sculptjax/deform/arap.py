@@ -93,7 +93,9 @@ _FACTORS = _FactorCache()
 
 def _factor(csr: sp.csr_matrix):
     try:
-        return sla.splu(csr.tocsc(), permc_spec="COLAMD")
+        # SPD matrix: symmetric mode with diagonal pivots is ~1.5x faster than plain COLAMD LU
+        return sla.splu(csr.tocsc(), permc_spec="COLAMD", diag_pivot_thresh=0.0,
+                        options=dict(SymmetricMode=True))
     except RuntimeError as e:  # exactly singular: a free component with no handle
         raise NumericalError(
             f"ARAP system is singular ({e}); every connected component of the mesh needs at least "
@@ -117,8 +119,8 @@ class ArapData:
     """Precomputed, reusable ARAP data (from ``arap_precompute``); user parameters live elsewhere.
 
     Fields: rest (V, 3) rest positions; faces (F, 3); cot (F, 3) half cotangents C; handle_ids
-    (B,); free_ids (N,); free_index (V,) position of each vertex among the free ones (-1 for a
-    handle); A_data / A_indices / A_indptr: CSR of the SPD matrix -L_ff (N, N).
+    (B,); free_ids (N,); A_data / A_indices / A_indptr: CSR of the SPD matrix -L_ff (N, N); and
+    the gather tables of the struct-of-arrays iteration (see the field comments).
     """
 
     rest: Float[Array, "V 3"]
@@ -129,6 +131,14 @@ class ArapData:
     A_data: Float[Array, "nnz"]
     A_indices: Int[Array, "nnz"]
     A_indptr: Int[Array, "N1"]
+    # struct-of-arrays layout of the hot loop, vertices reordered as [free..., handles...]
+    inv_order: Int[Array, "V"]  # position of each original vertex in that order
+    faces_p: Int[Array, "F 3"]  # faces in that order
+    edges_rest: Float[Array, "3 3 F"]  # rest edge vectors: [edge e][component][face]
+    inc: Int[Array, "V D"]  # (face * 3 + corner) incident to each reordered vertex, padded with 3F
+    lfb_rows: Int[Array, "K"]  # L[free, handle] entries (row among the free, column among handles)
+    lfb_cols: Int[Array, "K"]
+    lfb_vals: Float[Array, "K"]
 
 
 class ArapResult(NamedTuple):
@@ -170,11 +180,15 @@ def arap_precompute(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"], han
     h = _check_handles(handle_ids, v.shape[0])
     dtype = jnp.asarray(vertices).dtype if jnp.issubdtype(jnp.asarray(vertices).dtype, jnp.floating) else jnp.float32
     v64 = v.astype(np.float64)
-    L = cotangent_laplacian_scipy(v64, f)
+    from sculptjax.geometry.cotangent_laplacian import _cot_numpy
+    f64 = f.astype(np.int64)
+    cot = _cot_numpy(v64, f64)
+    L = _laplacian_from_cot(cot, f64, v.shape[0])
     is_free = np.ones(v.shape[0], bool)
     is_free[h] = False
     free = np.nonzero(is_free)[0].astype(np.int32)
-    A = (-L)[free][:, free].tocsr()
+    A = L[free][:, free]
+    A = (-A).tocsr()
     A.sum_duplicates()
     A.sort_indices()
     data = np.asarray(A.data, dtype=np.dtype(dtype))
@@ -182,10 +196,35 @@ def arap_precompute(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"], han
     indptr = A.indptr.astype(np.int32)
     lu = _factor(A)
     _FACTORS.put(_FACTORS.key(data, indices, indptr), lu)
-    from sculptjax.geometry.cotangent_laplacian import _cot_numpy
-    cot = _cot_numpy(v64, f.astype(np.int64))
+    # struct-of-arrays tables
+    nv, nf = v.shape[0], f.shape[0]
+    order = np.concatenate([free, h]).astype(np.int64)
+    inv_order = np.empty(nv, np.int64)
+    inv_order[order] = np.arange(nv)
+    fp = inv_order[f64]
+    p = v64[f64]
+    er = np.stack([(p[:, EDGE_CORNERS[e, 0]] - p[:, EDGE_CORNERS[e, 1]]).T for e in range(3)])  # 3 3 F
+    corner_v = fp.reshape(-1)
+    deg = np.bincount(corner_v, minlength=nv)
+    srt = np.argsort(corner_v, kind="stable")
+    slot = np.arange(3 * nf) - np.repeat(np.concatenate([[0], np.cumsum(deg)[:-1]]), deg)
+    inc = np.full((nv, max(int(deg.max()), 1)), 3 * nf, np.int64)
+    inc[corner_v[srt], slot] = srt
+    Lfb = L[free][:, h].tocoo()
     return ArapData(jnp.asarray(v, dtype), jnp.asarray(f), jnp.asarray(cot, dtype), jnp.asarray(h),
-                    jnp.asarray(free), jnp.asarray(data), jnp.asarray(indices), jnp.asarray(indptr))
+                    jnp.asarray(free), jnp.asarray(data), jnp.asarray(indices), jnp.asarray(indptr),
+                    jnp.asarray(inv_order, jnp.int32), jnp.asarray(fp, jnp.int32), jnp.asarray(er, dtype),
+                    jnp.asarray(inc, jnp.int32), jnp.asarray(Lfb.row, jnp.int32), jnp.asarray(Lfb.col, jnp.int32),
+                    jnp.asarray(Lfb.data, dtype))
+
+
+def _laplacian_from_cot(cot, faces, n) -> sp.csr_matrix:
+    src = faces[:, EDGE_CORNERS[:, 0]].reshape(-1)
+    dst = faces[:, EDGE_CORNERS[:, 1]].reshape(-1)
+    C = cot.reshape(-1)
+    rows = np.concatenate([src, dst, src, dst])
+    cols = np.concatenate([dst, src, src, dst])
+    return sp.coo_matrix((np.concatenate([C, C, -C, -C]), (rows, cols)), shape=(n, n)).tocsr()
 
 
 # ------------------------------------------------------------------------ local / global steps
@@ -252,7 +291,51 @@ def _global_solve(data: ArapData, b):
     return jax.lax.custom_linear_solve(matvec, b, solve, symmetric=True)
 
 
+def _soa_step_parts(data: ArapData, y, targets):
+    """Reordered SoA positions (3, V) and per-corner deformed edges [e][comp] (F,)."""
+    xT = jnp.concatenate([y, targets.astype(y.dtype)], 0).T  # 3 V, order [free, handles]
+    px = [xT[:, data.faces_p[:, c]] for c in range(3)]  # corner c: 3 F
+    ed = [px[int(EDGE_CORNERS[e, 0])] - px[int(EDGE_CORNERS[e, 1])] for e in range(3)]
+    return ed
+
+
+def _soa_rotations(data: ArapData, ed):
+    """Local step in SoA form: best-fit rotations of the reordered vertices, (V, 3, 3)."""
+    er = data.edges_rest.astype(ed[0].dtype)
+    cot = data.cot.astype(ed[0].dtype)
+    Sf = jnp.stack([sum(cot[:, e] * er[e, i] * ed[e][j] for e in range(3)) for i in range(3) for j in range(3)])
+    Sc = jnp.concatenate([jnp.repeat(Sf, 3, axis=1), jnp.zeros((9, 1), Sf.dtype)], 1)  # 9 (3F+1)
+    S = Sc[:, data.inc].sum(-1)  # 9 V
+    return fit_rotations(S.T.reshape(-1, 3, 3))
+
+
+def _soa_rhs(data: ArapData, R, targets):
+    """(K R + L_fb x_b) restricted to the free vertices, (N, 3)."""
+    dt = R.dtype
+    er = data.edges_rest.astype(dt)
+    cot = data.cot.astype(dt)
+    Rc = R.reshape(-1, 9).T  # 9 V
+    Rsum = Rc[:, data.faces_p[:, 0]] + Rc[:, data.faces_p[:, 1]] + Rc[:, data.faces_p[:, 2]]  # 9 F
+    val = [jnp.stack([(cot[:, e] / 3.0) * sum(Rsum[3 * i + j] * er[e, j] for j in range(3)) for i in range(3)])
+           for e in range(3)]  # [e] 3 F
+    # corner c is the source of edge (c + 2) % 3 and the destination of edge (c + 1) % 3
+    corner = jnp.stack([val[(c + 2) % 3] - val[(c + 1) % 3] for c in range(3)], -1)  # 3 F 3
+    cc = jnp.concatenate([corner.reshape(3, -1), jnp.zeros((3, 1), dt)], 1)
+    n = data.free_ids.shape[0]
+    b = cc[:, data.inc[:n]].sum(-1).T  # N 3
+    lfb = jax.ops.segment_sum(data.lfb_vals.astype(dt)[:, None] * targets.astype(dt)[data.lfb_cols],
+                              data.lfb_rows, n)
+    return b + lfb
+
+
 def _step(y, args):
+    data, targets = args
+    ed = _soa_step_parts(data, y, targets)
+    R = _soa_rotations(data, ed)
+    return _global_solve(data, _soa_rhs(data, R, targets))
+
+
+def _step_reference(y, args):
     data, targets = args
     x = _full(data, y, targets)
     R = arap_rotations(data.rest, x, data.faces, data.cot)
@@ -260,6 +343,20 @@ def _step(y, args):
     xb = jnp.zeros((n, 3), y.dtype).at[data.handle_ids].set(targets.astype(y.dtype))
     b = _rhs(data, R) + laplacian_apply(data.cot, data.faces, xb)  # (K R) + L_{·b} x_b
     return _global_solve(data, b[data.free_ids])
+
+
+def _soa_energy(data: ArapData, y, targets):
+    ed = _soa_step_parts(data, y, targets)
+    R = _soa_rotations(data, ed).reshape(-1, 9).T  # 9 V
+    er = data.edges_rest.astype(y.dtype)
+    cot = data.cot.astype(y.dtype)
+    total = jnp.zeros((), y.dtype)
+    for k in range(3):
+        Rk = R[:, data.faces_p[:, k]]  # 9 F
+        for e in range(3):
+            r = [ed[e][i] - sum(Rk[3 * i + j] * er[e, j] for j in range(3)) for i in range(3)]
+            total = total + jnp.sum(cot[:, e] * (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]))
+    return total
 
 
 def _make_adjoint():
@@ -275,8 +372,9 @@ def _solve_jit(data: ArapData, targets, init, max_iters: int, tol: float):
     solver = optx.FixedPointIteration(rtol=0.0, atol=float(tol) * 1.0, norm=optx.max_norm)
     sol = optx.fixed_point(_step, solver, y0 / 1.0, args=(data, targets), max_steps=max_iters,
                            adjoint=_make_adjoint(), throw=False)
-    x = _full(data, sol.value, targets)
-    energy = arap_energy(data.rest, x, data.faces, data.cot)
+    xp = jnp.concatenate([sol.value, targets.astype(sol.value.dtype)], 0)
+    x = xp[data.inv_order]
+    energy = _soa_energy(data, sol.value, targets)
     del scale
     return ArapResult(x, energy, sol.stats["num_steps"])
 

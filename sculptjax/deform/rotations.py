@@ -147,20 +147,21 @@ def _cross(x, y):
     return [x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]]
 
 
-def _fit_svd(S):
-    """Rotation R maximising tr(R S), with U (rotation), signed singular values and V (rotation)
-    such that S = U diag(sig) Vᵀ and R = V Uᵀ; all as (..., 3, 3) / (..., 3) arrays.
+def fit_rotations_components(m):
+    """``fit_rotations`` on components: ``m[i][j]`` are (...,) arrays; returns R as a nested 3x3 list.
 
-    V comes from the eigenvectors of SᵀS (sorted by eigenvalue), u_i = S v_i / σ_i for the two
-    largest, u3 = u1 × u2 and v3 = v1 × v2: R = V Uᵀ is then the optimal proper rotation whether
-    det S is positive or negative (σ3 carries the sign), and rank-2 S is fine.
+    Struct-of-arrays entry point for hot loops (ARAP's local step); forward only (no custom JVP).
     """
-    # normalise (as libigl does) so float32 stays well scaled; R is scale-invariant
-    scale = jnp.max(jnp.abs(S), axis=(-2, -1))
+    return _fit_components(m)[0]
+
+
+def _fit_components(m):
+    scale = jnp.maximum(jnp.max(jnp.stack([jnp.abs(m[i][j]) for i in range(3) for j in range(3)]), 0), 0)
     safe = jnp.where(scale > 0, scale, 1.0)
-    m = [[S[..., i, j] / safe for j in range(3)] for i in range(3)]
+    inv = 1.0 / safe
+    m = [[m[i][j] * inv for j in range(3)] for i in range(3)]
     b = [[sum(m[k][i] * m[k][j] for k in range(3)) for j in range(3)] for i in range(3)]  # SᵀS
-    lam, V = _jacobi_eigh(b, sweeps=5 if S.dtype == jnp.float32 else 7)
+    lam, V = _jacobi_eigh(b, sweeps=5 if m[0][0].dtype == jnp.float32 else 7)
     l0, l1, l2 = lam
     i_max = jnp.where((l0 >= l1) & (l0 >= l2), 0, jnp.where(l1 >= l2, 1, 2))
     i_min = jnp.where((l0 < l1) & (l0 < l2), 0, jnp.where(l1 < l2, 1, 2))
@@ -185,12 +186,25 @@ def _fit_svd(S):
     u2 = [x / jnp.where(s2 > 0, s2, 1.0) for x in u2]
     u3 = _cross(u1, u2)
     s3 = _dot(u3, mv(v3))  # signed: negative when det S < 0
-    R = jnp.stack([jnp.stack([v1[i] * u1[j] + v2[i] * u2[j] + v3[i] * u3[j] for j in range(3)], -1)
-                   for i in range(3)], -2)
-    U = jnp.stack([jnp.stack([u1[i], u2[i], u3[i]], -1) for i in range(3)], -2)
-    Vm = jnp.stack([jnp.stack([v1[i], v2[i], v3[i]], -1) for i in range(3)], -2)
-    sig = jnp.stack([s1, s2, s3], -1) * scale[..., None]
-    return R, U, sig, Vm
+    R = [[v1[i] * u1[j] + v2[i] * u2[j] + v3[i] * u3[j] for j in range(3)] for i in range(3)]
+    return R, (u1, u2, u3), (s1 * scale, s2 * scale, s3 * scale), (v1, v2, v3)
+
+
+def _fit_svd(S):
+    """Rotation R maximising tr(R S), with U (rotation), signed singular values and V (rotation)
+    such that S = U diag(sig) Vᵀ and R = V Uᵀ; all as (..., 3, 3) / (..., 3) arrays.
+
+    V comes from the eigenvectors of SᵀS (sorted by eigenvalue), u_i = S v_i / σ_i for the two
+    largest, u3 = u1 × u2 and v3 = v1 × v2: R = V Uᵀ is then the optimal proper rotation whether
+    det S is positive or negative (σ3 carries the sign), and rank-2 S is fine.
+    """
+    m = [[S[..., i, j] for j in range(3)] for i in range(3)]
+    Rc, u, sig, v = _fit_components(m)
+    st = lambda rows: jnp.stack([jnp.stack(r, -1) for r in rows], -2)
+    R = st(Rc)
+    U = st([[u[k][i] for k in range(3)] for i in range(3)])
+    Vm = st([[v[k][i] for k in range(3)] for i in range(3)])
+    return R, U, jnp.stack(sig, -1), Vm
 
 
 @jax.custom_jvp
