@@ -204,7 +204,7 @@ def _crop_box(h: int, w: int, ch: int, cw: int) -> Tuple[int, int, int, int]:
 
 @partial(jax.jit, static_argnames=("spec",))
 def resize_crop(rgb: Float[Array, "H W 3"], spec: PreprocessSpec) -> Float[Array, "h w 3"]:
-    """Resize (PIL-exact filter, horizontal then vertical pass) and centre crop; values in [0, 1]."""
+    """Resize (PIL's filters and pass order, see the module doc) and centre crop; values in [0, 1]."""
     h, w = rgb.shape[:2]
     rh, rw = spec.resized_hw(h, w)
     hp = jax.lax.Precision.HIGHEST
