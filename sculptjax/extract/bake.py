@@ -202,8 +202,12 @@ def bake_texture(mesh: Mesh, field: Field, options: BakeOptions = BakeOptions(),
     s = int(options.texture_size)
     if s < 2:
         raise InputError(f"texture_size must be at least 2, got {options.texture_size}")
-    if options.gutter < 0:
-        raise InputError(f"gutter must be >= 0, got {options.gutter}")
+    if options.gutter < 0 or options.extrapolate < 0:
+        raise InputError(f"gutter and extrapolate must be >= 0, got {options.gutter}, {options.extrapolate}")
+    if options.refine_steps > 0 and key is None:
+        raise InputError("texture refinement needs a PRNG key (bake_texture(..., key=...))")
+    if mesh.uvs is None:
+        raise InputError("baking needs UVs: run sculptjax.extract.uv_atlas(mesh) first")
     world, cov, tri = (np.asarray(a) for a in uv_rasterize(mesh, s))
     if not cov.any():
         raise InputError(f"the UV atlas covers no texel of a {s}x{s} texture; check the mesh's UVs")
@@ -225,8 +229,6 @@ def bake_texture(mesh: Mesh, field: Field, options: BakeOptions = BakeOptions(),
     tex, _ = dilate_texture(jnp.asarray(tex), jnp.asarray(filled), max(0, int(options.gutter) - int(options.extrapolate)))
     out = mesh.replace(texture=tex)
     if options.refine_steps > 0:
-        if key is None:
-            raise InputError("texture refinement needs a PRNG key (bake_texture(..., key=...))")
         out, _ = refine_texture(out, field, key, options)
     return out
 
