@@ -135,8 +135,42 @@ def bone_heat_weights(vertices, faces, skeleton: Skeleton, *, heat: float = 1.0,
     return (W / s).astype(np.float32)
 
 
-def bbw_weights_igl(vertices, faces, skeleton: Skeleton, **kw) -> np.ndarray:
-    """Bounded biharmonic weights with libigl (reference only; needs a tet mesh of the interior)."""
-    raise NotImplementedError(
-        "bounded biharmonic weights need a tetrahedralisation of the interior (TetGen), which this "
-        "environment lacks; use bone_heat_weights (igl.bbw on a surface-only mesh is not supported)")
+def bbw_weights_igl(vertices, faces, skeleton: Skeleton, *, ring: float = 1.25, max_iter: int = 100) -> np.ndarray:
+    """Bounded biharmonic weights (Jacobson et al. 2011) with libigl, as a reference (host, slow).
+
+    Solved on the surface triangle mesh (libigl's ``bbw`` accepts triangles): for each joint, the
+    vertices nearest to the bones it owns (within ``ring`` times that joint's smallest distance)
+    are constrained to a one-hot weight; the rest are free, bounded in [0, 1], with partition of
+    unity. Returns (V, J) weights normalised to sum to one.
+    """
+    import igl
+
+    V = np.asarray(vertices, np.float64)
+    if V.ndim != 2 or V.shape[1] != 3 or not np.all(np.isfinite(V)):
+        raise InputError(f"vertices must be a finite (V, 3) array, got shape {V.shape}")
+    F = validate_faces(faces, V.shape[0]).astype(np.int64)  # validated: libigl segfaults otherwise
+    segs, owner = bone_segments(skeleton)
+    _, dist = _closest_on_segments(V, segs)
+    J = skeleton.num_joints
+    near_seg = np.argmin(dist, axis=1)
+    d = dist[np.arange(len(V)), near_seg]
+    own = owner[near_seg]
+    b, bc = [], []
+    for j in range(J):
+        mine = np.nonzero(own == j)[0]
+        if mine.size == 0:
+            continue
+        sel = mine[d[mine] <= ring * d[mine].min() + 1e-12]
+        b.extend(sel.tolist())
+        row = np.zeros(J)
+        row[j] = 1.0
+        bc.extend([row] * len(sel))
+    if not b:
+        raise InputError("no vertex is near any bone; is the skeleton inside the mesh?")
+    W = igl.bbw(V, F, np.asarray(b, np.int64), np.asarray(bc, np.float64), partition_unity=True,
+                max_iter=int(max_iter))
+    W = np.clip(np.asarray(W), 0.0, None)
+    s = W.sum(1, keepdims=True)
+    if np.any(s <= 0) or not np.all(np.isfinite(W)):
+        raise NumericalError("libigl bbw returned rows without weight; try a larger ring")
+    return (W / s).astype(np.float32)

@@ -103,3 +103,17 @@ def test_bone_heat_pose_bends_forearm_only():
     assert np.abs(Vp[x < 0.5] - cap.vertices[x < 0.5]).max() < 0.03
     tip = np.argmin(np.linalg.norm(cap.vertices - [3.3, 0, 0], axis=1))
     np.testing.assert_allclose(Vp[tip], [1.5, 1.5 + 0.3, 0.0], atol=1e-2)
+
+
+def test_bone_heat_agrees_with_libigl_bbw_reference():
+    from sculptjax.deform import bbw_weights_igl
+
+    cap, sk = _arm()
+    Wb = bbw_weights_igl(cap.vertices, cap.faces, sk)
+    Wh = bone_heat_weights(cap.vertices, cap.faces, sk)
+    assert Wb.min() >= 0.0
+    np.testing.assert_allclose(Wb.sum(1), 1.0, atol=1e-5)
+    # the two methods give every vertex mostly to the same joint
+    assert (Wb.argmax(1) == Wh.argmax(1)).mean() > 0.9
+    x = cap.vertices[:, 0]
+    assert Wb[x < 0.8, 0].min() > 0.9
