@@ -6,8 +6,8 @@ radius 0.6 so that the official reference view (distance 3.8, fovy 20) frames it
 
 Geometry: spheres and capsules (convex hulls of two spheres) fused with a manifold3d union, so
 the surface is watertight. UVs: a cylindrical projection around the z axis, per corner, with the
-seam behind the creature (azimuth 180 degrees); u in [0, 1) runs with the azimuth and v with the
-height, and faces that straddle the seam get u + 1 on their low corners (sample with wrap='repeat').
+seam behind the creature (azimuth 180 degrees, u = 0); u in [0, 1) runs with the azimuth (u = 0.5
+faces the reference camera) and v with the height, and faces that straddle the seam get u + 1 on their low corners (sample with wrap='repeat').
 Texture: an orange body with a light belly on the front, a darker back, horizontal stripes on the
 torso, two eyes and a nose on the face: pose and rotation are visible in any render.
 """
@@ -104,7 +104,7 @@ def _cylindrical_uvs(vertices: np.ndarray, faces: np.ndarray):
     One UV per vertex, plus a copy with u + 1 for each vertex used by a face that straddles the
     seam; returns (uvs (T, 2), uv_faces (F, 3)).
     """
-    u = (np.arctan2(vertices[:, 1], vertices[:, 0]) / (2 * np.pi)) % 1.0
+    u = (np.arctan2(vertices[:, 1], vertices[:, 0]) / (2 * np.pi) + 0.5) % 1.0  # u = 0.5 faces the camera
     v = (vertices[:, 2] - _Z_RANGE[0]) / (_Z_RANGE[1] - _Z_RANGE[0])
     cu = u[faces]  # (F, 3)
     wraps = ((cu.max(1) - cu.min(1)) > 0.5)[:, None] & (cu < 0.5)
@@ -121,7 +121,7 @@ def demo_texture(size: int = 512) -> np.ndarray:
     v = 1.0 - (np.arange(size) + 0.5) / size  # row 0 is the top of the image (v = 1)
     u = (np.arange(size) + 0.5) / size
     uu, vv = np.meshgrid(u, v)
-    theta = (uu * 2 * np.pi + np.pi) % (2 * np.pi) - np.pi  # azimuth of the surface point
+    theta = uu * 2 * np.pi - np.pi  # azimuth of the surface point (0 at u = 0.5, the front)
     z = _Z_RANGE[0] + vv * (_Z_RANGE[1] - _Z_RANGE[0])
     front = np.cos(theta)  # 1 facing the camera, -1 at the back
     orange = np.array([0.93, 0.52, 0.16])

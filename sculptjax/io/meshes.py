@@ -42,8 +42,19 @@ def _texture_of(visual):
     return arr
 
 
-def trimesh_to_mesh(tm: trimesh.Trimesh, source: str = "mesh") -> Mesh:
-    """Convert a trimesh.Trimesh (with TextureVisuals or vertex colours) to a validated Mesh."""
+def _weld(verts: np.ndarray, faces: np.ndarray):
+    """Merge vertices at exactly the same position (file formats split them at UV seams)."""
+    uniq, inverse = np.unique(verts, axis=0, return_inverse=True)
+    return uniq, inverse.reshape(-1)[faces]
+
+
+def trimesh_to_mesh(tm: trimesh.Trimesh, source: str = "mesh", weld: bool = True) -> Mesh:
+    """Convert a trimesh.Trimesh (with TextureVisuals or vertex colours) to a validated Mesh.
+
+    With ``weld`` (default) vertices that a file split at UV seams are merged again (their UVs
+    stay per corner), so the surface is connected for Laplacians, skinning weights and ARAP.
+    Vertex-coloured meshes are not welded (colours are per vertex).
+    """
     verts = np.asarray(tm.vertices, np.float64)
     faces = validate_faces(np.asarray(tm.faces), len(verts), name=f"faces of {source}")
     uvs = uv_faces = tex = vc = None
@@ -53,6 +64,8 @@ def trimesh_to_mesh(tm: trimesh.Trimesh, source: str = "mesh") -> Mesh:
         tex = _texture_of(vis)
     elif vis is not None and getattr(vis, "kind", None) == "vertex":
         vc = np.asarray(vis.vertex_colors, np.float32)[:, :4] / 255.0
+    if weld and vc is None and np.all(np.isfinite(verts)):
+        verts, faces = _weld(verts, faces)
     try:
         return Mesh.create(verts, faces, uvs=uvs, uv_faces=uv_faces, texture=tex, vertex_colors=vc)
     except InputError as e:

@@ -11,6 +11,7 @@ A case manifest (paths relative to the manifest's folder)::
         edit: edits/pose.yaml     # the edit spec (configs/edits format)
         category: pose            # pose | rotation | translation | composition | carving | serial_addition
         mesh: creature.glb        # optional: an existing reconstruction (skips reconstruct/extract)
+        skeleton: skeleton.json   # optional: the mesh's skeleton (names, parents, rest_transforms) for pose edits
 
 The official ``sculpting_data/`` layout (one folder per object with ``img*``, ``mask0.png``,
 ``mask0_resize.png``, ``bg.png`` and a shared ``data.json`` of recentring transforms) carries no
@@ -31,7 +32,7 @@ from sculptjax.errors import ConfigError, InputError
 __all__ = ["Case", "CATEGORIES", "load_case_manifest", "save_case_manifest", "load_official_cases"]
 
 CATEGORIES = ("pose", "rotation", "translation", "composition", "carving", "serial_addition")
-_FIELDS = {"name", "image", "mask", "background", "class", "edit", "category", "mesh", "recenter"}
+_FIELDS = {"name", "image", "mask", "background", "class", "edit", "category", "mesh", "skeleton", "recenter"}
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,7 @@ class Case:
     mask: Optional[str] = None
     background: Optional[str] = None
     mesh: Optional[str] = None
+    skeleton: Optional[str] = None
     recenter: Optional[dict] = None
 
     def to_dict(self) -> dict:
@@ -77,7 +79,7 @@ def _case_from_dict(d: dict, base: Path, k: int) -> Case:
     opt = lambda key: _resolve(base, d[key], key, name) if d.get(key) else None
     return Case(name=name, image=_resolve(base, d["image"], "image", name), class_name=str(d["class"]),
                 edit=_resolve(base, d["edit"], "edit", name), category=d["category"],
-                mask=opt("mask"), background=opt("background"), mesh=opt("mesh"),
+                mask=opt("mask"), background=opt("background"), mesh=opt("mesh"), skeleton=opt("skeleton"),
                 recenter=d.get("recenter"))
 
 

@@ -1,9 +1,9 @@
 """Gather a sweep's results: one CSV, the paper's Table 1 layout (Markdown, LaTeX) and plots.
 
 Table 1 of the paper has one row per method and the columns DINO (higher is better), CLIP-I
-(higher is better) and D-RMSE (lower is better); here each metric is given overall and per
-SculptingBench category. Failed runs appear in the CSV with their error and are left out of the
-means (the table says how many runs each mean covers).
+(higher is better) and D-RMSE (lower is better); the tables come from ``sculptjax.metrics.tables``
+(overall and per SculptingBench category). Failed runs appear in the CSV with their error and are
+left out of the means (the table says how many runs each mean covers).
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import io
 import math
-from collections import OrderedDict, defaultdict
+from collections import defaultdict
 from pathlib import Path
 from typing import Dict, List
 
@@ -50,53 +50,32 @@ def _num(x) -> str:
     return "" if x is None else f"{float(x):.6f}"
 
 
-def _means(results: List[dict]):
-    """method -> column ('all' or a category) -> metric -> (mean, count)."""
-    acc = OrderedDict()
+def _metric_rows(results: List[dict]) -> List[dict]:
+    rows = []
     for r in results:
         if r["status"] != "ok":
             continue
-        for col in ("all", r.get("category", "")):
-            for k, _ in METRICS:
-                v = (r.get("metrics") or {}).get(k)
-                if v is None or not math.isfinite(float(v)):
-                    continue
-                acc.setdefault(r["method"], defaultdict(lambda: defaultdict(list)))[col][k].append(float(v))
-    return acc
+        m = r.get("metrics") or {}
+        row = {"method": r["method"], "category": r.get("category", "")}
+        row.update({k: float(m[k]) for k, _ in METRICS if m.get(k) is not None and math.isfinite(float(m[k]))})
+        rows.append(row)
+    return rows
 
 
 def table1(results: List[dict], fmt: str = "markdown") -> str:
-    """The paper's Table 1 layout: rows = methods, columns = metric x (overall, each category)."""
-    acc = _means(results)
-    cats = []
-    for r in results:
-        c = r.get("category", "")
-        if c and c not in cats:
-            cats.append(c)
-    cols = ["all", *cats]
-    header = ["method"] + [f"{name} ({c})" for c in cols for _, name in METRICS] + ["runs"]
-    rows = []
-    for method, by_col in acc.items():
-        cells = [method]
-        for c in cols:
-            for k, _ in METRICS:
-                vals = by_col.get(c, {}).get(k, [])
-                cells.append(f"{sum(vals) / len(vals):.3f}" if vals else "–")
-        cells.append(str(len(by_col["all"]["dino"]) if by_col["all"].get("dino") else
-                         max((len(v) for v in by_col["all"].values()), default=0)))
-        rows.append(cells)
-    if fmt == "markdown":
-        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-        lines += ["| " + " | ".join(r) + " |" for r in rows]
-        return "\n".join(lines) + "\n"
-    if fmt == "latex":
-        esc = lambda s: s.replace("_", r"\_").replace("–", "--")
-        lines = [r"\begin{tabular}{l" + "c" * (len(header) - 1) + "}", r"\toprule",
-                 " & ".join(esc(h) for h in header) + r" \\", r"\midrule"]
-        lines += [" & ".join(esc(c) for c in r) + r" \\" for r in rows]
-        lines += [r"\bottomrule", r"\end{tabular}"]
-        return "\n".join(lines) + "\n"
-    raise ValueError(f"fmt must be 'markdown' or 'latex', got {fmt!r}")
+    """The paper's Table 1 (mean per method) and its per-category breakdown, over the ok runs.
+
+    Uses ``sculptjax.metrics.tables`` so that ``sculptjax eval`` and sweeps print the same layout.
+    """
+    from sculptjax.metrics.tables import summary_latex, summary_markdown
+
+    if fmt not in ("markdown", "latex"):
+        raise ValueError(f"fmt must be 'markdown' or 'latex', got {fmt!r}")
+    rows = [r for r in _metric_rows(results) if any(k in r for k, _ in METRICS)]
+    if not rows:
+        note = "no run of this sweep produced metrics (see results.csv for statuses and errors)"
+        return f"_{note}_\n" if fmt == "markdown" else f"% {note}\n"
+    return summary_markdown(rows) if fmt == "markdown" else summary_latex(rows)
 
 
 def _plots(root: Path, results: List[dict]) -> Dict[str, str]:

@@ -61,13 +61,14 @@ def test_local_sweep_records_failures_and_tables(tmp_path):
     assert len(failed) == 3 and all("fails on purpose" in r["error"] for r in failed)
     assert all(r["dino"] for r in rows if r["status"] == "ok")
     md = (tmp_path / "runs" / "table1.md").read_text()
-    assert "DINO (all)" in md and "D-RMSE (pose)" in md and "coarse" in md
+    assert "DINO" in md and "D-RMSE" in md and "pose" in md and "coarse" in md
     assert "\\begin{tabular}" in (tmp_path / "runs" / "table1.tex").read_text()
     assert (tmp_path / "runs" / "plot_enhance_tau_f.png").is_file()
     # The mean in the table is the mean of the ok runs of that method.
     ok = [r for r in results if r["method"] == "coarse" and r["status"] == "ok"]
     mean = np.mean([r["metrics"]["dino"] for r in ok])
     assert f"{mean:.3f}" in [line for line in md.splitlines() if line.startswith("| coarse")][0]
+    assert "tau_f=0.4" in md
     # A second sweep into the same root without --resume is refused; with it nothing re-runs.
     with pytest.raises(InputError, match="--resume"):
         run_sweep(spec, run_fn=FAKE)

@@ -1,0 +1,116 @@
+"""The pipeline's config schema (``configs/pipeline/default.yaml`` overrides it, then key=value).
+
+Defaults follow the paper and the official code: reference view (elevation 0, azimuth 0,
+distance 3.8, fovy 20), recentring to at least 20 % of the area, marching cubes at 128, the
+enhancement of ``sculptjax.diffusion.enhance.EnhanceConfig`` (tau_f 0.2, tau_A 0.5, 100 DDIM
+steps, guidance 5, ControlNet scale 0.5, refiner for the last 10 %).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import List, Optional
+
+from sculptjax.diffusion.enhance import EnhanceConfig
+
+__all__ = ["PipelineConfig", "MaskConfig", "RecenterConfig", "ReconstructConfig", "ExtractStageConfig",
+           "RenderConfig", "InpaintConfig", "EnhanceStageConfig", "EvaluateConfig", "METHODS"]
+
+# Table 1's rows: 'coarse' is the coarse rendering composited on the background (no diffusion);
+# the others are sculptjax.diffusion.enhance.ABLATIONS names.
+METHODS = ("coarse", "ours", "sdedit_0.4", "sdedit_0.6", "dreambooth", "no_feature_injection",
+           "no_attention_injection", "no_depth_control", "no_blend", "no_refiner",
+           "inject_up0_attention", "inject_up1_attention", "inject_up01_resnets")
+
+
+@dataclass
+class MaskConfig:
+    """method: 'auto' (given mask, else the image's alpha, else segmentation), 'given', 'alpha' or
+    'segment' (a clean-background segmentation); threshold binarises soft masks."""
+
+    method: str = "auto"
+    threshold: float = 0.5
+
+
+@dataclass
+class RecenterConfig:
+    enabled: bool = True
+    min_area: float = 0.2
+
+
+@dataclass
+class ReconstructConfig:
+    """config: a reconstruct YAML (configs/reconstruct/*.yaml); guidance: the Zero-1-to-3 folder
+    or repo id; overrides: key=value for the reconstruct config."""
+
+    config: str = "configs/reconstruct/zero123.yaml"
+    guidance: str = "bennyguo/zero123-xl-diffusers"
+    overrides: List[str] = field(default_factory=list)
+
+
+@dataclass
+class ExtractStageConfig:
+    resolution: int = 128
+    threshold: Optional[float] = 25.0
+    texture_size: int = 1024
+
+
+@dataclass
+class RenderConfig:
+    """The coarse render (at the photo's size): the reference view and the shading ('albedo' or
+    'official')."""
+
+    shading: str = "albedo"
+    elevation: float = 0.0
+    azimuth: float = 0.0
+    distance: float = 3.8
+    fovy: float = 20.0
+
+
+@dataclass
+class InpaintConfig:
+    """method: 'given' uses the case's background when it has one, else the classical inpainting
+    ('biharmonic' or 'telea') of the photo under the dilated mask."""
+
+    method: str = "biharmonic"
+    dilation: int = 15
+
+
+@dataclass
+class EnhanceStageConfig:
+    """method: a row of Table 1 (``METHODS``); weights: a folder holding the diffusers folders
+    stable-diffusion-xl-base-1.0/, controlnet-depth-sdxl-1.0/, stable-diffusion-xl-refiner-1.0/
+    (as ``sculptjax enhance --weights``); lora: a DreamBooth LoRA file, or train_lora to fit one on
+    the photo first (lora_steps); size: the square size the diffusion runs at (1024 for SDXL);
+    params: the enhancement's own knobs (tau_f, tau_A, guidance_scale, ...)."""
+
+    method: str = "ours"
+    weights: Optional[str] = None
+    lora: Optional[str] = None
+    train_lora: bool = False
+    lora_steps: int = 500
+    size: int = 1024
+    params: EnhanceConfig = field(default_factory=EnhanceConfig)
+
+
+@dataclass
+class EvaluateConfig:
+    enabled: bool = True
+    dino: str = "facebook/dino-vits16"
+    clip: str = "openai/clip-vit-base-patch32"
+    midas: str = "Intel/dpt-hybrid-midas"
+    depth_scaling: str = "raw"
+
+
+@dataclass
+class PipelineConfig:
+    seed: int = 0
+    stop_after: Optional[str] = None
+    mask: MaskConfig = field(default_factory=MaskConfig)
+    recenter: RecenterConfig = field(default_factory=RecenterConfig)
+    reconstruct: ReconstructConfig = field(default_factory=ReconstructConfig)
+    extract: ExtractStageConfig = field(default_factory=ExtractStageConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    inpaint: InpaintConfig = field(default_factory=InpaintConfig)
+    enhance: EnhanceStageConfig = field(default_factory=EnhanceStageConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)

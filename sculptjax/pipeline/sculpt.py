@@ -1,0 +1,429 @@
+"""The end-to-end pipeline: photo -> mask -> recentre -> reconstruct -> edit -> render -> inpaint
+-> enhance -> evaluate, each a content-hashed stage in the run folder (``pipeline/stages.py``).
+
+Cameras: the object is reconstructed in the recentred frame from the reference view
+(``cfg.render``); ``recenter.photo_camera`` maps that camera back to the photo, so the edited
+object is rendered straight into the photo's frame. A case that brings its own mesh (``mesh=``)
+skips reconstruction and is taken to be seen by the reference camera in the photo's own frame.
+
+A stage that needs model weights checks for them before it starts; when they are missing the
+pipeline stops there with a MissingWeightsError naming the folders, after writing the manifest
+and the contact sheet of everything computed so far.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, Optional, Sequence
+
+import numpy as np
+from rich.console import Console
+
+from sculptjax.errors import ConfigError, InputError, MissingWeightsError
+from sculptjax.io.atomic import atomic_path, ensure_writable_dir
+from sculptjax.io.images import load_image, load_mask, save_image
+from sculptjax.pipeline.config import METHODS, PipelineConfig
+from sculptjax.pipeline.stages import StageResult, file_digest, run_stage
+
+__all__ = ["STAGES", "SculptResult", "sculpt", "sculpt_run", "load_pipeline_config"]
+
+STAGES = ("mask", "recenter", "reconstruct", "edit", "inpaint", "render", "enhance", "evaluate")
+
+
+@dataclass
+class SculptResult:
+    run_dir: Path
+    stages: Dict[str, StageResult] = field(default_factory=dict)
+    stopped: Optional[str] = None  # the message of a stop for missing weights
+    metrics: Dict[str, float] = field(default_factory=dict)
+
+
+def load_pipeline_config(path=None, overrides: Sequence[str] = ()) -> PipelineConfig:
+    from sculptjax.config import load_config
+
+    cfg = load_config(PipelineConfig, path, overrides)
+    if cfg.enhance.method not in METHODS:
+        raise ConfigError(f"enhance.method={cfg.enhance.method!r} is not one of {list(METHODS)}")
+    if cfg.stop_after is not None and cfg.stop_after not in STAGES:
+        raise ConfigError(f"stop_after={cfg.stop_after!r} is not one of {list(STAGES)}")
+    return cfg
+
+
+# ----------------------------------------------------------------------------------- stages
+def _stage_mask(cfg, image, mask):
+    def fn(d: Path):
+        rgb, alpha = load_image(image)
+        m = None
+        method = cfg.mask.method
+        if method in ("auto", "given") and mask is not None:
+            m = load_mask(mask)
+        elif method in ("auto", "alpha") and alpha is not None:
+            m = alpha
+        elif method in ("auto", "segment"):
+            from sculptjax.pipeline.segment import segment_clean_background
+
+            m = segment_clean_background(rgb)
+        if m is None:
+            raise InputError(f"mask.method={method!r} but the case has no mask file and {image} no alpha; "
+                             "give --mask, an RGBA image, or mask.method=segment")
+        if m.shape != rgb.shape[:2]:
+            raise InputError(f"mask is {m.shape[1]}x{m.shape[0]} but the image is {rgb.shape[1]}x{rgb.shape[0]}")
+        m = (m > cfg.mask.threshold).astype(np.float32)
+        if not m.any():
+            raise InputError(f"the object mask of {image} is empty after thresholding at {cfg.mask.threshold}")
+        return {"image": save_image(d / "input.png", rgb), "mask": save_image(d / "mask.png", m)}, \
+            {"size": list(rgb.shape[:2]), "area": float(m.mean())}
+    return fn
+
+
+def _stage_recenter(cfg, mask_files):
+    def fn(d: Path):
+        from sculptjax.pipeline.recenter import apply_recenter, recenter_params
+
+        rgb, _ = load_image(mask_files["image"])
+        m = load_mask(mask_files["mask"])
+        rec = recenter_params(m, cfg.recenter.min_area) if cfg.recenter.enabled else None
+        if rec is None:
+            img2, m2 = rgb, m
+            info = {"shift": [0.0, 0.0], "scale": 1.0, "size": [rgb.shape[1], rgb.shape[0]]}
+        else:
+            img2, m2 = apply_recenter(rgb, m, rec)
+            info = rec.to_dict()
+        with atomic_path(d / "recenter.json") as tmp:
+            tmp.write_text(json.dumps(info))
+        return {"object": save_image(d / "object.png", img2, mask=m2), "recenter": d / "recenter.json"}, info
+    return fn
+
+
+def _stage_reconstruct(cfg, case_mesh, recenter_files):
+    def fn(d: Path):
+        if case_mesh is not None:
+            return {"mesh": case_mesh}, {"source": "given"}
+        from sculptjax.commands.reconstruct import load_input
+        from sculptjax.config import load_config
+        from sculptjax.extract import Field, export_mesh, extract_textured_mesh
+        from sculptjax.nerf.config import ReconstructConfig
+        from sculptjax.nerf.field import make_field_fn
+        from sculptjax.nerf.train import train_guided
+        from sculptjax.nerf.zero123 import load_zero123_guidance
+
+        rcfg = load_config(ReconstructConfig, cfg.reconstruct.config, cfg.reconstruct.overrides).validate()
+        rgb, m = load_input(recenter_files["object"])
+        r = rcfg.reference
+        guidance = load_zero123_guidance(cfg.reconstruct.guidance, rgb, m, elevation=r.elevation,
+                                         azimuth=r.azimuth, distance=r.distance,
+                                         guidance_scale=rcfg.guidance.guidance_scale, sds=rcfg.guidance.sds_config())
+        state, _ = train_guided(rcfg, rgb, m, guidance, out_dir=d, resume=True)
+        fcfg = rcfg.field.field_config()
+        bound = np.array([[-fcfg.radius] * 3, [fcfg.radius] * 3], np.float32)
+        field_ = Field(make_field_fn(fcfg), state.params, bound)
+        files = export_mesh(extract_textured_mesh(field_).mesh, d / "mesh", name="reconstruction")
+        glb = next(v for v in files.values() if str(v).endswith(".glb"))
+        return {"mesh": glb}, {"source": "reconstructed", "steps": int(state.step)}
+    return fn
+
+
+def _reference_camera(cfg, size):
+    from sculptjax.core import Camera
+
+    r = cfg.render
+    return Camera.from_spherical(r.elevation, r.azimuth, r.distance, r.fovy, width=size)
+
+
+def _photo_camera(cfg, mask_summary, recenter_summary, given_mesh: bool):
+    from sculptjax.pipeline.recenter import Recenter, photo_camera
+
+    H, W = mask_summary["size"]
+    if H != W:
+        raise InputError(f"the photo is {W}x{H}; the reference view is square: crop or pad the photo first")
+    ref = _reference_camera(cfg, W)
+    if given_mesh:
+        return ref
+    rec = Recenter(tuple(recenter_summary["shift"]), float(recenter_summary["scale"]), tuple(recenter_summary["size"]))
+    return photo_camera(ref, rec)
+
+
+def _stage_edit(edit, skeleton, mesh_path):
+    def fn(d: Path):
+        from sculptjax.core import Skeleton
+        from sculptjax.deform import apply_edits, load_edit_spec
+        from sculptjax.io.meshes import load_mesh, save_mesh
+
+        spec = load_edit_spec(edit)
+        sk = None
+        if skeleton is not None:
+            sk = Skeleton.from_dict(json.loads(Path(skeleton).read_text()))
+        res = apply_edits(spec, load_mesh(mesh_path), skeleton=sk)
+        with atomic_path(d / "edit_log.txt") as tmp:
+            tmp.write_text("\n".join(res.log) + "\n")
+        return {"mesh": save_mesh(res.mesh, d / "edited.glb"), "log": d / "edit_log.txt"}, \
+            {"ops": len(spec.ops), "objects": len(res.objects)}
+    return fn
+
+
+def _stage_inpaint(cfg, background, mask_files):
+    def fn(d: Path):
+        if background is not None:
+            bg, _ = load_image(background)
+            return {"background": save_image(d / "background.png", bg)}, {"source": "given"}
+        from sculptjax.diffusion.inpaint import inpaint_background
+
+        rgb, _ = load_image(mask_files["image"])
+        m = load_mask(mask_files["mask"])
+        bg = inpaint_background(rgb, m, method=cfg.inpaint.method, dilation=cfg.inpaint.dilation)
+        return {"background": save_image(d / "background.png", bg)}, {"source": cfg.inpaint.method}
+    return fn
+
+
+def _stage_render(cfg, camera, mesh_path, bg_path):
+    def fn(d: Path):
+        import jax.numpy as jnp
+
+        from sculptjax.core import Scene, SceneObject
+        from sculptjax.io.meshes import load_mesh
+        from sculptjax.raster import render, write_render_outputs
+
+        bg, _ = load_image(bg_path)
+        mesh = load_mesh(mesh_path)
+        scene = Scene.create([SceneObject(mesh, jnp.eye(4, dtype=jnp.float32), "edited")], camera)
+        res = render(scene, shading=cfg.render.shading)
+        files = write_render_outputs(res, d)
+        a = np.asarray(res.mask)[..., None]
+        coarse = np.asarray(res.rgb) * a + bg * (1 - a)
+        files["coarse"] = str(save_image(d / "coarse.png", coarse))
+        return files, {"coverage": float(np.asarray(res.mask).mean())}
+    return fn
+
+
+def _stage_enhance(cfg, case, files):
+    def fn(d: Path):
+        photo, _ = load_image(files["image"])
+        coarse, _ = load_image(files["coarse"])
+        if cfg.enhance.method == "coarse":
+            return {"enhanced": save_image(d / "enhanced.png", coarse)}, {"method": "coarse"}
+        return _enhance_with_models(cfg, case, files, photo, coarse, d)
+    return fn
+
+
+def _enhance_weights(cfg, params):
+    """The model folders the enhancement needs; MissingWeightsError (before the stage) if absent."""
+    from sculptjax.commands.enhance import _need_weights
+
+    return _need_weights(cfg.enhance.weights, params)
+
+
+def _enhance_params(cfg, case):
+    import dataclasses
+
+    from sculptjax.diffusion.enhance import ABLATIONS
+
+    p = cfg.enhance.params
+    over = dict(ABLATIONS[cfg.enhance.method], class_name=case["class"], azimuth=cfg.render.azimuth)
+    return dataclasses.replace(p, **over)
+
+
+def _enhance_with_models(cfg, case, files, photo, coarse, d: Path):
+    from PIL import Image
+
+    from sculptjax.diffusion.dreambooth import DreamBoothConfig, load_dreambooth_lora, save_dreambooth_lora
+    from sculptjax.diffusion.enhance_photo import enhance_photo
+    from sculptjax.models.load_unet import load_controlnet
+    from sculptjax.models.pipeline import Component, load_pipeline
+
+    params = _enhance_params(cfg, case)
+    found = _enhance_weights(cfg, params)
+    S = cfg.enhance.size
+    H, W = photo.shape[:2]
+
+    def rs(a, resample=Image.BILINEAR):
+        a = np.asarray(a, np.float32)
+        chans = a[..., None] if a.ndim == 2 else a
+        out = np.stack([np.asarray(Image.fromarray(chans[..., k], "F").resize((S, S), resample))
+                        for k in range(chans.shape[-1])], -1)
+        return out[..., 0] if a.ndim == 2 else out
+
+    depth = load_mask(files["control_depth"])
+    base = load_pipeline(found["base"])
+    controlnet = Component(*load_controlnet(found["controlnet"])) if "controlnet" in found else None
+    refiner = load_pipeline(found["refiner"]) if "refiner" in found else None
+    lora = None
+    if cfg.enhance.lora:
+        lora = load_dreambooth_lora(cfg.enhance.lora, base.unet.params)
+    elif cfg.enhance.train_lora:
+        from sculptjax.commands.enhance import _train_lora
+
+        lora = _train_lora(base, rs(photo), params, DreamBoothConfig(seed=params.seed, steps=cfg.enhance.lora_steps))
+        save_dreambooth_lora(d / "lora" / "pytorch_lora_weights.safetensors", lora)
+    res = enhance_photo(base, photo=rs(photo), coarse=rs(coarse), control_depth=rs(depth),
+                        mask=(rs(load_mask(files["render_mask"]), Image.NEAREST) > 0.5).astype(np.float32),
+                        cfg=params, controlnet=controlnet, refiner=refiner, lora=lora,
+                        photo_mask=(rs(load_mask(files["mask"]), Image.NEAREST) > 0.5).astype(np.float32),
+                        background=rs(load_image(files["background"])[0]))
+    img = res.image if (H, W) == (S, S) else rs_back(res.image, (W, H))
+    return {"enhanced": save_image(d / "enhanced.png", img)}, {"method": cfg.enhance.method, "prompt": res.prompt}
+
+
+def rs_back(a, size):
+    from PIL import Image
+
+    return np.stack([np.asarray(Image.fromarray(np.asarray(a[..., k], np.float32), "F").resize(size, Image.BILINEAR))
+                     for k in range(a.shape[-1])], -1)
+
+
+def _stage_evaluate(cfg, case, files):
+    def fn(d: Path):
+        from sculptjax.metrics import evaluate
+
+        e = cfg.evaluate
+        rows = evaluate([{"input": files["image"], "coarse": files["coarse"], "enhanced": files["enhanced"],
+                          "category": case.get("category", ""), "method": cfg.enhance.method}],
+                        dino=e.dino, clip=e.clip, midas=e.midas, depth_scaling=e.depth_scaling)
+        metrics = {k: float(rows[0][k]) for k in ("dino", "clip_i", "d_rmse") if k in rows[0]}
+        with atomic_path(d / "metrics.json") as tmp:
+            tmp.write_text(json.dumps(metrics, indent=1))
+        return {"metrics": d / "metrics.json"}, metrics
+    return fn
+
+
+def _check_metric_weights(cfg):
+    from sculptjax.io.weights import resolve_model_dir
+
+    missing = []
+    for name, repo in (("dino", cfg.evaluate.dino), ("clip", cfg.evaluate.clip), ("midas", cfg.evaluate.midas)):
+        try:
+            resolve_model_dir(repo)
+        except MissingWeightsError:
+            missing.append(f"evaluate.{name}={repo}")
+    if missing:
+        raise MissingWeightsError("the evaluation needs model folders that are not on this machine: "
+                                  + ", ".join(missing) + " (a local folder or a repo id in the local Hugging Face "
+                                  "cache; set evaluate.enabled=false to skip the metrics)")
+
+
+# ----------------------------------------------------------------------------------- driver
+def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=None, mesh=None,
+           skeleton=None, background=None, category: str = "", console: Console | None = None) -> SculptResult:
+    """Run the pipeline on one photo into ``run_dir``; cached stages are skipped.
+
+    Raises MissingWeightsError when a stage's weights are missing (after writing what was done).
+    """
+    console = console or Console(stderr=True)
+    run_dir = ensure_writable_dir(run_dir)
+    for what, p in (("image", image), ("edit spec", edit), ("mask", mask), ("mesh", mesh),
+                    ("skeleton", skeleton), ("background", background)):
+        if p is not None and not Path(p).is_file():
+            raise InputError(f"{what} file {p} does not exist")
+    case = {"class": class_name, "category": category}
+    out = SculptResult(Path(run_dir))
+    from sculptjax.config import config_to_dict
+
+    c = config_to_dict(cfg)
+    files: Dict[str, str] = {}
+
+    def stage(name, inputs, fn):
+        res = run_stage(run_dir, name, inputs, fn)
+        out.stages[name] = res
+        console.print(f"  {name:12s} {'ran' if res.ran else 'cached'}")
+        return res
+
+    def done(name):
+        return cfg.stop_after == name
+
+    try:
+        m = stage("mask", {"image": file_digest(image), "mask": file_digest(mask) if mask else None,
+                           "cfg": c["mask"]}, _stage_mask(cfg, image, mask))
+        files.update(m.files)
+        if done("mask"):
+            return out
+        rc = stage("recenter", {"up": m.digest, "cfg": c["recenter"]}, _stage_recenter(cfg, m.files))
+        if done("recenter"):
+            return out
+        rec = stage("reconstruct", {"up": rc.digest, "mesh": file_digest(mesh) if mesh else None,
+                                    "cfg": None if mesh else c["reconstruct"]},
+                    _stage_reconstruct(cfg, str(mesh) if mesh else None, rc.files))
+        if done("reconstruct"):
+            return out
+        ed = stage("edit", {"mesh": file_digest(rec.files["mesh"]), "edit": file_digest(edit),
+                            "skeleton": file_digest(skeleton) if skeleton else None},
+                   _stage_edit(edit, skeleton, rec.files["mesh"]))
+        if done("edit"):
+            return out
+        inp = stage("inpaint", {"up": m.digest, "bg": file_digest(background) if background else None,
+                                "cfg": c["inpaint"]}, _stage_inpaint(cfg, background, m.files))
+        files.update(inp.files)
+        if done("inpaint"):
+            return out
+        cam = _photo_camera(cfg, m.summary, rc.summary, mesh is not None)
+        rd = stage("render", {"mesh": file_digest(ed.files["mesh"]), "bg": inp.digest, "up": rc.digest,
+                              "cfg": c["render"]}, _stage_render(cfg, cam, ed.files["mesh"], inp.files["background"]))
+        files.update({k: v for k, v in rd.files.items() if k != "mask"})
+        files["render_mask"] = rd.files["mask"]
+        if done("render"):
+            return out
+        if cfg.enhance.method != "coarse":
+            _enhance_weights(cfg, _enhance_params(cfg, case))  # stop *before* the stage
+        en = stage("enhance", {"render": rd.digest, "photo": m.digest, "case": case, "cfg": c["enhance"]},
+                   _stage_enhance(cfg, case, files))
+        files.update(en.files)
+        if done("enhance") or not cfg.evaluate.enabled:
+            return out
+        _check_metric_weights(cfg)
+        ev = stage("evaluate", {"enhanced": file_digest(en.files["enhanced"]), "coarse": file_digest(files["coarse"]),
+                                "case": case, "cfg": c["evaluate"], "method": cfg.enhance.method},
+                   _stage_evaluate(cfg, case, files))
+        out.metrics = dict(ev.summary)
+        return out
+    except MissingWeightsError as e:
+        out.stopped = " ".join(str(e).split())
+        raise
+    finally:
+        _write_manifest(out, files)
+        _contact_sheet(out, files)
+
+
+def _write_manifest(out: SculptResult, files: Dict[str, str]) -> None:
+    man = {"stages": {k: {"ran": v.ran, "digest": v.digest, "files": v.files, "summary": v.summary}
+                      for k, v in out.stages.items()},
+           "stopped": out.stopped, "metrics": out.metrics}
+    with atomic_path(out.run_dir / "manifest.json") as tmp:
+        tmp.write_text(json.dumps(man, indent=1, default=str))
+
+
+def _contact_sheet(out: SculptResult, files: Dict[str, str]) -> None:
+    """input | mask | coarse | depth | enhanced, of what exists, as sheet.png."""
+    from sculptjax.io.depth import load_depth_exr
+
+    tiles = []
+    for key in ("image", "mask", "coarse", "depth", "enhanced"):
+        p = files.get(key)
+        if p is None or not Path(p).is_file():
+            continue
+        if key == "depth":
+            dd = load_depth_exr(p)
+            hit = dd > 0
+            t = np.zeros_like(dd)
+            if hit.any():
+                lo, hi = dd[hit].min(), dd[hit].max()
+                t[hit] = 1.0 - (dd[hit] - lo) / max(hi - lo, 1e-6) * 0.8
+            img = np.repeat(t[..., None], 3, -1)
+        else:
+            img = load_image(p)[0]
+        tiles.append(img)
+    if not tiles:
+        return
+    H = min(t.shape[0] for t in tiles)
+    tiles = [t[:H, : t.shape[1]] for t in tiles]
+    sheet = np.concatenate([np.pad(t, ((4, 4), (4, 4), (0, 0)), constant_values=1.0) for t in tiles], 1)
+    save_image(out.run_dir / "sheet.png", sheet)
+
+
+def sculpt_run(case: dict, overrides, base, run_dir) -> dict:
+    """The sweep runner's run function: a case dict, overrides and a base YAML -> metrics."""
+    cfg = load_pipeline_config(base, overrides)
+    res = sculpt(case["image"], class_name=case["class"], edit=case["edit"], cfg=cfg, run_dir=run_dir,
+                 mask=case.get("mask"), mesh=case.get("mesh"), skeleton=case.get("skeleton"),
+                 background=case.get("background"), category=case.get("category", ""),
+                 console=Console(stderr=True, quiet=True))
+    return res.metrics
