@@ -64,7 +64,8 @@ def antialias_topology(faces) -> Int[Array, "F 3"]:
 
 
 def _edge_values(x, y, w, X, Y):
-    """Edge functions q_i (i = 0..2, edge opposite corner i) at NDC points, up to a per-edge scale.
+    """Edge functions q_i (i = 0..2, edge opposite corner i) at NDC points, up to a per-edge scale,
+    and their NDC gradients (dq_i/dX, dq_i/dY) (normals of the edges in screen space).
 
     Sign convention: on the triangle all q_i share the sign of sum_i q_i. Within one edge the
     scale does not depend on the point, so ratios q_i(P) / q_i(Q) are exact.
@@ -76,14 +77,15 @@ def _edge_values(x, y, w, X, Y):
     for k in range(3):
         ok = ok & (jnp.abs(PX[k]) <= HOMOGENEOUS_LIMIT) & (jnp.abs(PY[k]) <= HOMOGENEOUS_LIMIT)
     nx, nn = (1, 2, 0), (2, 0, 1)
-    q = []
+    q, gx, gy = [], [], []
     for i in range(3):
         a, b = nx[i], nn[i]
         q2 = (PX[a] - X) * (PY[b] - Y) - (PX[b] - X) * (PY[a] - Y)
-        qh = ((y[a] * w[b] - w[a] * y[b]) * X + (w[a] * x[b] - x[a] * w[b]) * Y
-              + (x[a] * y[b] - y[a] * x[b]))
-        q.append(jnp.where(ok, q2, qh))
-    return q
+        hx, hy, hc = y[a] * w[b] - w[a] * y[b], w[a] * x[b] - x[a] * w[b], x[a] * y[b] - y[a] * x[b]
+        q.append(jnp.where(ok, q2, hx * X + hy * Y + hc))
+        gx.append(jnp.where(ok, PY[a] - PY[b], hx))
+        gy.append(jnp.where(ok, PX[b] - PX[a], hy))
+    return q, gx, gy
 
 
 def _facing(pos, faces, t):
@@ -97,8 +99,13 @@ def _facing(pos, faces, t):
     return det > 0
 
 
-def _pairs(color, tri, zw, pos, faces, topo, XA, YA, XB, YB):
-    """Colour deltas (for the A and B pixel of each pair) of one set of adjacent pixel pairs."""
+def _pairs(color, tri, zw, pos, faces, topo, XA, YA, XB, YB, horizontal: bool, height: int, width: int):
+    """Colour deltas (for the A and B pixel of each pair) of one set of adjacent pixel pairs.
+
+    As in nvdiffrast, an edge is handled by the horizontal pairs when it is more vertical than
+    horizontal on screen (in pixels) and by the vertical pairs otherwise, so that each edge
+    contributes its coverage once.
+    """
     ta, tb = tri[0], tri[1]
     za, zb = zw[0], zw[1]
     ca, cb = color[0], color[1]
@@ -112,8 +119,8 @@ def _pairs(color, tri, zw, pos, faces, topo, XA, YA, XB, YB):
     x = [ck[..., 0] for ck in c]
     y = [ck[..., 1] for ck in c]
     w = [ck[..., 3] for ck in c]
-    qp = _edge_values(x, y, w, PX, PY)
-    qq = _edge_values(x, y, w, QX, QY)
+    qp, gx, gy = _edge_values(x, y, w, PX, PY)
+    qq, _, _ = _edge_values(x, y, w, QX, QY)
     s = jnp.where(qp[0] + qp[1] + qp[2] >= 0, 1.0, -1.0)
     big = 2.0
     ts = []
@@ -125,9 +132,14 @@ def _pairs(color, tri, zw, pos, faces, topo, XA, YA, XB, YB):
     tstack = jnp.stack(ts, -1)
     edge = jnp.argmin(jax.lax.stop_gradient(tstack), axis=-1)
     t = jnp.take_along_axis(tstack, edge[..., None], -1)[..., 0]
+    gxs = jnp.take_along_axis(jax.lax.stop_gradient(jnp.stack(gx, -1)), edge[..., None], -1)[..., 0]
+    gys = jnp.take_along_axis(jax.lax.stop_gradient(jnp.stack(gy, -1)), edge[..., None], -1)[..., 0]
+    # Normal in pixel units: dq/dj = dq/dX * 2/W, dq/di = -dq/dY * 2/H.
+    nxp, nyp = jnp.abs(gxs) * (2.0 / width), jnp.abs(gys) * (2.0 / height)
+    mine = (nxp >= nyp) if horizontal else (nxp < nyp)
     opp = topo[ft0, edge]
     sil = (opp < 0) | (_facing(pos, faces, jnp.maximum(opp, 0)) != _facing(pos, faces, ft0))
-    ok = active & sil & (t <= 1.0)
+    ok = active & sil & mine & (t <= 1.0)
     cf = jnp.where(a_front[..., None], ca, cb)
     cg = jnp.where(a_front[..., None], cb, ca)
     wg = jnp.where(ok & (t >= 0.5), t - 0.5, 0.0)[..., None]
@@ -147,12 +159,12 @@ def _one(color, tri, zw, pos, faces, topo):
     # Horizontal pairs (i, j) - (i, j + 1).
     L, R = (slice(None), slice(None, -1)), (slice(None), slice(1, None))
     da, db = _pairs((color[L], color[R]), (tri[L], tri[R]), (zw[L], zw[R]), pos, faces, topo,
-                    X[L], Y[L], X[R], Y[R])
+                    X[L], Y[L], X[R], Y[R], True, h, w)
     out = out + jnp.pad(da, ((0, 0), (0, 1), (0, 0))) + jnp.pad(db, ((0, 0), (1, 0), (0, 0)))
     # Vertical pairs (i, j) - (i + 1, j).
     U, D = (slice(None, -1), slice(None)), (slice(1, None), slice(None))
     da, db = _pairs((color[U], color[D]), (tri[U], tri[D]), (zw[U], zw[D]), pos, faces, topo,
-                    X[U], Y[U], X[D], Y[D])
+                    X[U], Y[U], X[D], Y[D], False, h, w)
     out = out + jnp.pad(da, ((0, 1), (0, 0), (0, 0))) + jnp.pad(db, ((1, 0), (0, 0), (0, 0)))
     return out
 

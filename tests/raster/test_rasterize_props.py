@@ -1,0 +1,151 @@
+"""Properties of rasterize: batching, vmap/grad, plan overflow, no re-compilation, culling, bad input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+from sculptjax.core import Camera, sample_spherical_cameras
+from sculptjax.errors import InputError
+from sculptjax.raster import MAX_RESOLUTION, RasterPlan, WINDOWS, interpolate, raster_plan, rasterize
+from sculptjax.raster import rasterize as rasterize_module  # noqa: F401  (module has the jit)
+from sculptjax.raster.rasterize import _rasterize_jit
+
+RES = 64
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    m = trimesh.creation.icosphere(subdivisions=3)
+    return jnp.asarray(m.vertices * 0.8, jnp.float32), jnp.asarray(m.faces, jnp.int32)
+
+
+@pytest.fixture(scope="module")
+def views(sphere):
+    v, f = sphere
+    cams, _ = sample_spherical_cameras(jax.random.PRNGKey(3), 8, distance_range=(3.0, 4.0),
+                                       fovy_range=(25.0, 35.0), width=RES)
+    pos = jax.vmap(lambda c: c.to_clip(v))(cams)
+    return pos, raster_plan(pos, f, RES, headroom=2.0)
+
+
+def test_batch_of_8_views_equals_single_views(sphere, views):
+    v, f = sphere
+    pos, plan = views
+    batch = rasterize(pos, f, RES, plan=plan)
+    assert batch.tri_id.shape == (8, RES, RES) and batch.bary.shape == (8, RES, RES, 3)
+    for k in (0, 5):
+        one = rasterize(pos[k], f, RES, plan=plan)
+        np.testing.assert_array_equal(np.asarray(one.tri_id), np.asarray(batch.tri_id[k]))
+        np.testing.assert_allclose(np.asarray(one.bary), np.asarray(batch.bary[k]), atol=1e-6)
+    hit = np.asarray(batch.tri_id) >= 0
+    b = np.asarray(batch.bary)
+    assert hit.mean() > 0.1
+    np.testing.assert_allclose(b.sum(-1)[hit], 1.0, atol=1e-5)
+    assert np.all(b[hit] >= -1e-5) and np.all(b[~hit] == 0)
+
+
+def test_vmap_and_grad_compose(sphere, views):
+    v, f = sphere
+    pos, plan = views
+    attr = jnp.asarray(np.random.default_rng(0).random((v.shape[0], 2)), jnp.float32)
+    via_vmap = jax.vmap(lambda p: rasterize(p, f, RES, plan=plan).bary)(pos)
+    np.testing.assert_allclose(np.asarray(via_vmap), np.asarray(rasterize(pos, f, RES, plan=plan).bary),
+                               atol=1e-6)
+
+    def loss(p):
+        return jnp.sum(interpolate(attr, rasterize(p, f, RES, plan=plan), f) ** 2)
+
+    g = jax.grad(loss)(pos)
+    assert g.shape == pos.shape and np.all(np.isfinite(np.asarray(g)))
+    assert float(jnp.abs(g).sum()) > 0
+    gv = jax.vmap(jax.grad(lambda p: loss(p[None])))(pos)
+    np.testing.assert_allclose(np.asarray(gv), np.asarray(g), rtol=1e-4, atol=1e-6)
+
+
+def test_overflowing_plan_spills_and_stays_exact(sphere, views):
+    v, f = sphere
+    pos, plan = views
+    tiny = RasterPlan((8,) * len(WINDOWS), big_chunk=16)  # far too small: most triangles spill
+    a = rasterize(pos[:2], f, RES, plan=plan)
+    b = rasterize(pos[:2], f, RES, plan=tiny)
+    assert int(a.spilled.max()) == 0 and int(b.spilled.min()) > 100
+    np.testing.assert_array_equal(np.asarray(a.tri_id), np.asarray(b.tri_id))
+    np.testing.assert_allclose(np.asarray(a.zw), np.asarray(b.zw), atol=1e-6)
+
+
+def test_no_recompilation_when_camera_or_vertices_change(sphere, views):
+    v, f = sphere
+    pos, plan = views
+    rasterize(pos, f, RES, plan=plan).tri_id.block_until_ready()
+    n0 = _rasterize_jit._cache_size()
+    for seed in range(3):
+        cams, _ = sample_spherical_cameras(jax.random.PRNGKey(10 + seed), 8, distance_range=(3.2, 3.8),
+                                           fovy_range=(28.0, 32.0), width=RES)
+        vv = v + 0.01 * jax.random.normal(jax.random.PRNGKey(seed), v.shape)
+        p = jax.vmap(lambda c: c.to_clip(vv))(cams)
+        fr = rasterize(p, f, RES, plan=plan)
+        fr.tri_id.block_until_ready()
+    assert _rasterize_jit._cache_size() == n0
+
+
+def test_backface_culling_and_winding(sphere):
+    v, f = sphere
+    cam = Camera.from_spherical(20.0, 40.0, 3.5, 30.0, width=RES)
+    p = cam.to_clip(v)
+    both = rasterize(p, f, RES)
+    culled = rasterize(p, f, RES, cull_backfaces=True)
+    np.testing.assert_array_equal(np.asarray(both.tri_id), np.asarray(culled.tri_id))
+    # Reversed winding + culling keeps the far hemisphere's inside: same silhouette, deeper.
+    flipped = rasterize(p, f[:, ::-1], RES, cull_backfaces=True)
+    hit, hit_f = np.asarray(both.tri_id) >= 0, np.asarray(flipped.tri_id) >= 0
+    assert np.mean(hit != hit_f) < 0.01
+    common = hit & hit_f
+    assert np.all(np.asarray(flipped.zw)[common] > np.asarray(both.zw)[common])
+    unculled = rasterize(p, f[:, ::-1], RES)  # without culling the winding does not matter
+    np.testing.assert_array_equal(np.asarray(unculled.tri_id), np.asarray(both.tri_id))
+
+
+def test_degenerate_triangles_are_ignored(sphere):
+    v, f = sphere
+    cam = Camera.from_spherical(0.0, 0.0, 3.5, 30.0, width=RES)
+    extra = jnp.array([[0, 0, 0], [1, 1, 2], [5, 5, 5]], jnp.int32)  # zero-area faces
+    base = rasterize(cam.to_clip(v), f, RES)
+    more = rasterize(cam.to_clip(v), jnp.concatenate([f, extra]), RES)
+    np.testing.assert_array_equal(np.asarray(base.tri_id), np.asarray(more.tri_id))
+    assert np.all(np.isfinite(np.asarray(more.bary)))
+
+
+def test_uv_space_rasterization_hits_every_texel_centre():
+    # Unit square in UV as two triangles: every pixel is covered and uv = the pixel centre.
+    uv = jnp.array([[0, 0], [1, 0], [1, 1], [0, 1]], jnp.float32)
+    faces = jnp.array([[0, 1, 2], [0, 2, 3]], jnp.int32)
+    from sculptjax.raster import uv_clip_positions
+
+    fr = rasterize(uv_clip_positions(uv), faces, (16, 24))
+    assert np.all(np.asarray(fr.tri_id) >= 0)
+    got = np.asarray(interpolate(uv, fr, faces))
+    j, i = np.meshgrid(np.arange(24) + 0.5, np.arange(16) + 0.5)
+    np.testing.assert_allclose(got[..., 0], j / 24, atol=1e-6)
+    np.testing.assert_allclose(got[..., 1], 1 - i / 16, atol=1e-6)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (lambda v, f: (v, f.at[3, 1].set(10_000), RES), "faces\\[3\\]"),
+    (lambda v, f: (v.at[7, 0].set(jnp.nan), f, RES), "pos_clip contains NaN"),
+    (lambda v, f: (v.at[2, 3].set(jnp.inf), f, RES), "pos_clip contains NaN or inf"),
+    (lambda v, f: (v, f, 0), "resolution"),
+    (lambda v, f: (v, f, MAX_RESOLUTION + 1), "resolution"),
+    (lambda v, f: (v, f, (32, 32, 3)), "resolution"),
+    (lambda v, f: (v[:, :3], f, RES), "pos_clip must have shape"),
+    (lambda v, f: (v, f[:, :2], RES), "faces must have shape"),
+])
+def test_bad_input_raises_before_compiling(sphere, bad, match):
+    v, f = sphere
+    cam = Camera.from_spherical(0.0, 0.0, 3.5, 30.0, width=RES)
+    p, ff, res = bad(cam.to_clip(v), f)
+    n0 = _rasterize_jit._cache_size()
+    with pytest.raises(InputError, match=match):
+        rasterize(p, ff, res)
+    assert _rasterize_jit._cache_size() == n0

@@ -1,0 +1,151 @@
+"""render(): occlusion between objects, depth and control depth, shading, batching, gradients,
+bad input; the `sculptjax render` command and the demo stage."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+from sculptjax.core import Camera, Mesh, Scene, SceneObject, sample_spherical_cameras
+from sculptjax.errors import InputError
+from sculptjax.raster import control_depth_map, render, render_precompute
+
+RES = 48
+
+
+def _sphere(radius=0.5, colour=(0.8, 0.4, 0.2)):
+    m = trimesh.creation.icosphere(subdivisions=2, radius=radius)
+    vc = np.tile(np.asarray(colour, np.float32), (len(m.vertices), 1))
+    return Mesh.create(m.vertices, m.faces, vertex_colors=vc)
+
+
+def _placed(mesh, t):
+    return SceneObject(mesh, jnp.eye(4, dtype=jnp.float32).at[:3, 3].set(jnp.asarray(t, jnp.float32)))
+
+
+CAM = Camera.from_spherical(0.0, 0.0, 3.0, 40.0, width=RES)
+
+
+def test_objects_occlude_each_other():
+    near = _placed(_sphere(0.5, (1.0, 0.0, 0.0)), (0.6, 0.2, 0.0))   # nearer the camera (on +x)
+    far = _placed(_sphere(0.6, (0.0, 0.0, 1.0)), (-0.6, -0.1, 0.0))
+    both = render(Scene.create([far, near], CAM), antialias=False)
+    a = render(Scene.create([near], CAM), antialias=False)
+    b = render(Scene.create([far], CAM), antialias=False)
+    ma, mb = np.asarray(a.mask) > 0, np.asarray(b.mask) > 0
+    assert (ma & mb).sum() > 20  # they overlap on screen
+    np.testing.assert_array_equal(np.asarray(both.mask) > 0, ma | mb)
+    da, db = np.asarray(a.depth), np.asarray(b.depth)
+    expect = np.where(ma & mb, np.minimum(da, db), np.where(ma, da, db))
+    np.testing.assert_allclose(np.asarray(both.depth), expect, rtol=1e-6)
+    rgb = np.asarray(both.rgb)
+    assert np.all(rgb[ma, 0] > 0.5) and np.all(rgb[ma, 2] < 0.1)  # the near (red) sphere wins
+
+
+def test_depth_is_camera_z_and_control_depth_is_normalised_inverse_depth():
+    # A square facing the camera at distance 3 - 0.25: depth is constant and exact.
+    sq = Mesh.create(np.array([[0.25, -0.3, -0.3], [0.25, 0.3, -0.3], [0.25, 0.3, 0.3], [0.25, -0.3, 0.3]]),
+                     np.array([[0, 1, 2], [0, 2, 3]]))
+    r = render(Scene.create([sq], CAM), antialias=False)
+    m = np.asarray(r.mask) > 0
+    assert m.sum() > 100
+    np.testing.assert_allclose(np.asarray(r.depth)[m], 2.75, rtol=1e-6)
+    assert np.all(np.asarray(r.depth)[~m] == 0)
+    s = render(Scene.create([_sphere()], CAM), antialias=False)
+    d, mk = np.asarray(s.depth), np.asarray(s.mask) > 0
+    inv = 1 / d[mk]
+    np.testing.assert_allclose(np.asarray(s.control_depth)[mk], (inv - inv.min()) / (inv.max() - inv.min()),
+                               rtol=1e-4, atol=1e-5)
+    assert np.all(np.asarray(s.control_depth)[~mk] == 0)
+    np.testing.assert_allclose(np.asarray(control_depth_map(s.depth, s.mask)), np.asarray(s.control_depth))
+    n = np.asarray(s.normals)[mk]
+    np.testing.assert_allclose(np.linalg.norm(n, axis=-1), 1.0, atol=1e-5)
+    assert np.mean(n[:, 0]) > 0.5  # normals face the camera on +x
+
+
+def test_official_shading_is_ambient_plus_camera_light():
+    sc = Scene.create([_sphere()], CAM)
+    alb = render(sc, shading="albedo", antialias=False)
+    off = render(sc, shading="official", antialias=False)
+    m = np.asarray(alb.mask) > 0
+    ratio = np.asarray(off.rgb)[m] / np.maximum(np.asarray(alb.rgb)[m], 1e-6)
+    assert ratio.min() >= 0.1 - 1e-4 and ratio.max() <= 1 + 1e-5
+    c = RES // 2
+    np.testing.assert_allclose(np.asarray(off.rgb)[c, c], np.asarray(alb.rgb)[c, c], rtol=1e-4)  # n . l = 1
+    assert ratio.min() < 0.6  # darker toward the rim
+
+
+def test_batch_of_views_and_gradients():
+    mesh = _sphere()
+    cams, _ = sample_spherical_cameras(jax.random.PRNGKey(0), 8, distance_range=(2.5, 3.5),
+                                       fovy_range=(35.0, 45.0), width=RES)
+    sc = Scene.create([mesh], CAM)
+    pre = render_precompute(sc, cams)
+    batch = render(sc, cams, precomputed=pre)
+    assert batch.rgb.shape == (8, RES, RES, 3) and batch.depth.shape == (8, RES, RES)
+    one_cam = jax.tree_util.tree_map(lambda a: a[3], cams)
+    one = render(sc, one_cam, precomputed=pre)
+    np.testing.assert_allclose(np.asarray(one.rgb), np.asarray(batch.rgb[3]), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(one.depth), np.asarray(batch.depth[3]), atol=1e-5)
+
+    def loss(t):
+        obj = _placed(mesh, t)
+        r = render(Scene((obj,), CAM, None), CAM, precomputed=pre_one)  # create() checks on the host
+        return jnp.sum(r.rgb) + jnp.sum(r.depth)
+
+    pre_one = render_precompute(sc)
+    g = jax.grad(loss)(jnp.zeros(3, jnp.float32))
+    assert np.all(np.isfinite(np.asarray(g))) and float(jnp.abs(g).sum()) > 0
+
+
+def test_render_bad_input():
+    with pytest.raises(InputError, match="shading"):
+        render(Scene.create([_sphere()], CAM), shading="phong")
+    bad = _sphere().replace(texture=jnp.zeros((4, 4), jnp.float32))
+    with pytest.raises(InputError, match="texture must be \\(H, W, C\\)"):
+        render(Scene.create([bad], CAM))
+    nan = _sphere().replace(vertices=_sphere().vertices.at[0, 0].set(jnp.nan))
+    with pytest.raises(InputError, match="NaN"):
+        render(Scene.create([nan], CAM))
+
+
+def test_cli_render_writes_outputs(tmp_path):
+    from sculptjax.cli import main
+    from sculptjax.io.depth import load_depth_exr
+    from sculptjax.io.images import load_image
+
+    path = tmp_path / "ball.obj"
+    trimesh.creation.icosphere(subdivisions=2, radius=0.5).export(path)
+    out = tmp_path / "out"
+    assert main(["render", str(path), "--size", "40", "--distance", "3", "--fovy", "30", "--out", str(out)]) == 0
+    depth = load_depth_exr(out / "depth.exr")
+    mask = load_image(out / "mask.png")[0][..., 0] > 0.5
+    assert depth.shape == (40, 40) and mask.sum() > 100
+    assert np.all(depth[mask] > 2.4) and np.all(depth[~mask] == 0)
+    assert (out / "rgb.png").exists() and (out / "control_depth.png").exists()
+    assert main(["render", str(tmp_path / "missing.obj"), "--out", str(out)]) == 2
+    assert main(["render", str(path), "--size", "0", "--out", str(out)]) == 2
+
+
+def test_demo_stage_render(tmp_path):
+    from sculptjax.demo import build_demo_asset
+    from sculptjax.demo.context import DemoContext
+    from sculptjax.demo.stage_render import run
+    from sculptjax.io.images import load_image
+
+    ctx = DemoContext(out=tmp_path, asset=build_demo_asset(texture_size=64, background_size=64), size=64,
+                      quick=True)
+    files = run(ctx)
+    for k in ("render_rgb", "render_mask", "render_depth", "render_control_depth"):
+        assert k in files
+    mask = load_image(files["render_mask"])[0][..., 0] > 0.5
+    rgb = load_image(files["render_rgb"])[0]
+    assert 0.05 < mask.mean() < 0.6
+    bg = np.asarray(ctx.asset.background)
+    far = ~mask
+    far[1:] &= ~mask[:-1]
+    far[:-1] &= ~mask[1:]
+    far[:, 1:] &= ~mask[:, :-1]
+    far[:, :-1] &= ~mask[:, 1:]
+    np.testing.assert_allclose(rgb[far], bg[far], atol=1.0 / 255)  # background shows around it
