@@ -10,16 +10,15 @@ interleaved runs after one warm-up (compilation reported separately). Run: ``pyt
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import sys
 import tempfile
 import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-import torch
 
-from tests.metrics.helpers import TINY_BIT, TINY_VIT, randomize
+from tests.metrics.helpers import TINY_BIT, TINY_VIT
 
 DINO_S16 = dict(hidden_size=384, num_hidden_layers=12, num_attention_heads=6, intermediate_size=1536,
                 image_size=224, patch_size=16)
@@ -77,11 +76,27 @@ def main(argv=None) -> None:
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--full", action="store_true", help="also CLIP ViT-B/32 and DPT-Hybrid at full size")
     ap.add_argument("--torch-threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    ap.add_argument("--single-thread", action="store_true",
+                    help="both sides on one thread (XLA eigen threading off, torch 1 thread): a fair "
+                         "comparison on a shared machine; must be given before jax is imported")
     args = ap.parse_args(argv)
+    if args.single_thread:
+        if "jax" in sys.modules:
+            raise SystemExit("--single-thread must be set before jax is imported (run as python -m benchmarks.metrics)")
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "").replace("--xla_cpu_multi_thread_eigen=true", "")
+                                   + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+        args.torch_threads = 1
+    global jax, jnp, torch
+    import jax
+    import jax.numpy as jnp
+    import torch
+
+    from tests.metrics.helpers import randomize
+
     if args.torch_threads:
         torch.set_num_threads(args.torch_threads)
     print(f"jax {jax.__version__} ({jax.default_backend()}), torch {torch.__version__}, "
-          f"torch threads {torch.get_num_threads()}, batch {args.batch}")
+          f"torch threads {torch.get_num_threads()}, XLA single-thread {args.single_thread}, batch {args.batch}")
     print("| workload                  | ours (img/s) | torch (img/s) | ours/torch | jit (s) |")
     print("|---------------------------|--------------|---------------|------------|---------|")
     rng = np.random.default_rng(0)
