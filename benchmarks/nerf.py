@@ -11,7 +11,7 @@
    of the exported mesh relative to the bounding radius, wall time).
 
     python -m benchmarks.nerf [--points 262144] [--repeats 3]
-    python -m benchmarks.nerf photometric [--views 40] [--size 64] [--steps 1500]
+    python -m benchmarks.nerf photometric [--views 40] [--size 64] [--steps 700]
 """
 
 from __future__ import annotations
@@ -134,7 +134,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--views", type=int, default=40)
     ap.add_argument("--size", type=int, default=64)
-    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--steps", type=int, default=700)
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     if a.what == "hash":

@@ -4,10 +4,10 @@
 # need no 4096^3 finest level. Random rays from all views per step, occupancy-grid sampling,
 # importance resampling, Adam with exponential lr decay to lr_end_factor.
 seed: 0
-steps: 1500
-rays_per_step: 4096
-num_samples: 48
-num_importance: 32
+steps: 700
+rays_per_step: 2048
+num_samples: 40
+num_importance: 0
 scan_chunk: 50
 occupancy_resolution: 64
 occupancy_every: 50
@@ -20,11 +20,11 @@ mask_weight: 1.0
 lr_end_factor: 0.1
 field:
   radius: 1.0
-  n_levels: 12
+  n_levels: 8
   n_features_per_level: 2
-  log2_hashmap_size: 17
+  log2_hashmap_size: 16
   base_resolution: 16
-  per_level_scale: 1.35
+  per_level_scale: 1.5
   mlp_width: 64
   mlp_hidden_layers: 2
   blob_scale: 5.0

@@ -20,7 +20,10 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in OUT")
     p.add_argument("--no-export", action="store_true", help="skip the mesh export")
-    p.add_argument("overrides", nargs="*", help="key=value config overrides, e.g. steps=500 guidance.guidance_scale=5")
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                   help="config overrides right after IMAGE, e.g. steps=500 guidance.guidance_scale=5")
+    p.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE", dest="set_overrides",
+                   help="more config overrides (may follow other options)")
     p.set_defaults(func=run)
 
 
@@ -62,7 +65,7 @@ def run(args) -> int:
     from sculptjax.nerf.zero123 import load_zero123_guidance
 
     console = Console(stderr=True)
-    cfg = load_config(ReconstructConfig, args.config, args.overrides).validate()
+    cfg = load_config(ReconstructConfig, args.config, list(args.overrides) + list(args.set_overrides)).validate()
     rgb, mask = load_input(args.image, args.mask)
     out = ensure_writable_dir(args.out)
     r = cfg.reference

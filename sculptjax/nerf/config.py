@@ -150,10 +150,10 @@ class PhotometricConfig:
     """Multi-view photometric reconstruction (no guidance) of posed RGBA views."""
 
     seed: int = 0
-    steps: int = 1500
-    rays_per_step: int = 4096
-    num_samples: int = 48
-    num_importance: int = 32
+    steps: int = 700
+    rays_per_step: int = 2048
+    num_samples: int = 40
+    num_importance: int = 0
     scan_chunk: int = 50                 # steps per jit-compiled lax.scan block
     occupancy_resolution: int = 64       # 0: no occupancy grid
     occupancy_every: int = 50
@@ -162,7 +162,7 @@ class PhotometricConfig:
     mask_weight: float = 1.0
     lr_end_factor: float = 0.1           # exponential decay of lr to this fraction at the last step
     field: FieldSchema = dc_field(default_factory=lambda: FieldSchema(
-        radius=1.0, n_levels=12, log2_hashmap_size=17, base_resolution=16, per_level_scale=1.35,
+        radius=1.0, n_levels=8, log2_hashmap_size=16, base_resolution=16, per_level_scale=1.5,
         blob_scale=5.0, blob_std=0.5))
     optim: OptimSchema = dc_field(default_factory=OptimSchema)
 
