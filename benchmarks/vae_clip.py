@@ -7,7 +7,7 @@ Workloads (float32, no weights needed):
   * CLIP ViT-L/14 text encoder (SD/SDXL text_encoder, 123 M) and, unless ``--small``, OpenCLIP
     bigG/14 with projection (SDXL text_encoder_2, 695 M): batch 2 x 77 tokens, all hidden states.
 Medians over ``--repeats`` runs after one warm-up (compilation excluded, reported separately).
-Run: ``python -m benchmarks.vae_clip [--repeats 3] [--small]``.
+Run: ``python -m benchmarks.vae_clip [--repeats 3] [--small] [--sizes 32 64]``.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ def _row(name, t_ours, t_ref, compile_s):
     print(f"| {name:<34} | {t_ours * 1e3:10.1f} | {t_ref * 1e3:10.1f} | {t_ref / t_ours:6.2f}x | {compile_s:7.1f} |")
 
 
-def bench_vae(repeats):
+def bench_vae(repeats, sizes=(32, 64)):
     from diffusers import AutoencoderKL as TorchVAE
 
     torch.manual_seed(0)
@@ -60,7 +60,7 @@ def bench_vae(repeats):
     dec = jax.jit(lambda p, z: mod.apply({"params": p}, z, method=AutoencoderKL.decode))
     enc = jax.jit(lambda p, x: mod.apply({"params": p}, x, method=AutoencoderKL.encode).mean)
     rng = np.random.default_rng(0)
-    for s in (32, 64):
+    for s in sizes:
         z = rng.standard_normal((1, s, s, 4)).astype(np.float32)
         zj, zt = jnp.asarray(z), torch.from_numpy(z.transpose(0, 3, 1, 2).copy())
         t = time.perf_counter()
@@ -110,6 +110,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--small", action="store_true", help="skip the 695 M-parameter bigG encoder")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[32, 64], help="VAE decode latent sizes")
     args = ap.parse_args(argv)
     print(f"jax {jax.__version__} ({jax.default_backend()}), torch {torch.__version__}, "
           f"torch threads {torch.get_num_threads()}")
@@ -118,7 +119,7 @@ def main(argv=None) -> None:
     bench_clip("CLIP ViT-L/14", CLIP_L, False, args.repeats)
     if not args.small:
         bench_clip("OpenCLIP bigG/14 + proj", BIG_G, True, args.repeats)
-    bench_vae(args.repeats)
+    bench_vae(args.repeats, tuple(args.sizes))
 
 
 if __name__ == "__main__":
