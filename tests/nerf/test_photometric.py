@@ -42,7 +42,8 @@ def test_fits_analytic_sphere():
     assert psnr(ev["rgb"][0], imgs[6]) > 26.0       # a training view (measured ~29.5 dB)
     got = psnr(ev["rgb"][1], imgs[7])
     assert got > 19.0, got                          # the held-out view (measured ~22.5 dB)
-    np.testing.assert_allclose(np.asarray(ev["opacity"][1]), masks[7], atol=0.5)
+    # silhouette: binary GT coverage vs opacity, off only along the boundary (measured ~0.03)
+    assert float(np.mean(np.abs(np.asarray(ev["opacity"][1]) - masks[7]))) < 0.1
     # depth of the centre pixel: distance to the sphere's front along the axis
     c = cams[7]
     z = float(ev["depth"][1][c.height // 2, c.width // 2])
