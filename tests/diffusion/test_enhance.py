@@ -148,3 +148,36 @@ def test_cli_without_weights_names_folders_and_exits_2(tmp_path):
     assert r.returncode == 2 and "refiner" not in r.stderr.split("must hold")[1].split("Weights")[0]
     r = subprocess.run(base + ["tau_A=3"], capture_output=True, text=True)
     assert r.returncode == 2 and "tau_A" in r.stderr
+
+
+def test_refiner_handoff_matches_euler_sampler_and_blends(key):
+    """refine = the shared Euler CFG loop started from the VP->VE converted latent; with a blend-in
+    the clean result equals the background outside the mask."""
+    import pnp_standin as S
+    from sculptjax.diffusion.euler import euler_schedule
+    from sculptjax.diffusion.pnp import BlendIn
+    from sculptjax.diffusion.refiner import base_steps, handoff_cutoff, refine, refiner_start_index
+    from sculptjax.diffusion.sampling import euler_sample
+    from sculptjax.diffusion.schedules import discrete_timesteps
+
+    p = S.init(key)
+    eps = S.make_unet_fn(p)
+    fn = lambda x, t, c: eps(x, t, c)  # noqa: E731
+    N = 20
+    cut = handoff_cutoff(1000, 0.9)
+    assert cut == 100
+    assert base_steps(discrete_timesteps(S.SDXL_SCHEDULE, N), cut) == 18  # 951..101
+    es = euler_schedule(S.SDXL_SCHEDULE, N)
+    start = refiner_start_index(discrete_timesteps(S.SDXL_SCHEDULE, N, dtype=np.float32), cut)
+    assert float(es.timesteps[start]) == 51.0
+    z = jax.random.normal(jax.random.PRNGKey(1), (4, 4, S.C))
+    c, u = S.text(jax.random.PRNGKey(2)), S.text(jax.random.PRNGKey(3))
+    ours = refine(fn, es, z, c, u, start_index=start, guidance_scale=4.0)
+    s0 = float(es.sigmas[start])
+    ref = euler_sample(fn, es, z[None] * np.sqrt(s0 ** 2 + 1), c, u, guidance_scale=4.0, start_index=start).sample[0]
+    np.testing.assert_allclose(np.asarray(ours), np.asarray(ref), rtol=1e-5, atol=1e-5)
+    bg = jax.random.normal(jax.random.PRNGKey(4), (4, 4, S.C))
+    mask = jnp.zeros((4, 4)).at[:2].set(1.0)
+    out = np.asarray(refine(fn, es, z, c, u, start_index=start, blend=BlendIn(mask, bg, jax.random.PRNGKey(5))))
+    np.testing.assert_array_equal(out[2:], np.asarray(bg)[2:])
+    assert np.abs(out[:2] - np.asarray(bg)[:2]).max() > 1e-3
