@@ -1,0 +1,107 @@
+"""The pipeline end to end: stage caching, the stop before missing weights, and a full run with
+tiny random model folders (plumbing, not quality)."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sculptjax.errors import MissingWeightsError
+from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
+from sculptjax.pipeline.stages import read_stage_log
+from sculptjax.sweep.builtin import write_builtin_cases
+from sculptjax.sweep.cases import load_case_manifest
+
+TESTS = Path(__file__).resolve().parents[1]
+
+
+def _load(name, path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cases")
+    return {c.category: c for c in load_case_manifest(write_builtin_cases(d, size=64))}
+
+
+def _run(case, run_dir, overrides):
+    cfg = load_pipeline_config(None, overrides)
+    return sculpt(case.image, class_name=case.class_name, edit=case.edit, cfg=cfg, run_dir=run_dir,
+                  mask=case.mask, mesh=case.mesh, skeleton=case.skeleton, background=case.background,
+                  category=case.category)
+
+
+def _last_run(log, stages):
+    return {line.split()[1]: line.split()[0] for line in log[-stages:]}
+
+
+def test_stops_before_enhance_without_weights_and_keeps_outputs(cases, tmp_path):
+    with pytest.raises(MissingWeightsError, match="stable-diffusion-xl-base-1.0"):
+        _run(cases["rotation"], tmp_path, [])
+    man = json.loads((tmp_path / "manifest.json").read_text())
+    assert "stable-diffusion-xl-base-1.0" in man["stopped"]
+    assert set(man["stages"]) == {"mask", "recenter", "reconstruct", "edit", "inpaint", "render"}
+    assert (tmp_path / "render" / "coarse.png").is_file() and (tmp_path / "render" / "depth.exr").is_file()
+    assert (tmp_path / "sheet.png").is_file()
+
+
+def test_rerun_is_cached_and_a_changed_edit_reruns_downstream(cases, tmp_path):
+    ov = ["enhance.method=coarse", "evaluate.enabled=false"]
+    _run(cases["translation"], tmp_path, ov)
+    _run(cases["translation"], tmp_path, ov)
+    log = read_stage_log(tmp_path)
+    assert all(s == "cached" for s in _last_run(log, 7).values())
+    coarse = tmp_path / "render" / "coarse.png"
+    enhanced = tmp_path / "enhance" / "enhanced.png"
+    assert coarse.read_bytes() == enhanced.read_bytes()  # 'coarse' is Table 1's coarse-rendering row
+    # A different render shading changes the render and everything after it, nothing before.
+    _run(cases["translation"], tmp_path, ov + ["render.shading=official"])
+    last = _last_run(read_stage_log(tmp_path), 7)
+    assert [last[s] for s in ("mask", "recenter", "reconstruct", "edit", "inpaint")] == ["cached"] * 5
+    assert last["render"] == "ran" and last["enhance"] == "ran"
+
+
+@pytest.fixture(scope="module")
+def tiny_weights(tmp_path_factory):
+    """DIR/stable-diffusion-xl-base-1.0 (tiny SDXL pipeline), DIR/controlnet-depth-sdxl-1.0, and tiny
+    DINO / CLIP / MiDaS folders, all random, saved by diffusers / transformers."""
+    from diffusers import ControlNetModel
+
+    root = tmp_path_factory.mktemp("weights")
+    loader = _load("_tiny_sdxl_builder", TESTS / "models" / "test_pipeline_loader.py")
+    pipe = loader.build_tiny_sdxl(root / "stable-diffusion-xl-base-1.0")
+    # the tiny VAE downsamples by 2, so the condition embedding must too (two levels: one stride-2 conv)
+    cn = ControlNetModel.from_unet(pipe.unet, conditioning_embedding_out_channels=(8, 16))
+    cn.save_pretrained(root / "controlnet-depth-sdxl-1.0")
+    h = _load("_tiny_metric_helpers", TESTS / "metrics" / "helpers.py")
+    h.vit_folder(root / "dino")
+    h.clip_folder(root / "clip")
+    h.dpt_folder(root / "midas")
+    return root
+
+
+def test_full_pipeline_with_tiny_models_and_tau_change_reruns_only_enhancement(cases, tiny_weights, tmp_path):
+    w = tiny_weights
+    ov = [f"enhance.weights={w}", "enhance.size=32", "enhance.params.num_inference_steps=4",
+          "enhance.params.use_refiner=false", "enhance.params.mask_dilation=3",
+          f"evaluate.dino={w / 'dino'}", f"evaluate.clip={w / 'clip'}", f"evaluate.midas={w / 'midas'}"]
+    res = _run(cases["pose"], tmp_path, ov)
+    assert set(res.metrics) == {"dino", "clip_i", "d_rmse"}
+    assert all(np.isfinite(v) for v in res.metrics.values())
+    assert -1.0 <= res.metrics["dino"] <= 1.0 and res.metrics["d_rmse"] >= 0.0
+    first = _last_run(read_stage_log(tmp_path), 8)
+    assert set(first.values()) == {"ran"}
+    enhanced = (tmp_path / "enhance" / "enhanced.png").read_bytes()
+    _run(cases["pose"], tmp_path, ov + ["enhance.params.tau_f=0.6"])
+    second = _last_run(read_stage_log(tmp_path), 8)
+    before = ("mask", "recenter", "reconstruct", "edit", "inpaint", "render")
+    assert [second[s] for s in before] == ["cached"] * len(before)
+    assert second["enhance"] == "ran"  # the evaluation follows the new enhanced image
+    assert (tmp_path / "enhance" / "enhanced.png").read_bytes() != enhanced
+    assert (tmp_path / "sheet.png").is_file()
