@@ -141,14 +141,19 @@ def _child(side: str, size: int, reps: int):
         module = unet_from_config(SDXL_BASE)
         x0, t0, c0, a0 = module.example_inputs((1, 8, 8))
         template = jax.eval_shape(lambda: module.init(jax.random.PRNGKey(0), x0, t0, c0, added_cond=a0))["params"]
-        rng = np.random.default_rng(0)
-        flat = {}
+        # random values from one shared pool (speed does not depend on the values; drawing 2.57 B
+        # normals one by one takes minutes on this machine)
+        pool = np.random.default_rng(0).standard_normal(1 << 24, dtype=np.float32)
+        flat, off = {}, 0
         for path, leaf in flatten_params(template).items():
+            n = int(np.prod(leaf.shape))
             if path[-1] == "scale":
                 arr = np.ones(leaf.shape, np.float32)
             else:
                 fan_in = int(np.prod(leaf.shape[:-1])) if len(leaf.shape) > 1 else leaf.shape[0]
-                arr = rng.standard_normal(leaf.shape, dtype=np.float32) * np.float32(fan_in ** -0.5)
+                idx = (off + np.arange(n)) % pool.size
+                off = (off + 7919 * n) % pool.size
+                arr = (pool[idx] * np.float32(fan_in ** -0.5)).reshape(leaf.shape)
             flat[path] = jnp.asarray(arr)
             del arr
         params = unflatten_params(flat)

@@ -131,7 +131,8 @@ class UNet2DCondition(nn.Module):
         B = sample.shape[0]
         if injection is not None:
             self._check_injection(injection)
-            if B % injection.plan.n_streams:
+            injecting = injection.inject_resnets is not None or injection.inject_attentions is not None
+            if injecting and B % injection.plan.n_streams:
                 raise ConfigError(f"injection: batch {B} is not a multiple of n_streams={injection.plan.n_streams}")
         emb = time_and_added_embedding(self, cfg, timesteps, B, added_cond, dt)
         ctx = encoder_hidden_states.astype(dt)

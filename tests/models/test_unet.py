@@ -52,7 +52,8 @@ def test_scalar_timestep_and_bf16(saved, rng):
     module, params = load_unet(d, dtype=jnp.bfloat16)
     assert params["conv_in"]["kernel"].dtype == jnp.bfloat16
     x, t, ctx, _ = sdxl_inputs(rng, 2, 8, 8, SD1_TINY)
-    out = module.apply({"params": params}, jnp.asarray(x, jnp.bfloat16), 500.0, jnp.asarray(ctx, jnp.bfloat16))
+    out = jax.jit(lambda p, x, c: module.apply({"params": p}, x, 500.0, c))(
+        params, jnp.asarray(x, jnp.bfloat16), jnp.asarray(ctx, jnp.bfloat16))
     with torch.no_grad():
         ref = tm(nchw(x), 500, torch.from_numpy(ctx)).sample
     assert out.dtype == jnp.bfloat16
