@@ -84,17 +84,21 @@ def _principal_angle(mask):
     return 0.5 * np.degrees(np.arctan2(2 * np.mean(x * y), np.mean(x * x) - np.mean(y * y)))
 
 
-def test_42_degree_rotation_measured_on_the_render():
+@pytest.mark.parametrize("frame,elevation", [("camera", 0.0), ("world", 90.0)])
+def test_42_degree_rotation_measured_on_the_render(frame, elevation):
+    """About the camera's viewing axis (or world z seen from straight above) through the centroid,
+    the rotation is an exact image rotation: measure it on the silhouette and on landmarks."""
     from sculptjax.raster.render import render
 
     mesh = _bar()
-    cam = Camera.from_spherical(0.0, 0.0, 3.8, 20.0, width=256)
-    spec = parse_edit_spec("edits:\n  - {op: rotate, axis: z, frame: camera, degrees: 42}\n", "s.yaml")
+    cam = Camera.from_spherical(elevation, 0.0, 3.8, 20.0, width=256)
+    spec = parse_edit_spec(f"edits:\n  - {{op: rotate, axis: z, frame: {frame}, degrees: 42}}\n", "s.yaml")
     res = apply_edits(spec, mesh, camera=cam)
     before = np.asarray(render(Scene.create([mesh], cam)).mask)
     after = np.asarray(render(Scene.create(res.objects, cam)).mask)
     a0, a1 = _principal_angle(before), _principal_angle(after)
-    assert abs((a1 - a0) - 42.0) < 0.5, (a0, a1)
+    err = ((a1 - a0 - 42.0 + 90.0) % 180.0) - 90.0  # an axis angle is defined modulo 180
+    assert abs(err) < 0.5, (a0, a1)
     # projected landmarks: every vertex turns by exactly 42 degrees about the principal point
     p0, _ = cam.project(mesh.vertices)
     p1, _ = cam.project(res.objects[0].world_mesh().vertices)
