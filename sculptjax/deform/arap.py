@@ -387,6 +387,8 @@ def arap_solve(data: ArapData, handle_targets: Float[Array, "B 3"], *, max_iters
     ``tol=0`` to run exactly ``max_iters``. ``init`` defaults to the rest shape; the handles are
     snapped to their targets before the first local step, as libigl does.
     Differentiable in ``handle_targets`` (implicit differentiation of the fixed point).
+    float64 needs ``jax.config.update("jax_enable_x64", True)``: the host solve runs on a
+    callback thread, which does not see a ``with jax.enable_x64():`` context.
     """
     B = data.handle_ids.shape[0]
     tgt = jnp.asarray(handle_targets)
