@@ -1,0 +1,29 @@
+"""The sweep runner over the real pipeline on built-in cases (coarse rendering, no weights)."""
+
+import csv
+import io
+from pathlib import Path
+
+import yaml
+
+from sculptjax.sweep import load_case_manifest, load_sweep, run_sweep, save_case_manifest
+from sculptjax.sweep.builtin import write_builtin_cases
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_coarse_sweep_over_builtin_cases(tmp_path):
+    cases = load_case_manifest(write_builtin_cases(tmp_path / "cases", size=64))
+    subset = [c for c in cases if c.category in ("rotation", "translation")]
+    manifest = save_case_manifest(subset, tmp_path / "subset.yaml")
+    d = yaml.safe_load((REPO / "configs" / "sweeps" / "coarse_smoke.yaml").read_text())
+    d.update(base=str(REPO / "configs" / "pipeline" / "default.yaml"), cases=str(manifest),
+             run_root=str(tmp_path / "runs"))
+    (tmp_path / "sweep.yaml").write_text(yaml.safe_dump(d))
+    results = run_sweep(load_sweep(tmp_path / "sweep.yaml"))
+    assert [r["status"] for r in results] == ["ok"] * 4, [r["error"] for r in results]
+    rows = list(csv.DictReader(io.StringIO((tmp_path / "runs" / "results.csv").read_text())))
+    assert {r["case"] for r in rows} == {"creature_rotation", "creature_translation"}
+    for r in results:
+        run = tmp_path / "runs" / r["run_id"]
+        assert (run / "render" / "coarse.png").is_file() and (run / "sheet.png").is_file()
