@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 STAMP_TEST := $(VENV)/.installed-test
 DEMO_OUT ?= demo_out
 
-.PHONY: demo test venv install install-test bench clean
+.PHONY: demo test venv install install-test bench bench-deps clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -31,8 +31,21 @@ demo: $(STAMP)
 test: $(STAMP_TEST)
 	HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 $(BIN)/python -m pytest -q tests
 
-bench: $(STAMP_TEST)
-	HF_HUB_OFFLINE=1 $(BIN)/python -m benchmarks.run_all
+# The peers of the benchmarks: pyrender on OSMesa and Mitsuba 3 (llvm_ad_rgb needs libllvm19).
+bench-deps: $(STAMP_TEST)
+	apt-get update -qq && apt-get install -y -qq libosmesa6 libllvm19
+	$(BIN)/pip install -q -c constraints.txt -e '.[test,bench]'
+	$(BIN)/pip install -q --no-deps PyOpenGL==3.1.7
+
+bench: bench-deps
+	HF_HUB_OFFLINE=1 PYOPENGL_PLATFORM=osmesa $(BIN)/python -m benchmarks.raster
+	HF_HUB_OFFLINE=1 $(BIN)/python -m benchmarks.arap
+	HF_HUB_OFFLINE=1 $(BIN)/python -m benchmarks.extract
+	HF_HUB_OFFLINE=1 $(BIN)/python -m benchmarks.nerf
+	HF_HUB_OFFLINE=1 $(BIN)/python -m benchmarks.unet
+	HF_HUB_OFFLINE=1 $(BIN)/python -m benchmarks.vae_clip --small
+	HF_HUB_OFFLINE=1 $(BIN)/python -m benchmarks.metrics
+	HF_HUB_OFFLINE=1 $(BIN)/python -m benchmarks.enhance
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT)

@@ -101,7 +101,7 @@ def test_interrupted_sweep_resumes_to_the_same_csv(tmp_path):
 
 
 def test_ray_executor_matches_local(tmp_path):
-    ray = pytest.importorskip("ray")
+    import ray
     spec = load_sweep(_make_sweep(tmp_path))
     run_sweep(spec, run_fn=FAKE, run_root=tmp_path / "local")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
