@@ -74,6 +74,10 @@ def seamless_corner_uvs(uv, f):
     wide = c[..., 0].max(1) - c[..., 0].min(1) > 0.5
     low = wide[:, None] & (c[..., 0] < 0.5)
     c[..., 0] += low
+    # A pole corner takes the mean u of the face's other corners (no fan across the atlas).
+    pole = (c[..., 1] < 1e-6) | (c[..., 1] > 1 - 1e-6)
+    others = np.where(pole, 0.0, c[..., 0]).sum(1) / np.maximum((~pole).sum(1), 1)
+    c[..., 0] = np.where(pole, others[:, None], c[..., 0])
     return c.reshape(-1, 2), np.arange(3 * len(f), dtype=np.int32).reshape(-1, 3)
 
 
