@@ -78,7 +78,7 @@ def chamfer(a: np.ndarray, b: np.ndarray) -> Dict[str, float]:
 
 def reconstruct_asset(mesh: Mesh, *, n_views: int = 40, n_held_out: int = 4, size: int = 64,
                       cfg=None, progress: bool = True, extract_resolution: int = 128,
-                      texture_size: int = 512, seed: int = 0, textured: bool = True) -> dict:
+                      texture_size: int = 512, seed: int = 0, textured: bool = True, iso_threshold=25.0) -> dict:
     """Render, train, score and extract. Returns a dict of metrics, the state and the mesh."""
     import jax
     import trimesh
@@ -105,7 +105,7 @@ def reconstruct_asset(mesh: Mesh, *, n_views: int = 40, n_held_out: int = 4, siz
     r = fcfg.radius
     field = Field(make_field_fn(fcfg), state.params, np.array([[-r] * 3, [r] * 3], np.float32))
     t2 = time.perf_counter()
-    opts = ExtractOptions(isosurface=IsosurfaceOptions(resolution=extract_resolution),
+    opts = ExtractOptions(isosurface=IsosurfaceOptions(resolution=extract_resolution, threshold=iso_threshold),
                           bake=BakeOptions(texture_size=texture_size))
     if textured:
         geo = extract_textured_mesh(field, opts).mesh
@@ -142,7 +142,8 @@ def run(ctx) -> Dict[str, str]:
         cfg = PhotometricConfig(seed=ctx.seed, steps=60, rays_per_step=1024, num_samples=32,
                                 num_importance=16, scan_chunk=30, occupancy_every=30)
         out = reconstruct_asset(ctx.asset.mesh, n_views=8, n_held_out=1, size=32, cfg=cfg, progress=False,
-                                extract_resolution=64, texture_size=128, seed=ctx.seed)
+                                extract_resolution=64, texture_size=128, seed=ctx.seed,
+                                iso_threshold="auto")   # 60 steps: densities still below 25
     else:
         out = reconstruct_asset(ctx.asset.mesh, n_views=40, n_held_out=4, size=64, seed=ctx.seed)
     files = {}

@@ -14,9 +14,8 @@ the others are hashed with the Instant-NGP spatial hash (eq. 4) with primes
 
 The table of all levels is one (sum_l T_l, F) array (``params['table']``); level l owns the rows
 ``offsets[l] : offsets[l+1]``. The encoding is differentiable w.r.t. both the table and the input
-points (analytic normals need d/dx), to any order. It is *memory lean*: each level is wrapped in
-``jax.checkpoint`` so the backward pass recomputes the (N, 8) indices and weights instead of
-keeping 16 × 8 × N of each alive between forward and backward.
+points (analytic normals need d/dx), to any order. ``lean=True`` wraps each level in
+``jax.checkpoint`` (recompute indices/weights in the backward); see ``hash_encode``.
 """
 
 from __future__ import annotations
@@ -117,11 +116,12 @@ def _level_encode(table_l: Float[Array, "S F"], x: Float[Array, "N 3"], lv: _Lev
 
 
 def hash_encode(table: Float[Array, "R F"], x: Float[Array, "N 3"], cfg: HashEncodingConfig,
-                lean: bool = True) -> Float[Array, "N LF"]:
+                lean: bool = False) -> Float[Array, "N LF"]:
     """Encode points x in [0, 1]^3 (clamped) to (N, L·F) features, level-major (level 0 first).
 
-    ``lean`` (default) recomputes corner indices and weights in the backward pass (jax.checkpoint
-    per level) instead of storing them; ``lean=False`` is the plain autodiff version (benchmarks).
+    ``lean=True`` recomputes corner indices and weights in the backward pass (jax.checkpoint per
+    level) instead of storing them. On XLA:CPU this measured *more* temporary memory than plain
+    autodiff (680 vs 552 MiB for 2^18 points, benchmarks/nerf.py), so plain is the default.
     """
     x = jnp.clip(x, 0.0, 1.0)
     outs = []
