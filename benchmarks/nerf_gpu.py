@@ -72,9 +72,11 @@ def main(argv=None):
         print(f"phase from step {p.start:4d}: ref {p.ref_resolution}^2, random {p.batch} x {p.rand_resolution}^2: "
               f"{per / dt:7.2f} steps/s (first step incl. compile {compile_s:.1f} s), "
               f"loss {float(terms['total']):.4g}")
-    sched = sum(min(nxt, cfg.steps) - p.start for p, nxt in zip(ph, [q.start for q in ph[1:]] + [cfg.steps]))
-    print(f"overall {total_n / total_t:.2f} steps/s over {total_n} steps; the {sched}-step schedule would take "
-          f"about {sum((min(nxt, cfg.steps) - p.start) for p, nxt in zip(ph, [q.start for q in ph[1:]] + [cfg.steps])) / (total_n / total_t) / 60:.1f} min at that mean rate")
+    ends = [q.start for q in ph[1:]] + [cfg.steps]
+    sched = sum(min(e, cfg.steps) - p.start for p, e in zip(ph, ends))
+    rate = total_n / total_t
+    print(f"overall {rate:.2f} steps/s over {total_n} timed steps (equal steps per phase); the {sched}-step "
+          f"schedule would take about {sched / rate / 60:.1f} min at that mean rate")
 
 
 if __name__ == "__main__":
