@@ -6,6 +6,7 @@ defaults) and a photometric multi-view mode used to validate the field and rende
 
 from sculptjax.nerf.config import PhotometricConfig, ReconstructConfig
 from sculptjax.nerf.field import FieldConfig, field_apply, field_with_normals, init_field, make_field_fn
+from sculptjax.nerf.field_loader import FIELD_LOADER, is_nerf_run, load_nerf_field
 from sculptjax.nerf.hash_encoding import HashEncodingConfig, hash_encode, hash_encoding_layout, init_hash_encoding
 from sculptjax.nerf.losses import (LossWeights, mask_loss, normal_smooth_2d_loss, normal_smooth_3d_loss,
                                    opaque_loss, orientation_loss, rgb_loss, sparsity_loss)
@@ -22,6 +23,7 @@ from sculptjax.nerf.zero123 import Zero123Guidance, check_zero123_folder, load_z
 __all__ = [
     "PhotometricConfig", "ReconstructConfig",
     "FieldConfig", "field_apply", "field_with_normals", "init_field", "make_field_fn",
+    "FIELD_LOADER", "is_nerf_run", "load_nerf_field",
     "HashEncodingConfig", "hash_encode", "hash_encoding_layout", "init_hash_encoding",
     "LossWeights", "mask_loss", "normal_smooth_2d_loss", "normal_smooth_3d_loss", "opaque_loss",
     "orientation_loss", "rgb_loss", "sparsity_loss",
