@@ -21,7 +21,10 @@ from sculptjax.diffusion.inpaint import inpaint_background
 from sculptjax.diffusion.schedules import ScheduleConfig
 from sculptjax.errors import InputError
 
-__all__ = ["EnhancedImage", "enhance_photo"]
+__all__ = ["EnhancedImage", "enhance_photo", "enhance_photo_grid", "TRACED_KNOBS"]
+
+TRACED_KNOBS = ("tau_f", "tau_A", "guidance_scale", "controlnet_scale")
+"""EnhanceConfig fields that are traced: a grid over them runs as one compiled, vmapped call."""
 
 
 class EnhancedImage(NamedTuple):
@@ -58,10 +61,35 @@ def _conds(encode, refiner_encode, cfg: EnhanceConfig, size):
     return EnhanceConds(source, uncond, cond, rc, ru), prompt, negative
 
 
+def enhance_photo_grid(base, *, knobs, **kwargs):
+    """``enhance_photo`` for K settings of the traced knobs at once: one compilation, one vmapped call.
+
+    knobs: {name: K values} for names in ``TRACED_KNOBS`` (missing names take ``cfg``'s value).
+    Returns a list of K EnhancedImage, in the order of the values.
+    """
+    unknown = set(knobs) - set(TRACED_KNOBS)
+    if unknown:
+        raise InputError(f"enhance_photo_grid: {sorted(unknown)} are not traced knobs; traced: {TRACED_KNOBS}")
+    lengths = {len(v) for v in knobs.values()}
+    if len(lengths) != 1 or 0 in lengths:
+        raise InputError(f"enhance_photo_grid: every knob needs the same non-zero number of values, got "
+                         f"{ {k: len(v) for k, v in knobs.items()} }")
+    return _enhance(base, knob_grid={k: [float(x) for x in v] for k, v in knobs.items()}, **kwargs)
+
+
 def enhance_photo(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, controlnet=None, refiner=None,
                   lora=None, photo_mask=None, background=None, encode: Optional[Callable] = None,
                   refiner_encode: Optional[Callable] = None) -> EnhancedImage:
-    """Run Algorithm 1 on images with loaded models.
+    """Run Algorithm 1 on images with loaded models (see ``_enhance`` for the arguments)."""
+    return _enhance(base, photo=photo, coarse=coarse, control_depth=control_depth, mask=mask, cfg=cfg,
+                    controlnet=controlnet, refiner=refiner, lora=lora, photo_mask=photo_mask, background=background,
+                    encode=encode, refiner_encode=refiner_encode)[0]
+
+
+def _enhance(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, controlnet=None, refiner=None,
+             lora=None, photo_mask=None, background=None, encode: Optional[Callable] = None,
+             refiner_encode: Optional[Callable] = None, knob_grid=None):
+    """Run Algorithm 1 on images with loaded models; a list of EnhancedImage (one per knob setting).
 
     Args:
         base: the SDXL ``Pipeline`` (unet, vae, text encoders); ``controlnet`` / ``refiner``:
@@ -106,21 +134,32 @@ def enhance_photo(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfi
     z0, bg = _latent(base.vae, coarse), _latent(base.vae, background)
     sites = base.unet.module.site_names()
 
+    grid = knob_grid or {k: [float(getattr(cfg, k))] for k in TRACED_KNOBS}
+    grid = {k: jnp.asarray(grid.get(k, [float(getattr(cfg, k))] * len(next(iter(grid.values())))), jnp.float32)
+            for k in TRACED_KNOBS}
+
     @jax.jit
-    def run(up, cp, rp, z0, bg, img, m, conds, key):
+    def run(up, cp, rp, z0, bg, img, m, conds, key, grid):
         # params are arguments, not closed-over constants: one compilation, no constant folding of GBs
         models = EnhanceModels(
             sdxl_unet_fn(Component(base.unet.module, up)),
             None if controlnet is None else sdxl_control_fn(Component(controlnet.module, cp)), sites, sched_cfg,
             None if refiner is None else _refiner_eps(refiner.unet.module, rp), r_cfg)
-        return enhance_latents(models, conds, cfg, z0, img, m, bg, key).latent
 
-    z = run(unet_params, None if controlnet is None else controlnet.params,
-            None if refiner is None else refiner.unet.params, z0, bg, jnp.asarray(depth)[None], jnp.asarray(mask),
-            conds, jax.random.PRNGKey(cfg.seed))
-    img = vae_decode(base.vae.module, base.vae.params, from_diffusion_latent(base.vae.module.cfg, z[None]))[0]
-    image = np.clip((np.asarray(img, np.float32) + 1.0) / 2.0, 0.0, 1.0)
-    return EnhancedImage(image, background, prompt, negative)
+        def one(knobs):  # the traced knobs of one setting
+            return enhance_latents(models, conds, cfg, z0, img, m, bg, key, **knobs).latent
+
+        return jax.vmap(one)(grid)
+
+    zs = run(unet_params, None if controlnet is None else controlnet.params,
+             None if refiner is None else refiner.unet.params, z0, bg, jnp.asarray(depth)[None], jnp.asarray(mask),
+             conds, jax.random.PRNGKey(cfg.seed), grid)
+    out = []
+    for z in zs:
+        img = vae_decode(base.vae.module, base.vae.params, from_diffusion_latent(base.vae.module.cfg, z[None]))[0]
+        image = np.clip((np.asarray(img, np.float32) + 1.0) / 2.0, 0.0, 1.0)
+        out.append(EnhancedImage(image, background, prompt, negative))
+    return out
 
 
 def _refiner_eps(module, params):

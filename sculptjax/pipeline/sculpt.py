@@ -115,7 +115,10 @@ def _stage_reconstruct(cfg, case_mesh, recenter_files):
         guidance = load_zero123_guidance(cfg.reconstruct.guidance, rgb, m, elevation=r.elevation,
                                          azimuth=r.azimuth, distance=r.distance,
                                          guidance_scale=rcfg.guidance.guidance_scale, sds=rcfg.guidance.sds_config())
-        state, _ = train_guided(rcfg, rgb, m, guidance, out_dir=d, resume=True)
+        state, history = train_guided(rcfg, rgb, m, guidance, out_dir=d, resume=True)
+        from sculptjax.pipeline.logging import write_losses
+
+        write_losses(d, "reconstruct", history)
         fcfg = rcfg.field.field_config()
         bound = np.array([[-fcfg.radius] * 3, [fcfg.radius] * 3], np.float32)
         field_ = Field(make_field_fn(fcfg), state.params, bound)
@@ -380,6 +383,7 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
         raise
     finally:
         _write_manifest(out, files)
+        _write_logs(out, case, cfg)
         _contact_sheet(out, files)
 
 
@@ -389,6 +393,23 @@ def _write_manifest(out: SculptResult, files: Dict[str, str]) -> None:
            "stopped": out.stopped, "metrics": out.metrics}
     with atomic_path(out.run_dir / "manifest.json") as tmp:
         tmp.write_text(json.dumps(man, indent=1, default=str))
+
+
+def _write_logs(out: SculptResult, case: dict, cfg: PipelineConfig) -> None:
+    """stages.csv (stage, ran, seconds) and metrics.csv in the run folder; TensorBoard scalars too."""
+    from sculptjax.pipeline.logging import write_csv, write_scalars_tensorboard
+
+    rows = []
+    for name, st in out.stages.items():
+        rec = Path(out.run_dir) / name / "stage.json"
+        secs = json.loads(rec.read_text()).get("seconds") if rec.is_file() else None
+        rows.append({"stage": name, "ran": st.ran, "digest": st.digest, "seconds": secs})
+    write_csv(out.run_dir / "stages.csv", rows, ["stage", "ran", "digest", "seconds"])
+    if out.metrics:
+        write_csv(out.run_dir / "metrics.csv", [{"category": case.get("category", ""), "method": cfg.enhance.method,
+                                                 **out.metrics}])
+        write_scalars_tensorboard(out.run_dir / "tensorboard" / "metrics",
+                                  {f"metrics/{k}": [v] for k, v in out.metrics.items()})
 
 
 def _contact_sheet(out: SculptResult, files: Dict[str, str]) -> None:

@@ -69,6 +69,23 @@ def execute_run(run: dict, run_root: str, run_fn: str = DEFAULT_RUN_FN) -> dict:
     return result
 
 
+def _validate_configs(runs: List[Run]) -> None:
+    """Build every run's pipeline config before any run starts: an unknown key or a bad value
+    fails the sweep at once, naming the key and the run."""
+    from sculptjax.pipeline.sculpt import load_pipeline_config
+
+    seen = set()
+    for r in runs:
+        key = (r.base, r.overrides)
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            load_pipeline_config(r.base, r.overrides)
+        except ConfigError as e:
+            raise ConfigError(f"sweep run {r.method!r} (overrides {list(r.overrides)}): {e}") from None
+
+
 def _cases_of(spec: SweepSpec, run_root: Path) -> List[dict]:
     from sculptjax.sweep.cases import load_case_manifest
 
@@ -96,6 +113,8 @@ def run_sweep(spec: SweepSpec, *, resume: bool = False, executor: str | None = N
     root = ensure_writable_dir(root)
     cases = _cases_of(spec, root)
     runs = expand_runs(spec, cases)
+    if run_fn == DEFAULT_RUN_FN:
+        _validate_configs(runs)
     with atomic_path(marker) as tmp:
         tmp.write_text(json.dumps({"name": spec.name, "runs": [r.run_id for r in runs]}, indent=1))
     todo = [r for r in runs if (read_result(root / r.run_id) or {}).get("run_id") != r.run_id]

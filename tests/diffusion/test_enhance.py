@@ -1,6 +1,7 @@
 """The composed enhancement stage: view rule, ablation switches, end to end on tiny components
 (UNet, depth ControlNet, VAE, refiner built with diffusers) with blend-in exactness, and the CLI."""
 
+import dataclasses
 from pathlib import Path
 
 import jax
@@ -181,3 +182,31 @@ def test_refiner_handoff_matches_euler_sampler_and_blends(key):
     out = np.asarray(refine(fn, es, z, c, u, start_index=start, blend=BlendIn(mask, bg, jax.random.PRNGKey(5))))
     np.testing.assert_array_equal(out[2:], np.asarray(bg)[2:])
     assert np.abs(out[:2] - np.asarray(bg)[:2]).max() > 1e-3
+
+
+def test_knob_grid_is_one_compiled_vmapped_call_equal_to_single_runs(rng, monkeypatch):
+    import importlib
+
+    EP = importlib.import_module("sculptjax.diffusion.enhance_photo")  # the package re-exports a function of that name
+
+    base, _, controlnet = _models()
+    H = W = 64
+    photo, coarse = rng.random((H, W, 3)).astype(np.float32), rng.random((H, W, 3)).astype(np.float32)
+    depth = rng.random((H, W)).astype(np.float32)
+    mask = np.zeros((H, W), np.float32)
+    mask[20:44, 16:48] = 1.0
+    cfg = EnhanceConfig(class_name="dog", num_inference_steps=6, mask_dilation=5, use_refiner=False)
+    kw = dict(photo=photo, coarse=coarse, control_depth=depth, mask=mask, controlnet=controlnet,
+              encode=TS.fake_encoder(0))
+    traces = []
+    real = EP.enhance_latents
+    monkeypatch.setattr(EP, "enhance_latents", lambda *a, **k: traces.append(1) or real(*a, **k))
+    taus = [0.0, 0.4, 1.0]
+    grid = EP.enhance_photo_grid(base, knobs={"tau_f": taus, "guidance_scale": [5.0, 3.0, 5.0]}, cfg=cfg, **kw)
+    assert len(traces) == 1 and len(grid) == 3  # one trace (one compilation) for the whole grid
+    for k, (t, g) in enumerate(zip(taus, [5.0, 3.0, 5.0])):
+        single = EP.enhance_photo(base, cfg=dataclasses.replace(cfg, tau_f=t, guidance_scale=g), **kw)
+        np.testing.assert_allclose(grid[k].image, single.image, atol=1e-4)  # vmapped matmuls round differently
+    assert np.abs(grid[0].image - grid[2].image).max() > 1e-4  # the knob matters
+    with pytest.raises(InputError, match="traced knobs"):
+        EP.enhance_photo_grid(base, knobs={"num_inference_steps": [2]}, cfg=cfg, **kw)

@@ -105,3 +105,14 @@ def test_full_pipeline_with_tiny_models_and_tau_change_reruns_only_enhancement(c
     assert second["enhance"] == "ran"  # the evaluation follows the new enhanced image
     assert (tmp_path / "enhance" / "enhanced.png").read_bytes() != enhanced
     assert (tmp_path / "sheet.png").is_file()
+    import csv
+
+    rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
+    assert rows[0]["method"] == "ours" and float(rows[0]["dino"]) == pytest.approx(_run_metrics(tmp_path)["dino"])
+    stages = list(csv.DictReader(open(tmp_path / "stages.csv")))
+    assert [r["stage"] for r in stages][-2:] == ["enhance", "evaluate"]
+    assert list((tmp_path / "tensorboard" / "metrics").iterdir())  # tensorboardX is a test extra
+
+
+def _run_metrics(run_dir):
+    return json.loads((run_dir / "evaluate" / "metrics.json").read_text())

@@ -27,3 +27,18 @@ def test_coarse_sweep_over_builtin_cases(tmp_path):
     for r in results:
         run = tmp_path / "runs" / r["run_id"]
         assert (run / "render" / "coarse.png").is_file() and (run / "sheet.png").is_file()
+
+
+def test_unknown_override_fails_before_any_run(tmp_path):
+    import pytest
+
+    from sculptjax.errors import ConfigError
+
+    cases = load_case_manifest(write_builtin_cases(tmp_path / "cases", size=64))
+    manifest = save_case_manifest(cases[:1], tmp_path / "one.yaml")
+    d = {"name": "bad", "base": str(REPO / "configs" / "pipeline" / "default.yaml"), "cases": str(manifest),
+         "runs": [{"method": "typo", "overrides": ["enhance.params.tau_g=0.3"]}], "run_root": str(tmp_path / "runs")}
+    (tmp_path / "sweep.yaml").write_text(yaml.safe_dump(d))
+    with pytest.raises(ConfigError, match="tau_g"):
+        run_sweep(load_sweep(tmp_path / "sweep.yaml"))
+    assert not list((tmp_path / "runs").glob("*/result.json"))
