@@ -198,7 +198,8 @@ class Camera:
 
     def ray_directions(self) -> Float[Array, "H W 3"]:
         """Unit world-space ray direction through every pixel centre."""
-        j, i = jnp.meshgrid(jnp.arange(self.width) + 0.5, jnp.arange(self.height) + 0.5)
+        j, i = jnp.meshgrid(jnp.arange(self.width, dtype=jnp.float32) + 0.5,
+                            jnp.arange(self.height, dtype=jnp.float32) + 0.5)
         d = jnp.stack([(j - self.cx) / self.fx, -(i - self.cy) / self.fy, -jnp.ones_like(j)], -1)
         d = d @ self.camera_to_world[:3, :3].T
         return d / jnp.linalg.norm(d, axis=-1, keepdims=True)

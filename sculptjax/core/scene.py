@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Optional, Tuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
@@ -44,9 +45,12 @@ class Scene:
                 o = SceneObject(o, jnp.eye(4, dtype=jnp.float32), f"object{k}")
             if not isinstance(o, SceneObject):
                 raise InputError(f"scene object {k} must be a Mesh or SceneObject, got {type(o).__name__}")
-            t = np.asarray(o.transform)
-            if t.shape != (4, 4) or not np.all(np.isfinite(t)):
-                raise InputError(f"scene object {k} ({o.name}) needs a finite 4x4 transform, got shape {t.shape}")
+            t = o.transform
+            if tuple(jnp.shape(t)) != (4, 4):
+                raise InputError(f"scene object {k} ({o.name}) needs a 4x4 transform, got shape {jnp.shape(t)}")
+            # Traced transforms (inside jit/grad) are checked by the renderer, not here.
+            if not isinstance(t, jax.core.Tracer) and not np.all(np.isfinite(np.asarray(t))):
+                raise InputError(f"scene object {k} ({o.name}) has a non-finite transform")
             objs.append(o)
         bg = None
         if background is not None:

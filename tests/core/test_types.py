@@ -71,3 +71,18 @@ def test_scene_validation():
         Scene.create([m], cam, background=np.zeros((8, 8, 3)))
     with pytest.raises(InputError, match="Mesh or SceneObject"):
         Scene.create(["not a mesh"], cam)
+
+
+def test_scene_create_under_grad_and_ray_directions_strict():
+    cam = Camera.from_spherical(0.0, 0.0, 3.0, 30.0, width=4, height=3)
+    m = Mesh.create(QUAD, TRI)
+
+    def f(tx):
+        T = jnp.eye(4).at[0, 3].set(tx)
+        s = Scene.create([SceneObject(m, T, "a")], cam)
+        return s.objects[0].world_mesh().vertices.sum()
+
+    np.testing.assert_allclose(jax.grad(f)(0.5), 4.0)  # four vertices move with tx
+    d = cam.ray_directions()
+    assert d.shape == (3, 4, 3) and d.dtype == jnp.float32
+    np.testing.assert_allclose(jnp.linalg.norm(d, axis=-1), 1.0, rtol=1e-6)
