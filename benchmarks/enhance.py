@@ -16,13 +16,12 @@ UNet); ``--full`` builds the full-size SDXL UNet (random init) at 128x128 latent
 from __future__ import annotations
 
 import argparse
-import statistics
 import tempfile
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from benchmarks.timing import median_time
 
 TINY = dict(sample_size=16, in_channels=4, out_channels=4, block_out_channels=(32, 64), layers_per_block=2,
             down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
@@ -39,14 +38,7 @@ SCHED = dict(beta_start=0.00085, beta_end=0.012, beta_schedule="scaled_linear", 
              set_alpha_to_one=False, steps_offset=1)
 
 
-def _median(fn, repeats):
-    fn()  # warm-up (compilation)
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
+_median = median_time
 
 
 def main(argv=None) -> None:

@@ -8,20 +8,12 @@ cubes, voxelization (ours, narrow band, vs libigl on the full grid), xatlas, and
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
+from benchmarks.timing import median_time
 
 
-def _median(fn, repeats):
-    fn()  # warm-up (compilation)
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
+_median = median_time
 
 
 def _torch_grid(resolution, chunk=1 << 18):

@@ -19,21 +19,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import statistics
 import sys
 import time
 
 import numpy as np
+from benchmarks.timing import median_time
 
 
-def _median(fn, repeats):
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
+_median = median_time
 
 
 def _torch_hash_encode(table, x, layout, n_feat):

@@ -13,7 +13,6 @@ Run: ``python -m benchmarks.vae_clip [--repeats 3] [--small] [--sizes 32 64]``.
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 
 import jax
@@ -24,6 +23,7 @@ import torch
 from sculptjax.models.clip_text import CLIPTextConfig, CLIPTextEncoder
 from sculptjax.models.convert import torch_to_flax
 from sculptjax.models.vae import AutoencoderKL, VAEConfig
+from benchmarks.timing import median_time
 
 SDXL_VAE = dict(in_channels=3, out_channels=3, down_block_types=["DownEncoderBlock2D"] * 4,
                 up_block_types=["UpDecoderBlock2D"] * 4, block_out_channels=[128, 256, 512, 512], layers_per_block=2,
@@ -34,14 +34,7 @@ BIG_G = dict(vocab_size=49408, hidden_size=1280, intermediate_size=5120, num_hid
              max_position_embeddings=77, hidden_act="gelu", projection_dim=1280)
 
 
-def _median(fn, repeats):
-    fn()  # warm-up
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
+_median = median_time
 
 
 def _row(name, t_ours, t_ref, compile_s):
