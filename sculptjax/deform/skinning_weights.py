@@ -93,6 +93,14 @@ def bone_heat_weights(vertices, faces, skeleton: Skeleton, *, heat: float = 1.0,
         visible = np.ones(nv * ns, bool)
         idx = np.nonzero(ok)[0]
         if idx.size:
+            try:
+                from trimesh.ray.ray_pyembree import RayMeshIntersector as _Embree
+            except ImportError:
+                _Embree = ()
+            if not _Embree or not isinstance(mesh.ray, _Embree):
+                # trimesh's numpy fallback needs tens of GiB for V x J rays: refuse instead.
+                raise InputError("bone-heat visibility needs embree ray casts: pip install embreex "
+                                 "(a sculptjax dependency), or pass visibility=False")
             locs, ray_id, _ = mesh.ray.intersects_location(org[idx], direc[idx], multiple_hits=False)
             if len(ray_id):
                 hit_d = np.linalg.norm(locs - org[idx][ray_id], axis=-1)
