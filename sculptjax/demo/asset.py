@@ -7,7 +7,8 @@ radius 0.6 so that the official reference view (distance 3.8, fovy 20) frames it
 Geometry: spheres and capsules (convex hulls of two spheres) fused with a manifold3d union, so
 the surface is watertight. UVs: a cylindrical projection around the z axis, per corner, with the
 seam behind the creature (azimuth 180 degrees, u = 0); u in [0, 1) runs with the azimuth (u = 0.5
-faces the reference camera) and v with the height, and faces that straddle the seam get u + 1 on their low corners (sample with wrap='repeat').
+faces the reference camera) and v with the height; faces that straddle the seam get u + 1 on
+their low corners (sample with wrap='repeat').
 Texture: an orange body with a light belly on the front, a darker back, horizontal stripes on the
 torso, two eyes and a nose on the face: pose and rotation are visible in any render.
 """
