@@ -41,7 +41,7 @@ def write_builtin_cases(out, size: int = 256) -> Path:
     from sculptjax.io import save_image, save_mesh
     from sculptjax.raster import render
 
-    out = Path(out)
+    out = Path(out).resolve()  # the manifest stores absolute paths
     manifest = out / "cases.yaml"
     if manifest.is_file():
         return manifest

@@ -100,19 +100,29 @@ def test_interrupted_sweep_resumes_to_the_same_csv(tmp_path):
     assert (root / "results.csv").read_text() == (tmp_path / "fresh" / "results.csv").read_text()
 
 
+RAY_SCRIPT = """
+import sys
+import ray
+from sculptjax.sweep import load_sweep, run_sweep
+sweep, root, fn, repo = sys.argv[1:5]
+ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+         runtime_env={"env_vars": {"PYTHONPATH": repo}})
+spec = load_sweep(sweep)
+run_sweep(spec, run_fn=fn, run_root=root, executor="ray", max_runs=4)
+assert len(list(__import__("pathlib").Path(root).glob("*/result.json"))) == 4
+run_sweep(spec, run_fn=fn, run_root=root, executor="ray", resume=True)
+ray.shutdown()
+"""
+
+
 def test_ray_executor_matches_local(tmp_path):
-    import ray
-    spec = load_sweep(_make_sweep(tmp_path))
-    run_sweep(spec, run_fn=FAKE, run_root=tmp_path / "local")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
-             runtime_env={"env_vars": {"PYTHONPATH": str(REPO)}})
-    try:
-        run_sweep(spec, run_fn=FAKE, run_root=tmp_path / "ray", executor="ray", max_runs=4)
-        partial = len(list((tmp_path / "ray").glob("*/result.json")))
-        assert partial == 4
-        run_sweep(spec, run_fn=FAKE, run_root=tmp_path / "ray", executor="ray", resume=True)
-    finally:
-        ray.shutdown()
+    # Ray forks workers: run it in a fresh interpreter, away from this process's JAX/torch threads.
+    sweep = _make_sweep(tmp_path)
+    run_sweep(load_sweep(sweep), run_fn=FAKE, run_root=tmp_path / "local")
+    proc = subprocess.run([sys.executable, "-c", RAY_SCRIPT, str(sweep), str(tmp_path / "ray"), FAKE, str(REPO)],
+                          cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)), capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
     assert (tmp_path / "ray" / "results.csv").read_text() == (tmp_path / "local" / "results.csv").read_text()
 
 
