@@ -241,11 +241,7 @@ def _enhance_with_models(cfg, case, files, photo, coarse, d: Path):
     H, W = photo.shape[:2]
 
     def rs(a, resample=Image.BILINEAR):
-        a = np.asarray(a, np.float32)
-        chans = a[..., None] if a.ndim == 2 else a
-        out = np.stack([np.asarray(Image.fromarray(chans[..., k], "F").resize((S, S), resample))
-                        for k in range(chans.shape[-1])], -1)
-        return out[..., 0] if a.ndim == 2 else out
+        return _resize(a, (S, S), resample)
 
     depth = load_mask(files["control_depth"])
     base = load_pipeline(found["base"])
@@ -264,15 +260,20 @@ def _enhance_with_models(cfg, case, files, photo, coarse, d: Path):
                         cfg=params, controlnet=controlnet, refiner=refiner, lora=lora,
                         photo_mask=(rs(load_mask(files["mask"]), Image.NEAREST) > 0.5).astype(np.float32),
                         background=rs(load_image(files["background"])[0]))
-    img = res.image if (H, W) == (S, S) else rs_back(res.image, (W, H))
+    img = res.image if (H, W) == (S, S) else _resize(res.image, (W, H))
     return {"enhanced": save_image(d / "enhanced.png", img)}, {"method": cfg.enhance.method, "prompt": res.prompt}
 
 
-def rs_back(a, size):
+def _resize(a, size, resample=None):
+    """(H, W[, C]) float image resized to ``size`` = (width, height), per channel in float (PIL 'F')."""
     from PIL import Image
 
-    return np.stack([np.asarray(Image.fromarray(np.asarray(a[..., k], np.float32), "F").resize(size, Image.BILINEAR))
-                     for k in range(a.shape[-1])], -1)
+    resample = Image.BILINEAR if resample is None else resample
+    a = np.asarray(a, np.float32)
+    chans = a[..., None] if a.ndim == 2 else a
+    out = np.stack([np.asarray(Image.fromarray(chans[..., k], "F").resize(size, resample))
+                    for k in range(chans.shape[-1])], -1)
+    return out[..., 0] if a.ndim == 2 else out
 
 
 def _stage_evaluate(cfg, case, files):
