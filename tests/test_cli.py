@@ -1,6 +1,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -35,10 +36,17 @@ def test_demo_writes_asset_and_manifest(tmp_path):
     assert main(["demo", "--out", str(tmp_path), "--size", "64", "--quick", "--stages"]) == 0
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     for key in ("asset_glb", "skeleton", "background"):
-        assert (tmp_path / manifest["files"][key]).exists() or manifest["files"][key]
+        assert Path(manifest["files"][key]).exists()
+    assert not (tmp_path / "render").exists()  # ``--stages`` with no names runs none
     from sculptjax.io import load_mesh
     m = load_mesh(manifest["files"]["asset_glb"])
     assert m.has_texture and m.num_faces > 5000
     sk = json.loads((tmp_path / "asset" / "skeleton.json").read_text())
     assert len(sk["names"]) >= 8
     assert np.asarray(sk["rest_transforms"]).shape == (len(sk["names"]), 4, 4)
+
+
+def test_unknown_demo_stage_is_one_line_exit_2(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "sculptjax", "demo", "--out", str(tmp_path), "--stages", "rendr"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "rendr" in proc.stderr and "Traceback" not in proc.stderr

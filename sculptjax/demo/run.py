@@ -16,6 +16,7 @@ from rich.console import Console
 
 from sculptjax.demo.asset import build_demo_asset
 from sculptjax.demo.context import DemoContext
+from sculptjax.errors import InputError
 from sculptjax.io.atomic import atomic_path, ensure_writable_dir
 from sculptjax.io.images import save_image
 from sculptjax.io.meshes import save_mesh
@@ -40,6 +41,9 @@ def run_demo(out, *, size: int = 512, seed: int = 0, quick: bool = False, stages
              console: Console | None = None) -> DemoContext:
     """Build the demo scene into ``out`` and run the demo stages; returns the context."""
     console = console or Console(stderr=True)
+    unknown = sorted(set(stages or ()) - set(STAGES))
+    if unknown:
+        raise InputError(f"unknown demo stage(s) {', '.join(unknown)}; choose from {', '.join(STAGES)}")
     out = ensure_writable_dir(out)
     ctx = DemoContext(out=Path(out), asset=build_demo_asset(background_size=size), size=size,
                       seed=seed, quick=quick)
@@ -47,7 +51,8 @@ def run_demo(out, *, size: int = 512, seed: int = 0, quick: bool = False, stages
     _write_asset(ctx)
     console.print(f"[bold]asset[/bold]: {ctx.asset.mesh.num_faces} faces, "
                   f"{ctx.asset.skeleton.num_joints} joints -> {out / 'asset'}")
-    for name in stages or STAGES:
+    # an empty list (``--stages`` with no names) writes the asset only
+    for name in STAGES if stages is None else stages:
         modname = f"sculptjax.demo.stage_{name}"
         if importlib.util.find_spec(modname) is None:
             continue

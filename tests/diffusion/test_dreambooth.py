@@ -1,6 +1,8 @@
 """One-shot LoRA DreamBooth on a tiny SDXL-like UNet: the loss drops, the saved LoRA reloads
 exactly, diffusers reads the file to the same outputs, remat/bf16/prior preservation run."""
 
+import copy
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -55,12 +57,11 @@ def test_lora_training_reduces_loss_and_reloads_exactly(rng, tmp_path):
     np.testing.assert_array_equal(np.asarray(run(merge_lora(params, back))), ours)
 
     # the file is diffusers' format: a torch UNet loads it and predicts the same noise
+    # on a copy: peft's wrappers stay in a module after delete_adapters, and ``m`` is cached for other tests
+    m = copy.deepcopy(m)
     m.load_lora_adapter(str(tmp_path / "pytorch_lora_weights.safetensors"), prefix="unet", adapter_name="sks")
-    try:
-        with torch.no_grad():
-            ref = TS.torch_unet_call(m, np.asarray(x).transpose(0, 3, 1, 2).copy(), 400, cond_np).numpy()
-    finally:
-        m.delete_adapters("sks")
+    with torch.no_grad():
+        ref = TS.torch_unet_call(m, np.asarray(x).transpose(0, 3, 1, 2).copy(), 400, cond_np).numpy()
     ref = ref.transpose(0, 2, 3, 1)
     assert np.abs(ours - ref).max() / np.abs(ref).max() < 1e-4
     base = np.asarray(run(params))

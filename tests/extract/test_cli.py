@@ -63,7 +63,8 @@ def test_loader_hook(tmp_path, monkeypatch):
     ck = tmp_path / "a.ckpt"
     ck.write_bytes(b"x")
     names = [lo.name for lo in field_loaders(("fake_field_ckpt",))]
-    assert names[0] == "fake" and names[-1].startswith("mesh")
+    # The hook comes after the built-in NeRF loader and before the mesh loader, which is last.
+    assert names[-2] == "fake" and names[-1].startswith("mesh")
     f, kind = load_field(ck, None, extra_modules=("fake_field_ckpt",))
     assert kind == "fake" and float(f.params["sdf"]["radius"]) == pytest.approx(0.3)
     with pytest.raises(InputError):
