@@ -4,12 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-# Sub-folders of --weights DIR (diffusers folders, named as their Hugging Face repos).
-FOLDERS = {
-    "base": ("stable-diffusion-xl-base-1.0", "stabilityai/stable-diffusion-xl-base-1.0", "SDXL base pipeline"),
-    "controlnet": ("controlnet-depth-sdxl-1.0", "diffusers/controlnet-depth-sdxl-1.0", "depth ControlNet"),
-    "refiner": ("stable-diffusion-xl-refiner-1.0", "stabilityai/stable-diffusion-xl-refiner-1.0", "SDXL refiner"),
-}
+from sculptjax.diffusion.enhance_models import SDXL_FOLDERS, find_enhance_weights
 
 
 def add_parser(sub) -> None:
@@ -20,7 +15,7 @@ def add_parser(sub) -> None:
                     "sampling with feature (tau_f) and self-attention (tau_A) injection, background blend-in "
                     "and the SDXL refiner. All images must have one size (H, W multiples of 8; 1024 for "
                     "SDXL). --weights DIR must hold the diffusers folders " +
-                    ", ".join(f"DIR/{v[0]} ({v[2]})" for v in FOLDERS.values()) + ". Settings: EnhanceConfig "
+                    ", ".join(f"DIR/{v[0]} ({v[2]})" for v in SDXL_FOLDERS.values()) + ". Settings: EnhanceConfig "
                     "keys, e.g. tau_f=0.3 tau_A=0.5 guidance_scale=5 use_refiner=false; --ablation NAME "
                     "picks a row of the paper's Table 1 (ours, sdedit_0.4, dreambooth, no_blend, ...). "
                     "Writes OUT/enhanced.png, OUT/background.png and OUT/enhance.json.")
@@ -40,27 +35,6 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="EnhanceConfig overrides")
     p.set_defaults(func=run)
-
-
-def _need_weights(weights, cfg) -> dict:
-    from sculptjax.errors import MissingWeightsError
-
-    need = ["base"] + (["controlnet"] if cfg.use_depth_control else []) + (["refiner"] if cfg.use_refiner else [])
-    root = Path(weights) if weights else None
-    found, missing = {}, []
-    for k in need:
-        sub, repo, what = FOLDERS[k]
-        d = root / sub if root else None
-        if d is not None and d.is_dir():
-            found[k] = d
-        else:
-            missing.append(f"{sub}/ ({what}; `huggingface-cli download {repo} --local-dir DIR/{sub}`)")
-    if missing:
-        where = f"--weights {root}" if root else "no --weights folder was given; it"
-        raise MissingWeightsError(f"sculptjax enhance needs model folders that are not here: {where} must hold "
-                                  + "; ".join(missing) + ". Weights are never downloaded; set use_refiner=false / "
-                                  "use_depth_control=false to run without those")
-    return found
 
 
 def _load(path, what):
@@ -103,24 +77,21 @@ def run(args) -> int:
         prgb, palpha = _load(args.photo_mask, "--photo-mask")
         pmask = (palpha if palpha is not None else prgb[..., 0]).astype(np.float32)
     background = _load(args.background, "--background")[0] if args.background else None
-    found = _need_weights(args.weights, cfg)
+    found = find_enhance_weights(args.weights, cfg)
     out = ensure_writable_dir(args.out)
 
     from sculptjax.diffusion.dreambooth import DreamBoothConfig, load_dreambooth_lora, save_dreambooth_lora
+    from sculptjax.diffusion.enhance_models import load_enhance_weights, train_photo_lora
     from sculptjax.diffusion.enhance_photo import enhance_photo
     from sculptjax.io.images import save_image
-    from sculptjax.models.load_unet import load_controlnet
-    from sculptjax.models.pipeline import Component, load_pipeline
 
     t0 = time.perf_counter()
-    base = load_pipeline(found["base"])
-    controlnet = Component(*load_controlnet(found["controlnet"])) if "controlnet" in found else None
-    refiner = load_pipeline(found["refiner"]) if "refiner" in found else None
+    base, controlnet, refiner = load_enhance_weights(found)
     lora = None
     if args.lora:
         lora = load_dreambooth_lora(args.lora, base.unet.params)
     elif args.train_lora:
-        lora = _train_lora(base, photo, cfg, DreamBoothConfig(seed=cfg.seed))
+        lora = train_photo_lora(base, photo, cfg, DreamBoothConfig(seed=cfg.seed))
         save_dreambooth_lora(Path(out) / "lora" / "pytorch_lora_weights.safetensors", lora)
     if cfg.mode == "dreambooth" and lora is None:
         raise ConfigError("--ablation dreambooth needs a LoRA: pass --lora FILE or --train-lora")
@@ -136,20 +107,3 @@ def run(args) -> int:
     print(f"enhance: wrote {Path(out) / 'enhanced.png'} ({res.prompt!r})")
     return 0
 
-
-def _train_lora(base, photo, cfg, dcfg):
-    import jax
-    import jax.numpy as jnp
-
-    from sculptjax.diffusion.dreambooth import train_dreambooth
-    from sculptjax.diffusion.enhance import instance_prompt
-    from sculptjax.diffusion.enhance_photo import _latent
-    from sculptjax.diffusion.schedules import ScheduleConfig, alphas_cumprod_from_config
-    from sculptjax.models.pipeline import encode_prompt_sdxl, sdxl_conditioning, sdxl_time_ids
-
-    z = _latent(base.vae, photo)
-    emb = encode_prompt_sdxl(base, [instance_prompt(cfg.class_name, cfg.rare_token)], do_classifier_free_guidance=False)
-    cond, _ = sdxl_conditioning(emb, sdxl_time_ids(photo.shape[:2]))
-    ac = jnp.asarray(alphas_cumprod_from_config(ScheduleConfig.from_dict(base.scheduler_config or {})))
-    return train_dreambooth(base.unet.module, base.unet.params, z, cond, ac, dcfg,
-                            jax.random.PRNGKey(dcfg.seed)).lora

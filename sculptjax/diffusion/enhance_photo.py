@@ -8,6 +8,8 @@ background inpainting fills; default the edited mask) or a ready background.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from typing import Callable, NamedTuple, Optional
 
 import jax
@@ -20,8 +22,9 @@ from sculptjax.diffusion.enhance import (EnhanceConds, EnhanceConfig, EnhanceMod
 from sculptjax.diffusion.inpaint import inpaint_background
 from sculptjax.diffusion.schedules import ScheduleConfig
 from sculptjax.errors import InputError
+from sculptjax.models.pipeline import Component
 
-__all__ = ["EnhancedImage", "enhance_photo", "enhance_photo_grid", "TRACED_KNOBS"]
+__all__ = ["EnhancedImage", "enhance_photo", "enhance_photo_grid", "image_latent", "TRACED_KNOBS"]
 
 TRACED_KNOBS = ("tau_f", "tau_A", "guidance_scale", "controlnet_scale")
 """EnhanceConfig fields that are traced: a grid over them runs as one compiled, vmapped call."""
@@ -37,7 +40,8 @@ class EnhancedImage(NamedTuple):
     negative_prompt: str
 
 
-def _latent(vae, x):
+def image_latent(vae, x):
+    """The diffusion latent (h, w, C) of an image (H, W, 3) in [0, 1]: the scaled VAE posterior mean."""
     from sculptjax.models.vae import to_diffusion_latent, vae_encode
 
     post = vae_encode(vae.module, vae.params, jnp.asarray(x, jnp.float32)[None] * 2.0 - 1.0)
@@ -99,7 +103,7 @@ def _enhance(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, co
             (``refiner_encode`` likewise for the refiner).
     """
     from sculptjax.models.lora import merge_lora
-    from sculptjax.models.pipeline import Component, encode_prompt_sdxl
+    from sculptjax.models.pipeline import encode_prompt_sdxl
     from sculptjax.models.vae import from_diffusion_latent, vae_decode
 
     photo, coarse = np.asarray(photo, np.float32), np.asarray(coarse, np.float32)
@@ -131,26 +135,12 @@ def _enhance(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, co
     r_cfg = None
     if refiner is not None:
         r_cfg = ScheduleConfig.from_dict(refiner.scheduler_config or {}, source=f"{refiner.folder}/scheduler")
-    z0, bg = _latent(base.vae, coarse), _latent(base.vae, background)
-    sites = base.unet.module.site_names()
-
+    z0, bg = image_latent(base.vae, coarse), image_latent(base.vae, background)
     grid = knob_grid or {k: [float(getattr(cfg, k))] for k in TRACED_KNOBS}
     grid = {k: jnp.asarray(grid.get(k, [float(getattr(cfg, k))] * len(next(iter(grid.values())))), jnp.float32)
             for k in TRACED_KNOBS}
-
-    @jax.jit
-    def run(up, cp, rp, z0, bg, img, m, conds, key, grid):
-        # params are arguments, not closed-over constants: one compilation, no constant folding of GBs
-        models = EnhanceModels(
-            sdxl_unet_fn(Component(base.unet.module, up)),
-            None if controlnet is None else sdxl_control_fn(Component(controlnet.module, cp)), sites, sched_cfg,
-            None if refiner is None else _refiner_eps(refiner.unet.module, rp), r_cfg)
-
-        def one(knobs):  # the traced knobs of one setting
-            return enhance_latents(models, conds, cfg, z0, img, m, bg, key, **knobs).latent
-
-        return jax.vmap(one)(grid)
-
+    run = _compiled_enhance(base.unet.module, None if controlnet is None else controlnet.module,
+                            None if refiner is None else refiner.unet.module, sched_cfg, r_cfg, cfg)
     zs = run(unet_params, None if controlnet is None else controlnet.params,
              None if refiner is None else refiner.unet.params, z0, bg, jnp.asarray(depth)[None], jnp.asarray(mask),
              conds, jax.random.PRNGKey(cfg.seed), grid)
@@ -160,6 +150,45 @@ def _enhance(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, co
         image = np.clip((np.asarray(img, np.float32) + 1.0) / 2.0, 0.0, 1.0)
         out.append(EnhancedImage(image, background, prompt, negative))
     return out
+
+
+_COMPILED: dict = {}
+# EnhanceConfig fields that only shape the prompts, the background or the key, never the traced program
+_OUTSIDE_LATENTS = ("class_name", "rare_token", "negative_prompt", "azimuth", "view_suffix", "inpaint_method", "seed")
+
+
+def _compiled_enhance(unet_module, control_module, refiner_module, sched_cfg, r_cfg, cfg: EnhanceConfig):
+    """The jitted, knob-vmapped ``enhance_latents`` for these modules and static settings.
+
+    Kept between calls, so a second image, seed or knob value with the same models and shapes
+    reuses the compilation. Keyed by the modules' identities (held in the entry, so an id is
+    never reused while cached) and the config without its traced knobs.
+    """
+    static = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in TRACED_KNOBS + _OUTSIDE_LATENTS}
+    key = (id(unet_module), id(control_module), id(refiner_module), sched_cfg, r_cfg,
+           json.dumps(static, sort_keys=True, default=str))
+    hit = _COMPILED.get(key)
+    if hit is not None:
+        return hit[1]
+    sites = unet_module.site_names()
+
+    @jax.jit
+    def run(up, cp, rp, z0, bg, img, m, conds, key, grid):
+        # params are arguments, not closed-over constants: one compilation, no constant folding of GBs
+        models = EnhanceModels(
+            sdxl_unet_fn(Component(unet_module, up)),
+            None if control_module is None else sdxl_control_fn(Component(control_module, cp)), sites, sched_cfg,
+            None if refiner_module is None else _refiner_eps(refiner_module, rp), r_cfg)
+
+        def one(knobs):  # the traced knobs of one setting
+            return enhance_latents(models, conds, cfg, z0, img, m, bg, key, **knobs).latent
+
+        return jax.vmap(one)(grid)
+
+    if len(_COMPILED) >= 4:  # a few model sets at most: each entry pins its modules
+        _COMPILED.pop(next(iter(_COMPILED)))
+    _COMPILED[key] = ((unet_module, control_module, refiner_module), run)
+    return run
 
 
 def _refiner_eps(module, params):

@@ -7,9 +7,11 @@ crop, rescale to [0, 1], normalise ``(x - mean) / std``. Here the same resamplin
 precomputed (out, in) matrices applied in float32 under jit (so it is differentiable), clamped to
 [0, 1] after each pass as PIL's uint8 store does. The installed Pillow resamples a shrinking axis
 before a growing one, else horizontally first; we follow that order, because the clamp between
-passes makes the order matter (by up to ~20/255 on white noise). Measured against the reference
-processors on random images of odd sizes: max difference 1.12/255 before normalisation, and fewer
-than 0.05% of values beyond 1/255 (the reference rounds to uint8; we stay in float).
+passes makes the order matter (by up to ~20/255 on white noise). The resized image is rounded to
+1/255 as the reference's uint8 result is (a straight-through rounding: gradients pass as if it
+were not there). Measured against the reference processors on random images of odd sizes: at most
+one uint8 level (1/255) apart before normalisation, where the float sum lands on the other side of a
+rounding boundary than PIL's fixed-point one (without the rounding: 1.12/255).
 
 Inputs: HxW (grayscale), HxWx1, HxWx2 (gray + alpha), HxWx3, HxWx4 (RGBA); uint8 (0..255) or
 float in [0, 1]; or a path. Alpha is composited onto white (transformers' ``convert_to_rgb``) or
@@ -64,6 +66,9 @@ class PreprocessSpec:
     background: what transparent pixels become, 'white' (transformers) or 'black'.
     pil_rounding: round the first resampling pass to 1/255 as a uint8 buffer would (straight-through
       gradient). Off by default: measured, it moves us further from the installed Pillow.
+    uint8_output: round the resized image to 1/255 as the reference's uint8 result is (straight-through
+      gradient, so it stays differentiable). On by default: it bounds the difference from the
+      reference processors by one uint8 level.
     """
 
     size: int = 224
@@ -74,6 +79,7 @@ class PreprocessSpec:
     std: Tuple[float, float, float] = IMAGENET_STD
     background: Literal["white", "black"] = "white"
     pil_rounding: bool = False
+    uint8_output: bool = True
 
     def __post_init__(self):
         if self.resize not in ("shortest_edge", "exact"):
@@ -232,6 +238,8 @@ def resize_crop(rgb: Float[Array, "H W 3"], spec: PreprocessSpec) -> Float[Array
         x = pass_w(x)
     elif mh is not None:
         x = pass_h(x)
+    if spec.uint8_output and (mw is not None or mh is not None):
+        x = x + jax.lax.stop_gradient(jnp.floor(x * 255.0 + 0.5) / 255.0 - x)
     if spec.crop is not None:
         ch, cw = spec.crop
         top, left, tp, lp = _crop_box(rh, rw, ch, cw)

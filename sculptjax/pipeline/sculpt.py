@@ -38,6 +38,7 @@ class SculptResult:
     stages: Dict[str, StageResult] = field(default_factory=dict)
     stopped: Optional[str] = None  # the message of a stop for missing weights
     metrics: Dict[str, float] = field(default_factory=dict)
+    files: Dict[str, str] = field(default_factory=dict)  # the files later stages read (image, mask, coarse, ...)
 
 
 def load_pipeline_config(path=None, overrides: Sequence[str] = ()) -> PipelineConfig:
@@ -200,24 +201,32 @@ def _stage_render(cfg, camera, mesh_path, bg_path):
     return fn
 
 
-def _stage_enhance(cfg, case, files):
+def _stage_enhance(cfg, case, files, enhanced=None):
     def fn(d: Path):
-        photo, _ = load_image(files["image"])
-        coarse, _ = load_image(files["coarse"])
+        if enhanced is not None:  # computed by a grouped (vmapped) call of the sweep runner
+            return {"enhanced": save_image(d / "enhanced.png", enhanced)}, {"method": cfg.enhance.method,
+                                                                           "grouped": True}
         if cfg.enhance.method == "coarse":
+            coarse, _ = load_image(files["coarse"])
             return {"enhanced": save_image(d / "enhanced.png", coarse)}, {"method": "coarse"}
-        return _enhance_with_models(cfg, case, files, photo, coarse, d)
+        kwargs, params, size = enhance_inputs(cfg, case, files, d)
+        from sculptjax.diffusion.enhance_photo import enhance_photo
+
+        res = enhance_photo(cfg=params, **kwargs)
+        img = res.image if res.image.shape[:2] == size else _resize(res.image, size[::-1])
+        return {"enhanced": save_image(d / "enhanced.png", img)}, {"method": cfg.enhance.method, "prompt": res.prompt}
     return fn
 
 
 def _enhance_weights(cfg, params):
     """The model folders the enhancement needs; MissingWeightsError (before the stage) if absent."""
-    from sculptjax.commands.enhance import _need_weights
+    from sculptjax.diffusion.enhance_models import find_enhance_weights
 
-    return _need_weights(cfg.enhance.weights, params)
+    return find_enhance_weights(cfg.enhance.weights, params)
 
 
-def _enhance_params(cfg, case):
+def enhance_params(cfg: PipelineConfig, case: dict):
+    """The EnhanceConfig of a run: ``cfg.enhance.params`` with its method's ablation, class and azimuth."""
     import dataclasses
 
     from sculptjax.diffusion.enhance import ABLATIONS
@@ -227,41 +236,36 @@ def _enhance_params(cfg, case):
     return dataclasses.replace(p, **over)
 
 
-def _enhance_with_models(cfg, case, files, photo, coarse, d: Path):
+def enhance_inputs(cfg: PipelineConfig, case: dict, files: Dict[str, str], d: Path):
+    """Load the models and the stage's images at ``cfg.enhance.size``: (keyword arguments of
+    ``enhance_photo`` but ``cfg``, the run's EnhanceConfig, the photo's (H, W))."""
     from PIL import Image
 
     from sculptjax.diffusion.dreambooth import DreamBoothConfig, load_dreambooth_lora, save_dreambooth_lora
-    from sculptjax.diffusion.enhance_photo import enhance_photo
-    from sculptjax.models.load_unet import load_controlnet
-    from sculptjax.models.pipeline import Component, load_pipeline
+    from sculptjax.diffusion.enhance_models import load_enhance_weights, train_photo_lora
 
-    params = _enhance_params(cfg, case)
-    found = _enhance_weights(cfg, params)
+    params = enhance_params(cfg, case)
+    models = load_enhance_weights(_enhance_weights(cfg, params))
+    photo, _ = load_image(files["image"])
     S = cfg.enhance.size
-    H, W = photo.shape[:2]
 
     def rs(a, resample=Image.BILINEAR):
         return _resize(a, (S, S), resample)
 
-    depth = load_mask(files["control_depth"])
-    base = load_pipeline(found["base"])
-    controlnet = Component(*load_controlnet(found["controlnet"])) if "controlnet" in found else None
-    refiner = load_pipeline(found["refiner"]) if "refiner" in found else None
     lora = None
     if cfg.enhance.lora:
-        lora = load_dreambooth_lora(cfg.enhance.lora, base.unet.params)
+        lora = load_dreambooth_lora(cfg.enhance.lora, models.base.unet.params)
     elif cfg.enhance.train_lora:
-        from sculptjax.commands.enhance import _train_lora
-
-        lora = _train_lora(base, rs(photo), params, DreamBoothConfig(seed=params.seed, steps=cfg.enhance.lora_steps))
+        lora = train_photo_lora(models.base, rs(photo), params,
+                                DreamBoothConfig(seed=params.seed, steps=cfg.enhance.lora_steps))
         save_dreambooth_lora(d / "lora" / "pytorch_lora_weights.safetensors", lora)
-    res = enhance_photo(base, photo=rs(photo), coarse=rs(coarse), control_depth=rs(depth),
-                        mask=(rs(load_mask(files["render_mask"]), Image.NEAREST) > 0.5).astype(np.float32),
-                        cfg=params, controlnet=controlnet, refiner=refiner, lora=lora,
-                        photo_mask=(rs(load_mask(files["mask"]), Image.NEAREST) > 0.5).astype(np.float32),
-                        background=rs(load_image(files["background"])[0]))
-    img = res.image if (H, W) == (S, S) else _resize(res.image, (W, H))
-    return {"enhanced": save_image(d / "enhanced.png", img)}, {"method": cfg.enhance.method, "prompt": res.prompt}
+    kwargs = dict(base=models.base, controlnet=models.controlnet, refiner=models.refiner, lora=lora,
+                  photo=rs(photo), coarse=rs(load_image(files["coarse"])[0]),
+                  control_depth=rs(load_mask(files["control_depth"])),
+                  mask=(rs(load_mask(files["render_mask"]), Image.NEAREST) > 0.5).astype(np.float32),
+                  photo_mask=(rs(load_mask(files["mask"]), Image.NEAREST) > 0.5).astype(np.float32),
+                  background=rs(load_image(files["background"])[0]))
+    return kwargs, params, photo.shape[:2]
 
 
 def _resize(a, size, resample=None):
@@ -308,9 +312,13 @@ def _check_metric_weights(cfg):
 
 # ----------------------------------------------------------------------------------- driver
 def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=None, mesh=None,
-           skeleton=None, background=None, category: str = "", console: Console | None = None) -> SculptResult:
+           skeleton=None, background=None, category: str = "", console: Console | None = None,
+           enhanced: Optional[np.ndarray] = None) -> SculptResult:
     """Run the pipeline on one photo into ``run_dir``; cached stages are skipped.
 
+    ``enhanced`` (H, W, 3), when given, is what the enhance stage writes instead of running the
+    models: the sweep runner computes it for a group of runs in one vmapped call
+    (``pipeline.group``); it must be what ``cfg`` would produce, as the stage's hash says so.
     Raises MissingWeightsError when a stage's weights are missing (after writing what was done).
     """
     console = console or Console(stderr=True)
@@ -324,7 +332,7 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
     from sculptjax.config import config_to_dict
 
     c = config_to_dict(cfg)
-    files: Dict[str, str] = {}
+    files = out.files
 
     def stage(name, inputs, fn):
         res = run_stage(run_dir, name, inputs, fn)
@@ -366,10 +374,10 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
         files["render_mask"] = rd.files["mask"]
         if done("render"):
             return out
-        if cfg.enhance.method != "coarse":
-            _enhance_weights(cfg, _enhance_params(cfg, case))  # stop *before* the stage
+        if cfg.enhance.method != "coarse" and enhanced is None:
+            _enhance_weights(cfg, enhance_params(cfg, case))  # stop *before* the stage
         en = stage("enhance", {"render": rd.digest, "photo": m.digest, "case": case, "cfg": c["enhance"]},
-                   _stage_enhance(cfg, case, files))
+                   _stage_enhance(cfg, case, files, enhanced))
         files.update(en.files)
         if done("enhance") or not cfg.evaluate.enabled:
             return out

@@ -1,7 +1,7 @@
 """Executors: ``local`` (one run after another in this process) and ``ray`` (one Ray task each).
 
-Both call the same ``execute_run`` with plain-data arguments, so a run gives the same files
-whichever executor ran it. Ray is optional (``pip install 'sculptjax[ray]'``).
+Both call the same ``execute_batch`` on batches of runs (a traced-knob group, or one run) with
+plain-data arguments, so a run gives the same files whichever executor ran it. Ray is optional (``pip install 'sculptjax[ray]'``).
 """
 
 from __future__ import annotations
@@ -20,22 +20,27 @@ def _progress(console):
                     TimeElapsedColumn(), console=console, transient=False)
 
 
-class LocalExecutor:
-    """Runs each run in turn in this process."""
+def _describe(results: List[dict]) -> str:
+    return ", ".join(f"{r['run_id']}: {r['status']}" for r in results)
 
-    def map(self, fn: Callable, runs: List[dict], *args, console=None) -> List[dict]:
+
+class LocalExecutor:
+    """Runs each batch in turn in this process."""
+
+    def map(self, fn: Callable, batches: List[List[dict]], *args, console=None) -> List[dict]:
+        """``fn(batch, *args) -> results`` for each batch; every result, in order."""
         out = []
         with _progress(console) as prog:
-            task = prog.add_task("runs", total=len(runs))
-            for r in runs:
-                res = fn(r, *args)
-                out.append(res)
-                prog.update(task, advance=1, description=f"{r['run_id']}: {res['status']}")
+            task = prog.add_task("runs", total=sum(len(b) for b in batches))
+            for b in batches:
+                res = fn(b, *args)
+                out.extend(res)
+                prog.update(task, advance=len(b), description=_describe(res))
         return out
 
 
 class RayExecutor:
-    """Submits each run as a Ray task with its declared CPU/GPU needs.
+    """Submits each batch of runs as a Ray task with its declared CPU/GPU needs.
 
     ``address`` joins an existing cluster (``ray.init(address=...)``); without it a local Ray is
     started (or the one already running in this process is used). Results land in the shared run
@@ -54,19 +59,20 @@ class RayExecutor:
         res = resources or {}
         self.options = {"num_cpus": float(res.get("num_cpus", 1)), "num_gpus": float(res.get("num_gpus", 0))}
 
-    def map(self, fn: Callable, runs: List[dict], *args, console=None) -> List[dict]:
+    def map(self, fn: Callable, batches: List[List[dict]], *args, console=None) -> List[dict]:
+        """One Ray task per batch; every result, in order of completion."""
         remote = self.ray.remote(**self.options)(fn)
-        pending = {remote.remote(r, *args): r for r in runs}
+        pending = {remote.remote(b, *args): b for b in batches}
         out = []
         with _progress(console) as prog:
-            task = prog.add_task("ray runs", total=len(runs))
+            task = prog.add_task("ray runs", total=sum(len(b) for b in batches))
             while pending:
                 done, _ = self.ray.wait(list(pending), num_returns=1)
                 for ref in done:
-                    r = pending.pop(ref)
+                    b = pending.pop(ref)
                     res = self.ray.get(ref)
-                    out.append(res)
-                    prog.update(task, advance=1, description=f"{r['run_id']}: {res['status']}")
+                    out.extend(res)
+                    prog.update(task, advance=len(b), description=_describe(res))
         return out
 
 

@@ -22,7 +22,8 @@ from sculptjax.errors import ConfigError, InputError, SculptError
 from sculptjax.io.atomic import atomic_path, ensure_writable_dir
 from sculptjax.sweep.spec import Run, SweepSpec, expand_runs
 
-__all__ = ["run_sweep", "execute_run", "DEFAULT_RUN_FN", "load_run_fn", "read_result"]
+__all__ = ["run_sweep", "execute_run", "execute_batch", "group_runs", "DEFAULT_RUN_FN", "load_run_fn",
+           "read_result"]
 
 DEFAULT_RUN_FN = "sculptjax.pipeline.sculpt:sculpt_run"
 
@@ -46,6 +47,17 @@ def read_result(run_dir) -> Optional[dict]:
         return None
 
 
+def _result_of(run: dict) -> dict:
+    return {"run_id": run["run_id"], "case": run["case"]["name"], "category": run["case"].get("category", ""),
+            "method": run["method"], "knobs": run.get("knobs", {}), "overrides": list(run["overrides"])}
+
+
+def _write_result(run_dir: Path, result: dict) -> dict:
+    with atomic_path(run_dir / "result.json") as tmp:
+        tmp.write_text(json.dumps(result, indent=1, sort_keys=True, default=str))
+    return result
+
+
 def execute_run(run: dict, run_root: str, run_fn: str = DEFAULT_RUN_FN) -> dict:
     """Run one sweep run in its folder and write its result.json; never raises for a failed run.
 
@@ -54,8 +66,7 @@ def execute_run(run: dict, run_root: str, run_fn: str = DEFAULT_RUN_FN) -> dict:
     """
     run_dir = Path(run_root) / run["run_id"]
     run_dir.mkdir(parents=True, exist_ok=True)
-    result = {"run_id": run["run_id"], "case": run["case"]["name"], "category": run["case"].get("category", ""),
-              "method": run["method"], "knobs": run.get("knobs", {}), "overrides": list(run["overrides"])}
+    result = _result_of(run)
     try:
         metrics = load_run_fn(run_fn)(run["case"], tuple(run["overrides"]), run.get("base"), run_dir)
         result.update(status="ok", metrics=metrics or {}, error="")
@@ -64,9 +75,42 @@ def execute_run(run: dict, run_root: str, run_fn: str = DEFAULT_RUN_FN) -> dict:
     except Exception as e:  # a bug in a run must not stop the sweep; keep the traceback
         (run_dir / "traceback.txt").write_text(traceback.format_exc())
         result.update(status="failed", metrics={}, error=f"{type(e).__name__}: {' '.join(str(e).split())}")
-    with atomic_path(run_dir / "result.json") as tmp:
-        tmp.write_text(json.dumps(result, indent=1, sort_keys=True, default=str))
-    return result
+    return _write_result(run_dir, result)
+
+
+def execute_batch(batch: List[dict], run_root: str, run_fn: str = DEFAULT_RUN_FN) -> List[dict]:
+    """Run a batch of runs; a batch of several is a traced-knob group (``group_runs``) and runs
+    through ``pipeline.group.sculpt_group``: one vmapped enhancement for all of them.
+
+    If the group fails as a whole (missing weights, a bug), each run is redone on its own, so that
+    each records its own result or error; the stages the group finished stay cached.
+    """
+    if len(batch) == 1:
+        return [execute_run(batch[0], run_root, run_fn)]
+    from sculptjax.pipeline.group import sculpt_group
+
+    dirs = [Path(run_root) / r["run_id"] for r in batch]
+    for d in dirs:
+        d.mkdir(parents=True, exist_ok=True)
+    try:
+        metrics = sculpt_group(batch[0]["case"], [tuple(r["overrides"]) for r in batch], batch[0].get("base"), dirs)
+    except Exception:
+        (dirs[0] / "group_traceback.txt").write_text(traceback.format_exc())
+        return [execute_run(r, run_root, run_fn) for r in batch]
+    return [_write_result(d, dict(_result_of(r), status="ok", metrics=m or {}, error=""))
+            for r, d, m in zip(batch, dirs, metrics)]
+
+
+def group_runs(runs: List[Run], max_size: int) -> List[List[Run]]:
+    """Batches of runs, in order of first appearance: runs that differ only in traced knobs
+    (``pipeline.group.traced_group_key``) share a batch of at most ``max_size``; others stand alone."""
+    from sculptjax.pipeline.group import traced_group_key
+
+    groups: dict = {}
+    for r in runs:
+        key = traced_group_key(r.case, r.base, r.overrides) if max_size > 1 else None
+        groups.setdefault(key if key is not None else ("alone", r.run_id), []).append(r)
+    return [g[i:i + max_size] for g in groups.values() for i in range(0, len(g), max_size)]
 
 
 def _validate_configs(runs: List[Run]) -> None:
@@ -125,7 +169,9 @@ def run_sweep(spec: SweepSpec, *, resume: bool = False, executor: str | None = N
     from sculptjax.sweep.executors import make_executor
 
     ex = make_executor(kind, address=address, resources=spec.resources)
-    ex.map(execute_run, [dataclasses.asdict(r) for r in todo], str(root), run_fn, console=console)
+    batches = group_runs(todo, spec.group_size) if run_fn == DEFAULT_RUN_FN else [[r] for r in todo]
+    ex.map(execute_batch, [[dataclasses.asdict(r) for r in b] for b in batches], str(root), run_fn,
+           console=console)
     results = [read_result(root / r.run_id) for r in runs]
     from sculptjax.sweep.gather import write_outputs
 

@@ -30,7 +30,7 @@ from sculptjax.errors import ConfigError, InputError
 
 __all__ = ["SweepSpec", "Run", "load_sweep", "expand_runs"]
 
-_KEYS = {"name", "base", "cases", "grid", "runs", "executor", "run_root", "resources", "overrides"}
+_KEYS = {"name", "base", "cases", "grid", "runs", "executor", "run_root", "resources", "overrides", "group_size"}
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,8 @@ class SweepSpec:
     run_root: str = "runs/sweep"
     overrides: List[str] = field(default_factory=list)
     resources: Dict[str, float] = field(default_factory=lambda: {"num_cpus": 1, "num_gpus": 0})
+    # runs differing only in traced knobs share one vmapped enhancement call, at most this many (1: never)
+    group_size: int = 8
 
 
 def load_sweep(path, extra_overrides=()) -> SweepSpec:
@@ -97,7 +99,11 @@ def load_sweep(path, extra_overrides=()) -> SweepSpec:
     ex = d.get("executor", "local")
     if ex not in ("local", "ray"):
         raise ConfigError(f"sweep file {p}: executor must be 'local' or 'ray', got {ex!r}")
+    group_size = d.get("group_size", 8)
+    if not isinstance(group_size, int) or isinstance(group_size, bool) or group_size < 1:
+        raise ConfigError(f"sweep file {p}: group_size must be an integer >= 1, got {group_size!r}")
     return SweepSpec(name=str(d.get("name", p.stem)), base=base, cases=cases, grid=grid, runs=runs,
+                     group_size=group_size,
                      executor=ex, run_root=str(d.get("run_root", f"runs/{p.stem}")),
                      overrides=list(d.get("overrides") or []) + list(extra_overrides),
                      resources=dict(d.get("resources") or {"num_cpus": 1, "num_gpus": 0}))

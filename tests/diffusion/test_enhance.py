@@ -76,7 +76,7 @@ def _models():
 
 def test_enhance_end_to_end_blend_in_is_exact(rng):
     from sculptjax.diffusion.blend import latent_mask
-    from sculptjax.diffusion.enhance_photo import _latent, enhance_photo
+    from sculptjax.diffusion.enhance_photo import enhance_photo, image_latent
 
     base, refiner, controlnet = _models()
     H = W = 64
@@ -102,7 +102,7 @@ def test_enhance_end_to_end_blend_in_is_exact(rng):
                            ScheduleConfig.from_dict(base.scheduler_config),
                            _refiner_eps(refiner.unet.module, refiner.unet.params),
                            ScheduleConfig.from_dict(refiner.scheduler_config))
-    z0, bg = _latent(base.vae, coarse), _latent(base.vae, out.background)
+    z0, bg = image_latent(base.vae, coarse), image_latent(base.vae, out.background)
     img = jnp.asarray(np.repeat(depth[None, ..., None], 3, -1))
     run = jax.jit(lambda key: enhance_latents(models, conds, cfg, z0, img, jnp.asarray(mask), bg, key).latent)
     z = np.asarray(run(jax.random.PRNGKey(cfg.seed)))
@@ -199,6 +199,7 @@ def test_knob_grid_is_one_compiled_vmapped_call_equal_to_single_runs(rng, monkey
     kw = dict(photo=photo, coarse=coarse, control_depth=depth, mask=mask, controlnet=controlnet,
               encode=TS.fake_encoder(0))
     traces = []
+    monkeypatch.setattr(EP, "_COMPILED", {})  # no compilation of an earlier test
     real = EP.enhance_latents
     monkeypatch.setattr(EP, "enhance_latents", lambda *a, **k: traces.append(1) or real(*a, **k))
     taus = [0.0, 0.4, 1.0]
@@ -207,6 +208,9 @@ def test_knob_grid_is_one_compiled_vmapped_call_equal_to_single_runs(rng, monkey
     for k, (t, g) in enumerate(zip(taus, [5.0, 3.0, 5.0])):
         single = EP.enhance_photo(base, cfg=dataclasses.replace(cfg, tau_f=t, guidance_scale=g), **kw)
         np.testing.assert_allclose(grid[k].image, single.image, atol=1e-4)  # vmapped matmuls round differently
+    assert len(traces) == 2  # the three single runs share one compilation (another seed would too)
+    EP.enhance_photo(base, cfg=dataclasses.replace(cfg, seed=7, class_name="cat"), **kw)
+    assert len(traces) == 2
     assert np.abs(grid[0].image - grid[2].image).max() > 1e-4  # the knob matters
     with pytest.raises(InputError, match="traced knobs"):
         EP.enhance_photo_grid(base, knobs={"num_inference_steps": [2]}, cfg=cfg, **kw)

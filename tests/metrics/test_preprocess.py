@@ -48,9 +48,10 @@ def test_matches_reference_processor(rng, name):
             assert ours.shape == ref.shape
             errs.append(np.abs(ours - ref).ravel() * 255)
     e = np.concatenate(errs)
-    # the reference rounds to uint8 (0.5/255) after uint8 passes; we stay in float
-    assert e.max() < 1.25, e.max()
-    assert (e > 1.0).mean() < 1e-3
+    # both round to uint8 levels; where PIL's fixed-point sum and our float sum straddle a rounding
+    # boundary the two differ by one level
+    assert e.max() <= 1.0 + 1e-4, e.max()
+    assert (e > 0.5).mean() < 0.25, (e > 0.5).mean()  # most values are the same level (PIL rounds between passes too)
 
 
 def test_rgba_gray_and_backgrounds(rng):
@@ -61,7 +62,7 @@ def test_rgba_gray_and_backgrounds(rng):
     white = convert_to_rgb(rgba, return_numpy=True) / 255.0  # rounds the composite to uint8
     assert np.abs(to_rgb(rgba, "white") - white).max() <= 0.5 / 255 + 1e-6
     ours = np.asarray(resize_crop(jnp.asarray(to_rgb(rgba, "white")), CLIP_SPEC))
-    assert np.abs(ours - ref).max() < 1.75 / 255  # 1.25/255 of resampling + the composite's rounding
+    assert np.abs(ours - ref).max() <= 2.0 / 255 + 1e-6  # one level of resampling + the composite's rounding
     a = rgba[..., 3:] / 255.0
     np.testing.assert_allclose(to_rgb(rgba, "black"), rgba[..., :3] / 255.0 * a, atol=1e-6)
     gray = rng.integers(0, 256, (30, 20), dtype=np.uint8)

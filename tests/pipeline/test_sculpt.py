@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from sculptjax.errors import MissingWeightsError
 from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
@@ -116,3 +117,50 @@ def test_full_pipeline_with_tiny_models_and_tau_change_reruns_only_enhancement(c
 
 def _run_metrics(run_dir):
     return json.loads((run_dir / "evaluate" / "metrics.json").read_text())
+
+
+def test_sweep_over_traced_knobs_is_one_vmapped_enhancement(cases, tiny_weights, tmp_path, monkeypatch):
+    """A tau grid runs as one enhance_photo_grid call whose images equal separate runs', and a plain
+    re-run of a grouped run finds its enhance stage cached (the same hash)."""
+    import importlib
+
+    import yaml
+
+    from sculptjax.pipeline.group import sculpt_group
+    from sculptjax.sweep import load_sweep, run_sweep, save_case_manifest
+
+    EP = importlib.import_module("sculptjax.diffusion.enhance_photo")  # the package re-exports a function so named
+    w = tiny_weights
+    ov = [f"enhance.weights={w}", "enhance.size=32", "enhance.params.num_inference_steps=4",
+          "enhance.params.use_refiner=false", "enhance.params.mask_dilation=3", "evaluate.enabled=false"]
+    manifest = save_case_manifest([cases["rotation"]], tmp_path / "one.yaml")
+    sweep = {"name": "taus", "cases": str(manifest), "overrides": ov, "run_root": str(tmp_path / "runs"),
+             "runs": [{"method": "coarse", "overrides": ["enhance.method=coarse"]},
+                      {"method": "a", "overrides": ["enhance.params.tau_f=0.0"]},
+                      {"method": "b", "overrides": ["enhance.params.tau_f=0.6", "enhance.params.guidance_scale=2"]}]}
+    (tmp_path / "sweep.yaml").write_text(yaml.safe_dump(sweep))
+    calls = []
+    real = EP.enhance_photo_grid
+    monkeypatch.setattr(EP, "enhance_photo_grid", lambda *a, **k: calls.append(k["knobs"]) or real(*a, **k))
+    results = run_sweep(load_sweep(tmp_path / "sweep.yaml"))
+    assert [r["status"] for r in results] == ["ok"] * 3, [r["error"] for r in results]
+    assert len(calls) == 1  # the coarse row is not in the group
+    assert calls[0]["tau_f"] == [0.0, 0.6] and calls[0]["guidance_scale"] == [5.0, 2.0]
+    grouped = [r for r in results if r["method"] != "coarse"]
+    images = []
+    for r in grouped:
+        d = tmp_path / "runs" / r["run_id"]
+        rec = json.loads((d / "enhance" / "stage.json").read_text())
+        assert rec["summary"]["grouped"] and Path(rec["files"]["enhanced"]).parent == d / "enhance"
+        separate = tmp_path / "separate" / r["run_id"]
+        _run(cases["rotation"], separate, list(r["overrides"]))
+        a = np.asarray(Image.open(d / "enhance" / "enhanced.png"), np.float32)
+        b = np.asarray(Image.open(separate / "enhance" / "enhanced.png"), np.float32)
+        assert np.abs(a - b).max() <= 1.0  # vmapped matmuls round differently: one 8-bit level at most
+        images.append(a)
+        _run(cases["rotation"], d, list(r["overrides"]))
+        assert _last_run(read_stage_log(d), 7)["enhance"] == "cached"
+    assert np.abs(images[0] - images[1]).max() > 1.0  # the knobs matter
+    with pytest.raises(ValueError, match="more than the traced knobs"):
+        sculpt_group(cases["rotation"].to_dict(), [ov, ov + ["enhance.params.num_inference_steps=3"]], None,
+                     [tmp_path / "g0", tmp_path / "g1"])

@@ -130,6 +130,7 @@ def test_ray_executor_matches_local(tmp_path):
     ({"grid": {"enhance.tau_f": []}}, "empty"),
     ({"bogus": 1}, "unknown keys"),
     ({"executor": "slurm"}, "executor"),
+    ({"group_size": 0}, "group_size"),
 ])
 def test_bad_sweeps(tmp_path, edit, match):
     with pytest.raises(ConfigError, match=match):

@@ -1,0 +1,86 @@
+"""The models of the enhancement stage: where their folders are, loading them, the one-shot LoRA.
+
+``--weights DIR`` (CLI) and ``enhance.weights`` (pipeline) name a folder holding the diffusers
+folders of ``SDXL_FOLDERS``, named as their Hugging Face repos. Weights are never downloaded.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Dict, NamedTuple, Optional
+
+import numpy as np
+
+from sculptjax.errors import MissingWeightsError
+
+__all__ = ["SDXL_FOLDERS", "EnhanceWeights", "find_enhance_weights", "load_enhance_weights", "train_photo_lora"]
+
+SDXL_FOLDERS = {
+    "base": ("stable-diffusion-xl-base-1.0", "stabilityai/stable-diffusion-xl-base-1.0", "SDXL base pipeline"),
+    "controlnet": ("controlnet-depth-sdxl-1.0", "diffusers/controlnet-depth-sdxl-1.0", "depth ControlNet"),
+    "refiner": ("stable-diffusion-xl-refiner-1.0", "stabilityai/stable-diffusion-xl-refiner-1.0", "SDXL refiner"),
+}
+"""Sub-folders of the weights folder: key -> (folder name, Hugging Face repo, what it is)."""
+
+
+class EnhanceWeights(NamedTuple):
+    """The loaded models: the base ``Pipeline``, the ControlNet ``Component`` and the refiner
+    ``Pipeline`` (None where the config does not use them)."""
+
+    base: object
+    controlnet: Optional[object]
+    refiner: Optional[object]
+
+
+def find_enhance_weights(weights, cfg) -> Dict[str, Path]:
+    """The model folders ``cfg`` (an EnhanceConfig) needs under ``weights``: {key: folder}.
+
+    Raises MissingWeightsError naming every missing folder and how to fetch it, before any loading.
+    """
+    need = ["base"] + (["controlnet"] if cfg.use_depth_control else []) + (["refiner"] if cfg.use_refiner else [])
+    root = Path(weights) if weights else None
+    found, missing = {}, []
+    for k in need:
+        sub, repo, what = SDXL_FOLDERS[k]
+        d = root / sub if root else None
+        if d is not None and d.is_dir():
+            found[k] = d
+        else:
+            missing.append(f"{sub}/ ({what}; `huggingface-cli download {repo} --local-dir DIR/{sub}`)")
+    if missing:
+        where = f"--weights {root}" if root else "no --weights folder was given; it"
+        raise MissingWeightsError(f"sculptjax enhance needs model folders that are not here: {where} must hold "
+                                  + "; ".join(missing) + ". Weights are never downloaded; set use_refiner=false / "
+                                  "use_depth_control=false to run without those")
+    return found
+
+
+def load_enhance_weights(found: Dict[str, Path]) -> EnhanceWeights:
+    """Load the folders ``find_enhance_weights`` returned."""
+    from sculptjax.models.load_unet import load_controlnet
+    from sculptjax.models.pipeline import Component, load_pipeline
+
+    base = load_pipeline(found["base"])
+    controlnet = Component(*load_controlnet(found["controlnet"])) if "controlnet" in found else None
+    refiner = load_pipeline(found["refiner"]) if "refiner" in found else None
+    return EnhanceWeights(base, controlnet, refiner)
+
+
+def train_photo_lora(base, photo: np.ndarray, cfg, dcfg):
+    """The one-shot DreamBooth LoRA of the paper on one photo (H, W, 3) in [0, 1]: the prompt
+    "a photo of <rare token> <class>" of ``cfg`` (EnhanceConfig), the training of ``dcfg``."""
+    import jax
+    import jax.numpy as jnp
+
+    from sculptjax.diffusion.dreambooth import train_dreambooth
+    from sculptjax.diffusion.enhance import instance_prompt
+    from sculptjax.diffusion.enhance_photo import image_latent
+    from sculptjax.diffusion.schedules import ScheduleConfig, alphas_cumprod_from_config
+    from sculptjax.models.pipeline import encode_prompt_sdxl, sdxl_conditioning, sdxl_time_ids
+
+    z = image_latent(base.vae, photo)
+    emb = encode_prompt_sdxl(base, [instance_prompt(cfg.class_name, cfg.rare_token)], do_classifier_free_guidance=False)
+    cond, _ = sdxl_conditioning(emb, sdxl_time_ids(photo.shape[:2]))
+    ac = jnp.asarray(alphas_cumprod_from_config(ScheduleConfig.from_dict(base.scheduler_config or {})))
+    return train_dreambooth(base.unet.module, base.unet.params, z, cond, ac, dcfg,
+                            jax.random.PRNGKey(dcfg.seed)).lora
