@@ -28,8 +28,10 @@ install-test: $(STAMP_TEST)
 demo: $(STAMP)
 	$(BIN)/sculptjax demo --out $(DEMO_OUT)
 
+# One pytest worker per core (pytest-xdist); a module's tests stay on one worker (module fixtures).
+TEST_WORKERS ?= auto
 test: $(STAMP_TEST)
-	HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 $(BIN)/python -m pytest -q tests
+	HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadscope tests
 
 # The peers of the benchmarks: pyrender on OSMesa and Mitsuba 3 (llvm_ad_rgb needs libllvm19).
 bench-deps: $(STAMP_TEST)

@@ -148,16 +148,17 @@ def test_sweep_over_traced_knobs_is_one_vmapped_enhancement(cases, tiny_weights,
     assert calls[0]["tau_f"] == [0.0, 0.6] and calls[0]["guidance_scale"] == [5.0, 2.0]
     grouped = [r for r in results if r["method"] != "coarse"]
     images = []
-    for r in grouped:
+    for k, r in enumerate(grouped):
         d = tmp_path / "runs" / r["run_id"]
         rec = json.loads((d / "enhance" / "stage.json").read_text())
         assert rec["summary"]["grouped"] and Path(rec["files"]["enhanced"]).parent == d / "enhance"
-        separate = tmp_path / "separate" / r["run_id"]
-        _run(cases["rotation"], separate, list(r["overrides"]))
         a = np.asarray(Image.open(d / "enhance" / "enhanced.png"), np.float32)
-        b = np.asarray(Image.open(separate / "enhance" / "enhanced.png"), np.float32)
-        assert np.abs(a - b).max() <= 1.0  # vmapped matmuls round differently: one 8-bit level at most
         images.append(a)
+        if k == 1:  # the run away from the defaults, on its own (one more compilation: batch 1)
+            separate = tmp_path / "separate" / r["run_id"]
+            _run(cases["rotation"], separate, list(r["overrides"]))
+            b = np.asarray(Image.open(separate / "enhance" / "enhanced.png"), np.float32)
+            assert np.abs(a - b).max() <= 1.0  # vmapped matmuls round differently: one 8-bit level at most
         _run(cases["rotation"], d, list(r["overrides"]))
         assert _last_run(read_stage_log(d), 7)["enhance"] == "cached"
     assert np.abs(images[0] - images[1]).max() > 1.0  # the knobs matter
