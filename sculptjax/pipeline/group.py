@@ -19,8 +19,8 @@ from rich.console import Console
 
 from sculptjax.config import config_hash, config_to_dict
 from sculptjax.diffusion.enhance_photo import TRACED_KNOBS
-from sculptjax.pipeline.sculpt import (STAGES, _resize, enhance_inputs, enhance_params, load_pipeline_config,
-                                      sculpt)
+from sculptjax.pipeline.enhance_stage import enhance_inputs, enhance_params, resize_image
+from sculptjax.pipeline.sculpt import STAGES, load_pipeline_config, sculpt
 
 __all__ = ["traced_group_key", "sculpt_group", "GROUPED_KEYS"]
 
@@ -84,6 +84,6 @@ def sculpt_group(case: dict, overrides: Sequence[Sequence[str]], base: Optional[
     images = enhance_photo_grid(knobs=knobs, cfg=params, **kwargs)
     out = []
     for c, d, im in zip(cfgs, run_dirs, images):
-        img = im.image if im.image.shape[:2] == tuple(size) else _resize(im.image, tuple(size)[::-1])
+        img = im.image if im.image.shape[:2] == tuple(size) else resize_image(im.image, tuple(size)[::-1])
         out.append(sculpt(case["image"], cfg=c, run_dir=d, enhanced=img, **kw).metrics)
     return out

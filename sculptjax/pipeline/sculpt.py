@@ -25,6 +25,7 @@ from sculptjax.errors import ConfigError, InputError, MissingWeightsError
 from sculptjax.io.atomic import atomic_path, ensure_writable_dir
 from sculptjax.io.images import load_image, load_mask, save_image
 from sculptjax.pipeline.config import METHODS, PipelineConfig
+from sculptjax.pipeline.enhance_stage import enhance_params, enhance_weights, stage_enhance
 from sculptjax.pipeline.stages import StageResult, file_digest, run_stage
 
 __all__ = ["STAGES", "SculptResult", "sculpt", "sculpt_run", "load_pipeline_config"]
@@ -201,85 +202,6 @@ def _stage_render(cfg, camera, mesh_path, bg_path):
     return fn
 
 
-def _stage_enhance(cfg, case, files, enhanced=None):
-    def fn(d: Path):
-        if enhanced is not None:  # computed by a grouped (vmapped) call of the sweep runner
-            return {"enhanced": save_image(d / "enhanced.png", enhanced)}, {"method": cfg.enhance.method,
-                                                                           "grouped": True}
-        if cfg.enhance.method == "coarse":
-            coarse, _ = load_image(files["coarse"])
-            return {"enhanced": save_image(d / "enhanced.png", coarse)}, {"method": "coarse"}
-        kwargs, params, size = enhance_inputs(cfg, case, files, d)
-        from sculptjax.diffusion.enhance_photo import enhance_photo
-
-        res = enhance_photo(cfg=params, **kwargs)
-        img = res.image if res.image.shape[:2] == size else _resize(res.image, size[::-1])
-        return {"enhanced": save_image(d / "enhanced.png", img)}, {"method": cfg.enhance.method, "prompt": res.prompt}
-    return fn
-
-
-def _enhance_weights(cfg, params):
-    """The model folders the enhancement needs; MissingWeightsError (before the stage) if absent."""
-    from sculptjax.diffusion.enhance_models import find_enhance_weights
-
-    return find_enhance_weights(cfg.enhance.weights, params)
-
-
-def enhance_params(cfg: PipelineConfig, case: dict):
-    """The EnhanceConfig of a run: ``cfg.enhance.params`` with its method's ablation, class and azimuth."""
-    import dataclasses
-
-    from sculptjax.diffusion.enhance import ABLATIONS
-
-    p = cfg.enhance.params
-    over = dict(ABLATIONS[cfg.enhance.method], class_name=case["class"], azimuth=cfg.render.azimuth)
-    return dataclasses.replace(p, **over)
-
-
-def enhance_inputs(cfg: PipelineConfig, case: dict, files: Dict[str, str], d: Path):
-    """Load the models and the stage's images at ``cfg.enhance.size``: (keyword arguments of
-    ``enhance_photo`` but ``cfg``, the run's EnhanceConfig, the photo's (H, W))."""
-    from PIL import Image
-
-    from sculptjax.diffusion.dreambooth import DreamBoothConfig, load_dreambooth_lora, save_dreambooth_lora
-    from sculptjax.diffusion.enhance_models import load_enhance_weights, train_photo_lora
-
-    params = enhance_params(cfg, case)
-    models = load_enhance_weights(_enhance_weights(cfg, params))
-    photo, _ = load_image(files["image"])
-    S = cfg.enhance.size
-
-    def rs(a, resample=Image.BILINEAR):
-        return _resize(a, (S, S), resample)
-
-    lora = None
-    if cfg.enhance.lora:
-        lora = load_dreambooth_lora(cfg.enhance.lora, models.base.unet.params)
-    elif cfg.enhance.train_lora:
-        lora = train_photo_lora(models.base, rs(photo), params,
-                                DreamBoothConfig(seed=params.seed, steps=cfg.enhance.lora_steps))
-        save_dreambooth_lora(d / "lora" / "pytorch_lora_weights.safetensors", lora)
-    kwargs = dict(base=models.base, controlnet=models.controlnet, refiner=models.refiner, lora=lora,
-                  photo=rs(photo), coarse=rs(load_image(files["coarse"])[0]),
-                  control_depth=rs(load_mask(files["control_depth"])),
-                  mask=(rs(load_mask(files["render_mask"]), Image.NEAREST) > 0.5).astype(np.float32),
-                  photo_mask=(rs(load_mask(files["mask"]), Image.NEAREST) > 0.5).astype(np.float32),
-                  background=rs(load_image(files["background"])[0]))
-    return kwargs, params, photo.shape[:2]
-
-
-def _resize(a, size, resample=None):
-    """(H, W[, C]) float image resized to ``size`` = (width, height), per channel in float (PIL 'F')."""
-    from PIL import Image
-
-    resample = Image.BILINEAR if resample is None else resample
-    a = np.asarray(a, np.float32)
-    chans = a[..., None] if a.ndim == 2 else a
-    out = np.stack([np.asarray(Image.fromarray(chans[..., k], "F").resize(size, resample))
-                    for k in range(chans.shape[-1])], -1)
-    return out[..., 0] if a.ndim == 2 else out
-
-
 def _stage_evaluate(cfg, case, files):
     def fn(d: Path):
         from sculptjax.metrics import evaluate
@@ -375,9 +297,9 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
         if done("render"):
             return out
         if cfg.enhance.method != "coarse" and enhanced is None:
-            _enhance_weights(cfg, enhance_params(cfg, case))  # stop *before* the stage
+            enhance_weights(cfg, enhance_params(cfg, case))  # stop *before* the stage
         en = stage("enhance", {"render": rd.digest, "photo": m.digest, "case": case, "cfg": c["enhance"]},
-                   _stage_enhance(cfg, case, files, enhanced))
+                   stage_enhance(cfg, case, files, enhanced))
         files.update(en.files)
         if done("enhance") or not cfg.evaluate.enabled:
             return out
