@@ -42,3 +42,33 @@ def test_unknown_override_fails_before_any_run(tmp_path):
     with pytest.raises(ConfigError, match="tau_g"):
         run_sweep(load_sweep(tmp_path / "sweep.yaml"))
     assert not list((tmp_path / "runs").glob("*/result.json"))
+
+
+def test_traced_knob_groups_and_a_failing_group_records_each_run(tmp_path):
+    """group_runs batches runs differing only in traced knobs (at most group_size); a group that
+    fails (here: no SDXL folders) is redone run by run, each recording its own error."""
+    from sculptjax.sweep.runner import group_runs
+    from sculptjax.sweep.spec import expand_runs
+
+    cases = load_case_manifest(write_builtin_cases(tmp_path / "cases", size=64))
+    manifest = save_case_manifest([c for c in cases if c.category == "rotation"], tmp_path / "one.yaml")
+    d = {"name": "taus", "base": str(REPO / "configs" / "pipeline" / "default.yaml"), "cases": str(manifest),
+         "run_root": str(tmp_path / "runs"), "overrides": ["evaluate.enabled=false"],
+         "grid": {"enhance.params.tau_f": [0.0, 0.5, 1.0]},
+         "runs": [{"method": "coarse", "overrides": ["enhance.method=coarse"]},
+                  {"method": "steps", "overrides": ["enhance.params.num_inference_steps=7"]}]}
+    (tmp_path / "sweep.yaml").write_text(yaml.safe_dump(d))
+    spec = load_sweep(tmp_path / "sweep.yaml")
+    runs = expand_runs(spec, [c.to_dict() for c in load_case_manifest(manifest)])
+    sizes = sorted(len(b) for b in group_runs(runs, 8))
+    assert sizes == [1, 1, 3]  # coarse alone, another step count alone, the three taus together
+    assert sorted(len(b) for b in group_runs(runs, 2)) == [1, 1, 1, 2]
+    assert all(len(b) == 1 for b in group_runs(runs, 1))
+    d.update(grid={"enhance.params.tau_f": [0.0, 0.5]}, runs=[])
+    (tmp_path / "sweep.yaml").write_text(yaml.safe_dump(d))
+    results = run_sweep(load_sweep(tmp_path / "sweep.yaml"))
+    assert [r["status"] for r in results] == ["failed", "failed"]
+    assert all("stable-diffusion-xl-base-1.0" in r["error"] for r in results)
+    assert len(list((tmp_path / "runs").glob("*/group_traceback.txt"))) == 1
+    for r in results:
+        assert (tmp_path / "runs" / r["run_id"] / "render" / "coarse.png").is_file()
