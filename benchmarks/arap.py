@@ -9,7 +9,6 @@ function. Run: ``python -m benchmarks.arap [--repeats 7]``.
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 
 import igl
@@ -17,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import trimesh
+from benchmarks.timing import median_time
 
 from sculptjax.deform.arap import arap_energy, arap_precompute, arap_solve
 
@@ -33,15 +33,6 @@ def _workload(seed: int = 0):
     c, s = np.cos(ang), np.sin(ang)
     bc = np.stack([c * p[:, 0] - s * p[:, 1], s * p[:, 0] + c * p[:, 1], 1.3 * p[:, 2]], 1)
     return V, F, b, bc
-
-
-def _time(fn, repeats):
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t)
-    return statistics.median(out)
 
 
 def main(argv=None) -> None:
@@ -62,8 +53,8 @@ def main(argv=None) -> None:
 
     d_igl = igl_pre()
     U_igl = igl.arap_solve(bc, d_igl, U0)
-    t_igl_pre = _time(igl_pre, args.repeats)
-    t_igl_solve = _time(lambda: igl.arap_solve(bc, d_igl, U0), args.repeats)
+    t_igl_pre = median_time(igl_pre, args.repeats)
+    t_igl_solve = median_time(lambda: igl.arap_solve(bc, d_igl, U0), args.repeats)
 
     # ---- sculptjax (float32, after compilation)
     V32, bc32 = jnp.asarray(V, jnp.float32), jnp.asarray(bc, jnp.float32)
@@ -72,8 +63,8 @@ def main(argv=None) -> None:
     res = arap_solve(data, bc32, max_iters=10, tol=0.0)
     jax.block_until_ready(res)
     t_first = time.perf_counter() - t
-    t_pre = _time(lambda: jax.block_until_ready(arap_precompute(V32, F, b)), args.repeats)
-    t_solve = _time(lambda: jax.block_until_ready(arap_solve(data, bc32, max_iters=10, tol=0.0)), args.repeats)
+    t_pre = median_time(lambda: jax.block_until_ready(arap_precompute(V32, F, b)), args.repeats)
+    t_solve = median_time(lambda: jax.block_until_ready(arap_solve(data, bc32, max_iters=10, tol=0.0)), args.repeats)
 
     e_igl = float(arap_energy(jnp.asarray(V, jnp.float32), jnp.asarray(U_igl, jnp.float32), jnp.asarray(F)))
     e_ours = float(res.energy)

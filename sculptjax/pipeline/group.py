@@ -32,7 +32,10 @@ _BEFORE_ENHANCE = STAGES[:STAGES.index("enhance")]
 
 def traced_group_key(case: dict, base: Optional[str], overrides: Sequence[str]) -> Optional[str]:
     """A key equal for runs that differ only in ``GROUPED_KEYS``; None for a run without enhancement."""
-    cfg = load_pipeline_config(base, overrides)
+    return _group_key(case, load_pipeline_config(base, overrides))
+
+
+def _group_key(case: dict, cfg) -> Optional[str]:
     if cfg.enhance.method == "coarse" or (cfg.stop_after is not None and cfg.stop_after in _BEFORE_ENHANCE):
         return None
     d = config_to_dict(cfg)
@@ -63,7 +66,7 @@ def sculpt_group(case: dict, overrides: Sequence[Sequence[str]], base: Optional[
     overrides on ``base`` and folder. Raises ValueError when the runs are not one group.
     """
     cfgs = [load_pipeline_config(base, o) for o in overrides]
-    keys = {traced_group_key(case, base, o) for o in overrides}
+    keys = {_group_key(case, c) for c in cfgs}
     if len(keys) != 1 or None in keys:
         raise ValueError("sculpt_group: the runs differ in more than the traced knobs " + str(GROUPED_KEYS))
     run_dirs = [Path(d) for d in run_dirs]

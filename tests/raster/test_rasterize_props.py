@@ -9,7 +9,6 @@ import trimesh
 from sculptjax.core import Camera, sample_spherical_cameras
 from sculptjax.errors import InputError
 from sculptjax.raster import MAX_RESOLUTION, RasterPlan, WINDOWS, interpolate, raster_plan, rasterize
-from sculptjax.raster import rasterize as rasterize_module  # noqa: F401  (module has the jit)
 from sculptjax.raster.rasterize import _rasterize_jit
 
 RES = 64
