@@ -2,7 +2,7 @@
 
 1. Hash-encoding throughput, the official config (16 levels x 2, table 2^19, base 16, scale
    1.447269) on 2^18 points: forward and forward+backward (gradient w.r.t. the table), ours (jit,
-   memory-lean backward) vs the same algorithm vectorised in torch (the CPU peer: tiny-cuda-nn has
+   memory-lean custom-VJP backward; plain autodiff shown too) vs the same algorithm vectorised in torch (the CPU peer: tiny-cuda-nn has
    no CPU path; threestudio without tcnn would run this). Medians after warm-up; ratio = torch / ours
    (> 1: we are faster). Memory: XLA's buffer analysis of the compiled programs (lean vs plain
    autodiff) and torch's peak allocation (tracemalloc does not see torch; we report its saved
@@ -70,6 +70,7 @@ def hash_benchmark(n_points: int, repeats: int) -> None:
 
     t_f = _median(lambda: fwd(table, x).block_until_ready(), repeats)
     t_b = _median(lambda: bwd(table, x).block_until_ready(), repeats)
+    t_bp = _median(lambda: bwd_plain(table, x).block_until_ready(), repeats)
 
     tt = torch.from_numpy(np.asarray(table)).requires_grad_(True)
     tx = torch.from_numpy(np.asarray(x))
@@ -94,7 +95,8 @@ def hash_benchmark(n_points: int, repeats: int) -> None:
           f"table 2^{cfg.log2_hashmap_size} ({rows * cfg.n_features_per_level * 4 / 2 ** 20:.1f} MiB), "
           f"{n_points} points, backend {jax.default_backend()}, {repeats} repeats")
     print(f"{'':18s}{'ours ms':>10s}{'torch ms':>10s}{'ratio':>8s}{'Mpts/s ours':>13s}")
-    for name, a, b in (("forward", t_f, t_tf), ("forward+backward", t_b, t_tb)):
+    for name, a, b in (("forward", t_f, t_tf), ("forward+backward", t_b, t_tb),
+                       ("  plain autodiff", t_bp, t_tb)):
         print(f"{name:18s}{1e3 * a:10.1f}{1e3 * b:10.1f}{b / a:8.2f}{n_points / a / 1e6:13.2f}")
     fmt = lambda v: "n/a" if v is None else f"{v:.0f} MiB"
     print(f"XLA temp memory: forward {fmt(m_f)}, fwd+bwd lean {fmt(m_b)}, fwd+bwd plain autodiff {fmt(m_p)}; "

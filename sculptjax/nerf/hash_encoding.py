@@ -14,13 +14,14 @@ the others are hashed with the Instant-NGP spatial hash (eq. 4) with primes
 
 The table of all levels is one (sum_l T_l, F) array (``params['table']``); level l owns the rows
 ``offsets[l] : offsets[l+1]``. The encoding is differentiable w.r.t. both the table and the input
-points (analytic normals need d/dx), to any order. ``lean=True`` wraps each level in
-``jax.checkpoint`` (recompute indices/weights in the backward); see ``hash_encode``.
+points (analytic normals need d/dx), to any order in reverse mode. The default backward is
+memory-lean (a custom VJP that recomputes indices and weights); see ``hash_encode``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Tuple
 
@@ -34,6 +35,9 @@ from sculptjax.errors import ConfigError
 __all__ = ["HashEncodingConfig", "hash_encoding_layout", "init_hash_encoding", "hash_encode"]
 
 _PRIMES = (1, 2654435761, 805459861)
+# levels evaluated side by side per scan iteration in the lean path: 1 is the least memory; 2 lets
+# XLA:CPU overlap two levels (2^18 points, official config: 91 vs 67 MiB, ~17 % faster)
+_LEVELS_AT_ONCE = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,7 +99,8 @@ def _corner_offsets() -> np.ndarray:
     return np.array([[(c >> k) & 1 for k in range(3)] for c in range(8)], np.uint32)
 
 
-def _level_encode(table_l: Float[Array, "S F"], x: Float[Array, "N 3"], lv: _Level) -> Float[Array, "N F"]:
+def _level_corners(x: Float[Array, "N 3"], lv: _Level):
+    """Corner rows (N, 8) int32 into the level's table and the fractional position (N, 3)."""
     pos = x * jnp.float32(lv.scale) + jnp.float32(0.5)
     cell = jnp.floor(pos)
     frac = pos - cell                                     # (N, 3), carries d/dx
@@ -107,26 +112,110 @@ def _level_encode(table_l: Float[Array, "S F"], x: Float[Array, "N 3"], lv: _Lev
     else:
         idx = (corners[..., 0] * jnp.uint32(_PRIMES[0])) ^ (corners[..., 1] * jnp.uint32(_PRIMES[1])) \
             ^ (corners[..., 2] * jnp.uint32(_PRIMES[2]))
-    idx = (idx % jnp.uint32(lv.size)).astype(jnp.int32)    # (N, 8)
+    return (idx % jnp.uint32(lv.size)).astype(jnp.int32), frac
+
+
+def _trilinear_factors(frac: Float[Array, "N 3"]) -> Float[Array, "N 8 3"]:
+    # factor k of corner c: frac_k if bit k of c is set, else 1 - frac_k
     bits = jnp.asarray(_corner_offsets(), jnp.float32)     # (8, 3)
-    # trilinear weight of corner c: prod_k (frac_k if bit else 1 - frac_k)
-    w = jnp.prod(jnp.where(bits[None] > 0, frac[:, None, :], 1.0 - frac[:, None, :]), axis=-1)  # (N, 8)
+    return jnp.where(bits[None] > 0, frac[:, None, :], 1.0 - frac[:, None, :])
+
+
+def _level_encode(table_l: Float[Array, "S F"], x: Float[Array, "N 3"], lv: _Level) -> Float[Array, "N F"]:
+    idx, frac = _level_corners(x, lv)
+    w = jnp.prod(_trilinear_factors(frac), axis=-1)       # (N, 8) trilinear weights
     feats = jnp.take(table_l, idx, axis=0)                # (N, 8, F)
     return jnp.einsum("nc,ncf->nf", w, feats)
 
 
+def _encode_plain(table, x, layout):
+    outs = []
+    for lv in layout:
+        table_l = jax.lax.dynamic_slice_in_dim(table, lv.offset, lv.size, axis=0)
+        outs.append(_level_encode(table_l, x, lv))
+    return jnp.concatenate(outs, axis=-1)
+
+
+def _layout_arrays(layout) -> Tuple[Array, ...]:
+    """Per-level scale, resolution, size, offset, dense flag as (L,) arrays (scan over levels)."""
+    return (jnp.asarray([lv.scale for lv in layout], jnp.float32),
+            jnp.asarray([lv.resolution for lv in layout], jnp.uint32),
+            jnp.asarray([lv.size for lv in layout], jnp.uint32),
+            jnp.asarray([lv.offset for lv in layout], jnp.int32),
+            jnp.asarray([lv.dense for lv in layout], bool))
+
+
+def _scanned_rows(x, level):
+    """Global table rows (N, 8) and trilinear factors (N, 8, 3) of one level given as traced values."""
+    scale, res, size, offset, dense = level
+    pos = x * scale + jnp.float32(0.5)
+    cell = jnp.floor(pos)
+    frac = pos - cell
+    corners = cell.astype(jnp.int32).astype(jnp.uint32)[:, None, :] + jnp.asarray(_corner_offsets())[None]
+    lin = corners[..., 0] + corners[..., 1] * res + corners[..., 2] * (res * res)
+    hashed = (corners[..., 0] * jnp.uint32(_PRIMES[0])) ^ (corners[..., 1] * jnp.uint32(_PRIMES[1])) \
+        ^ (corners[..., 2] * jnp.uint32(_PRIMES[2]))
+    idx = (jnp.where(dense, lin, hashed) % size).astype(jnp.int32) + offset
+    return idx, _trilinear_factors(frac)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _encode_lean(table, x, layout):
+    return _encode_lean_fwd(table, x, layout)[0]
+
+
+def _encode_lean_fwd(table, x, layout):
+    # one level at a time (lax.scan): the temporaries of a single level are alive at once, and the
+    # residuals are the inputs only; corner rows and weights are recomputed in the backward pass
+    def level(_, lvl):
+        idx, fac = _scanned_rows(x, lvl)
+        return None, jnp.einsum("nc,ncf->nf", jnp.prod(fac, axis=-1), jnp.take(table, idx, axis=0))
+
+    _, out = jax.lax.scan(level, None, _layout_arrays(layout), unroll=_LEVELS_AT_ONCE)   # (L, N, F)
+    n = x.shape[0]
+    return jnp.transpose(out, (1, 0, 2)).reshape(n, -1), (table, x)
+
+
+def _encode_lean_bwd(layout, res, g):
+    """Cotangents of the table (scatter-add of w·g) and of x (d w / d x · <feats, g>).
+
+    Written with differentiable ops, so reverse-over-reverse (analytic-normal losses) works.
+    """
+    table, x = res
+    n, n_feat = x.shape[0], table.shape[1]
+    eye = jnp.eye(3, dtype=bool)
+    sign = jnp.where(jnp.asarray(_corner_offsets(), jnp.float32) > 0, 1.0, -1.0)   # d factor_k / d frac_k
+    g_levels = jnp.transpose(g.reshape(n, len(layout), n_feat), (1, 0, 2))          # (L, N, F)
+
+    def level(carry, inputs):
+        d_table, d_x = carry
+        lvl, g_l = inputs
+        idx, fac = _scanned_rows(x, lvl)
+        w = jnp.prod(fac, axis=-1)
+        d_table = d_table.at[idx.reshape(-1)].add((w[..., None] * g_l[:, None, :]).reshape(-1, n_feat))
+        # d w_c / d frac_k = sign_ck * prod_{j != k} fac_cj
+        others = jnp.prod(jnp.where(eye[None, None], 1.0, fac[:, :, None, :]), axis=-1)   # (N, 8, 3)
+        s = jnp.einsum("ncf,nf->nc", jnp.take(table, idx, axis=0), g_l)                  # (N, 8)
+        d_x = d_x + lvl[0] * jnp.einsum("nc,nck->nk", s, sign[None] * others)
+        return (d_table, d_x), None
+
+    (d_table, d_x), _ = jax.lax.scan(level, (jnp.zeros_like(table), jnp.zeros_like(x)),
+                                     (_layout_arrays(layout), g_levels), unroll=_LEVELS_AT_ONCE)
+    return d_table, d_x
+
+
+_encode_lean.defvjp(_encode_lean_fwd, _encode_lean_bwd)
+
+
 def hash_encode(table: Float[Array, "R F"], x: Float[Array, "N 3"], cfg: HashEncodingConfig,
-                lean: bool = False) -> Float[Array, "N LF"]:
+                lean: bool = True) -> Float[Array, "N LF"]:
     """Encode points x in [0, 1]^3 (clamped) to (N, L·F) features, level-major (level 0 first).
 
-    ``lean=True`` recomputes corner indices and weights in the backward pass (jax.checkpoint per
-    level) instead of storing them. On XLA:CPU this measured *more* temporary memory than plain
-    autodiff (680 vs 552 MiB for 2^18 points, benchmarks/nerf.py), so plain is the default.
+    ``lean=True`` (default): a custom VJP that keeps only the inputs for the backward pass and
+    recomputes corner rows and weights there, instead of storing (N, 8) rows, weights and gathered
+    features per level as plain autodiff does (memory in benchmarks/nerf.py). Reverse-mode to any
+    order; forward-mode (jvp) needs ``lean=False``.
     """
     x = jnp.clip(x, 0.0, 1.0)
-    outs = []
-    for lv in hash_encoding_layout(cfg):
-        table_l = jax.lax.dynamic_slice_in_dim(table, lv.offset, lv.size, axis=0)
-        f = lambda t, p, lv=lv: _level_encode(t, p, lv)
-        outs.append((jax.checkpoint(f) if lean else f)(table_l, x))
-    return jnp.concatenate(outs, axis=-1)
+    layout = hash_encoding_layout(cfg)
+    return _encode_lean(table, x, layout) if lean else _encode_plain(table, x, layout)

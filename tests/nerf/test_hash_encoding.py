@@ -105,3 +105,35 @@ def test_gradients_match_finite_differences(rng, key):
 def test_bad_config():
     with pytest.raises(ConfigError, match="log2_hashmap_size"):
         HashEncodingConfig(log2_hashmap_size=40)
+
+
+def test_lean_backward_equals_autodiff_to_second_order(rng, key):
+    # the custom VJP (recompute in the backward) against plain autodiff of the same forward
+    table = init_hash_encoding(key, SMALL) * 1e4
+    x = jnp.asarray(rng.uniform(0, 1, (40, 3)), jnp.float32)
+    proj = jnp.asarray(rng.normal(size=(40, SMALL.n_output_dims)), jnp.float32)
+    got = []
+    for lean in (True, False):
+        f = lambda t, p: jnp.sum(jnp.sin(hash_encode(t, p, SMALL, lean=lean)) * proj)
+        g1 = jax.grad(f, argnums=(0, 1))(table, x)
+        g2 = jax.grad(lambda t, p: jnp.sum(jax.grad(f, argnums=1)(t, p) ** 2), argnums=(0, 1))(table, x)
+        got.append((hash_encode(table, x, SMALL, lean=lean),) + g1 + g2)
+    for a, b in zip(*got):
+        assert float(jnp.abs(b).max()) > 0
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-4 * float(jnp.abs(b).max()))
+
+
+def test_lean_backward_needs_less_memory(key):
+    # XLA's buffer analysis of the compiled gradient: the lean VJP stores no per-level (N, 8) arrays
+    cfg = HashEncodingConfig()
+    table = init_hash_encoding(key, cfg)
+    x = jax.random.uniform(jax.random.PRNGKey(1), (2 ** 14, 3))
+    temp = {}
+    for lean in (True, False):
+        g = jax.jit(jax.grad(lambda t, p: jnp.sum(hash_encode(t, p, cfg, lean=lean) ** 2)))
+        m = g.lower(table, x).compile().memory_analysis()
+        if m is None:
+            pytest.skip("this backend reports no memory analysis")
+        temp[lean] = m.temp_size_in_bytes
+    per_level_saved = 2 ** 14 * 8 * (4 + 4 + 4 * cfg.n_features_per_level)   # rows, weights, features
+    assert temp[False] - temp[True] > 0.5 * cfg.n_levels * per_level_saved
