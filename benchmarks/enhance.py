@@ -1,6 +1,7 @@
 """Enhancement stage speed: one PnP step vs one plain CFG DDIM step on the same UNet, and the whole
 sampler, sculptjax (JAX) side by side with a diffusers reference (torch, conv2 hooks + attn1
-processors) in one run. Medians after warm-up; ratios printed as a table.
+processors) in one run. Medians after warm-up (the step variants timed in turn, round after round);
+ratios printed as a table.
 
 Goal (issue 9): a PnP step costs at most 1.6x a plain DDIM step (three streams batched in one call,
 versus CFG's two). Rows:
@@ -21,7 +22,7 @@ import tempfile
 import jax
 import jax.numpy as jnp
 import numpy as np
-from benchmarks.timing import median_time
+from benchmarks.timing import interleaved_median_times, median_time
 
 TINY = dict(sample_size=16, in_channels=4, out_channels=4, block_out_channels=(32, 64), layers_per_block=2,
             down_block_types=("DownBlock2D", "CrossAttnDownBlock2D"),
@@ -115,10 +116,12 @@ def main(argv=None) -> None:
 
     i0 = jnp.int32(3)
     r = args.repeats
-    rows = {"pnp step": _median(lambda: pnp_step(z, src[0], i0).block_until_ready(), r),
-            "ddim step": _median(lambda: ddim_cfg_step(z, i0).block_until_ready(), r),
-            "pnp 3 calls": _median(lambda: pnp_three_calls(z, src[0], i0).block_until_ready(), r),
-            "sampler": _median(lambda: sampler(src).block_until_ready(), max(1, r // 2))}
+    # the three step variants in turn, round after round: their ratios are what the goal is about
+    steps = interleaved_median_times([lambda: pnp_step(z, src[0], i0).block_until_ready(),
+                                      lambda: ddim_cfg_step(z, i0).block_until_ready(),
+                                      lambda: pnp_three_calls(z, src[0], i0).block_until_ready()], r)
+    rows = dict(zip(("pnp step", "ddim step", "pnp 3 calls"), steps))
+    rows["sampler"] = _median(lambda: sampler(src).block_until_ready(), max(1, r // 2))
     peer = {}
     if not args.no_torch:
         import torch

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import sys
 import tempfile
 import time
 
 import numpy as np
 
+from benchmarks.timing import interleaved_median_times
 from tests.metrics.helpers import TINY_BIT, TINY_VIT
 
 DINO_S16 = dict(hidden_size=384, num_hidden_layers=12, num_attention_heads=6, intermediate_size=1536,
@@ -31,18 +31,6 @@ DPT_HYBRID = dict(hidden_size=768, num_hidden_layers=12, num_attention_heads=12,
                   backbone_config=dict(layer_type="bottleneck", depths=[3, 4, 9], hidden_sizes=[256, 512, 1024],
                                        global_padding="same", embedding_dynamic_padding=True,
                                        out_features=["stage1", "stage2", "stage3"]))
-
-
-def _interleaved(fa, fb, repeats):
-    """Median times of fa and fb, alternating runs so a changing machine load hits both alike."""
-    fa(), fb()
-    ta, tb = [], []
-    for _ in range(repeats):
-        for f, ts in ((fa, ta), (fb, tb)):
-            t = time.perf_counter()
-            f()
-            ts.append(time.perf_counter() - t)
-    return statistics.median(ta), statistics.median(tb)
 
 
 def _workloads(full: bool):
@@ -113,8 +101,8 @@ def main(argv=None) -> None:
         jax.block_until_ready(fwd(params, xj))
         c = time.perf_counter() - t
         with torch.inference_mode():
-            to, tr = _interleaved(lambda: jax.block_until_ready(fwd(params, xj)), lambda: ref_fwd(ref, xt),
-                                  args.repeats)
+            to, tr = interleaved_median_times([lambda: jax.block_until_ready(fwd(params, xj)),
+                                               lambda: ref_fwd(ref, xt)], args.repeats)
         print(f"| {name:<25} | {args.batch / to:12.1f} | {args.batch / tr:13.1f} | {tr / to:9.2f}x | {c:7.1f} |")
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import statistics
 import time
-from typing import Callable
+from typing import Callable, List, Sequence
 
 
 def median_time(fn: Callable[[], object], repeats: int) -> float:
@@ -16,3 +16,18 @@ def median_time(fn: Callable[[], object], repeats: int) -> float:
         fn()
         ts.append(time.perf_counter() - t)
     return statistics.median(ts)
+
+
+def interleaved_median_times(fns: Sequence[Callable[[], object]], repeats: int) -> List[float]:
+    """Median wall times (s) of several functions timed in turn, round after round, after one
+    warm-up call each: a load that changes during the run hits all of them alike, so their ratios
+    are steadier than those of back-to-back ``median_time`` calls."""
+    for fn in fns:
+        fn()
+    ts: List[List[float]] = [[] for _ in fns]
+    for _ in range(repeats):
+        for fn, t_list in zip(fns, ts):
+            t = time.perf_counter()
+            fn()
+            t_list.append(time.perf_counter() - t)
+    return [statistics.median(t_list) for t_list in ts]

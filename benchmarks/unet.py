@@ -7,8 +7,10 @@
 Tiny configs run both sides in this process, interleaved (the machine is shared, so alternating
 runs keeps the comparison fair), after warm-up; medians. The full-size config runs each side once
 in its own subprocess (so each peak RSS is its own), one warm-up + ``--reps`` timed calls; the
-JAX side builds its random parameters leaf by leaf (no ``module.init`` graph) and passes them to
-the jitted forward as arguments.
+JAX side compiles the forward from parameter shapes first (ahead of time, before any weight
+exists), then builds its random parameters leaf by leaf (no ``module.init`` graph) and passes them
+to the compiled forward as arguments. Peak memory is the process's peak RSS, and that peak less
+the RSS once the libraries are imported (what the model, its compilation and its activations add).
 """
 
 from __future__ import annotations
@@ -121,26 +123,36 @@ def tiny(reps: int):
 def _child(side: str, size: int, reps: int):
     """One side of the full-size benchmark; prints one JSON line."""
     x, t, ctx, added = _inputs(SDXL_BASE, 1, size)
-    t_build = time.perf_counter()
     if side == "torch":
         import torch
         from diffusers import UNet2DConditionModel
-
-        torch.manual_seed(0)
-        with torch.device("cpu"):
-            tm = UNet2DConditionModel(**SDXL_BASE).eval()
-        n_params = sum(p.numel() for p in tm.parameters())
-        fn = _torch_fn(tm, x, t, ctx, added)
     else:
         import jax
         import jax.numpy as jnp
 
         from sculptjax.models.convert import flatten_params, unflatten_params
         from sculptjax.models.load_unet import unet_from_config
-
+        jnp.zeros(1).block_until_ready()  # the runtime is up: part of the baseline
+    baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20  # libraries, before any model
+    t_build = time.perf_counter()
+    if side == "torch":
+        torch.manual_seed(0)
+        with torch.device("cpu"):
+            tm = UNet2DConditionModel(**SDXL_BASE).eval()
+        n_params = sum(p.numel() for p in tm.parameters())
+        fn = _torch_fn(tm, x, t, ctx, added)
+    else:
         module = unet_from_config(SDXL_BASE)
         x0, t0, c0, a0 = module.example_inputs((1, 8, 8))
         template = jax.eval_shape(lambda: module.init(jax.random.PRNGKey(0), x0, t0, c0, added_cond=a0))["params"]
+        # compile from shapes before any parameter exists: the compiler's working memory is spent
+        # and handed back (malloc_trim) before the 10 GiB of weights are allocated
+        t_compile = time.perf_counter()
+        fwd = jax.jit(lambda p, x, t, c, a: module.apply({"params": p}, x, t, c, added_cond=a))
+        compiled = fwd.lower(template, x, t, ctx, added).compile()
+        t_compile = time.perf_counter() - t_compile
+        _trim_heap()
+        rss_compiled = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
         # random values from one shared pool (speed does not depend on the values; drawing 2.57 B
         # normals one by one takes minutes on this machine)
         pool = np.random.default_rng(0).standard_normal(1 << 24, dtype=np.float32)
@@ -156,15 +168,33 @@ def _child(side: str, size: int, reps: int):
                 arr = (pool[idx] * np.float32(fan_in ** -0.5)).reshape(leaf.shape)
             flat[path] = jnp.asarray(arr)
             del arr
+        del pool
         params = unflatten_params(flat)
         n_params = sum(int(np.prod(v.shape)) for v in flat.values())
-        fn = _jax_fn(module, params, x, t, ctx, added)
+        del flat
+        _trim_heap()
+        args = [jax.device_put(a) for a in (x, t, ctx)] + [jax.device_put(added)]
+
+        def fn():
+            return compiled(params, *args).block_until_ready()
     t_build = time.perf_counter() - t_build
-    t_first = _time(fn)
+    t_first = _time(fn) + (t_compile if side == "ours" else 0.0)
     ts = [_time(fn) for _ in range(reps)]
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20  # KiB -> GiB
+    extra = {"peak_after_compile_gib": rss_compiled} if side == "ours" else {}
     print(json.dumps(dict(side=side, size=size, n_params=n_params, build_s=t_build, first_s=t_first,
-                          median_s=float(np.median(ts)), peak_gib=peak)), flush=True)
+                          median_s=float(np.median(ts)), peak_gib=peak, baseline_gib=baseline, **extra)),
+          flush=True)
+
+
+def _trim_heap():
+    """Give freed heap pages back to the OS (glibc keeps them otherwise, and peak RSS counts them)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
 
 
 def full(sizes, reps: int):
@@ -185,18 +215,21 @@ def full(sizes, reps: int):
             rows.append(dict(config=f"SDXL base {res['ours']['n_params'] / 1e9:.3f}B fp32", size=f"{size}^2 b1",
                              torch_s=res["torch"]["median_s"], ours_s=res["ours"]["median_s"],
                              compile_s=res["ours"]["first_s"], torch_peak=res["torch"]["peak_gib"],
-                             ours_peak=res["ours"]["peak_gib"]))
+                             ours_peak=res["ours"]["peak_gib"],
+                             torch_model=res["torch"]["peak_gib"] - res["torch"]["baseline_gib"],
+                             ours_model=res["ours"]["peak_gib"] - res["ours"]["baseline_gib"]))
     return rows
 
 
 def _print(rows):
     print(f"{'config':28s} {'latent':10s} {'diffusers s':>12s} {'ours s':>9s} {'torch/ours':>10s} "
-          f"{'our 1st call s':>14s} {'peak GiB torch/ours':>20s} {'rel err':>9s}")
+          f"{'our 1st call s':>14s} {'peak GiB torch/ours':>20s} {'above libs torch/ours':>22s} {'rel err':>9s}")
     for r in rows:
         peak = f"{r['torch_peak']:.2f}/{r['ours_peak']:.2f}" if "torch_peak" in r else "-"
+        model = f"{r['torch_model']:.2f}/{r['ours_model']:.2f}" if "torch_model" in r else "-"
         err = f"{r['rel_err']:.1e}" if "rel_err" in r else "-"
         print(f"{r['config']:28s} {r['size']:10s} {r['torch_s']:12.4f} {r['ours_s']:9.4f} "
-              f"{r['torch_s'] / r['ours_s']:10.2f} {r['compile_s']:14.2f} {peak:>20s} {err:>9s}")
+              f"{r['torch_s'] / r['ours_s']:10.2f} {r['compile_s']:14.2f} {peak:>20s} {model:>22s} {err:>9s}")
 
 
 def main(argv=None):
