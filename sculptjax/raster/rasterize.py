@@ -227,11 +227,13 @@ def _barycentrics(pos, faces, tri_id, height: int, width: int, derivatives: bool
     X, Y = pixel_ndc(i, j, height, width)
     tid = tri_id.reshape(-1)
     hit = tid >= 0
-    f = faces[jnp.maximum(tid, 0)]  # (HW, 3)
-    corner = [pos[f[:, k]] for k in range(3)]  # 3 x (HW, 4)
-    x = [c[:, 0] for c in corner]
-    y = [c[:, 1] for c in corner]
-    w = [c[:, 3] for c in corner]
+    # one row gather per pixel of the triangle's (x, y, w) corners, laid out per triangle first,
+    # instead of a face gather followed by three vertex gathers (4x fewer gathered rows)
+    corners = pos[faces][:, :, jnp.array([0, 1, 3])].reshape(-1, 9)  # (F, 9): x0 y0 w0 x1 ...
+    c = jnp.take(corners, jnp.maximum(tid, 0), axis=0)               # (HW, 9)
+    x = [c[:, 3 * k] for k in range(3)]
+    y = [c[:, 3 * k + 1] for k in range(3)]
+    w = [c[:, 3 * k + 2] for k in range(3)]
     b = _bary_point(x, y, w, X, Y)
     bary = jnp.where(hit[:, None], jnp.stack(b, -1), 0.0).reshape(height, width, 3)
     if not derivatives:
@@ -253,7 +255,11 @@ def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives)
         bary, db = _barycentrics(p, faces, tid, height, width, derivatives)
         return Fragments(tid, bary, zw.reshape(height, width), db, spilled)
 
-    return jax.vmap(one)(pos)
+    # views one after another (lax.map), not vmap: batching the scatters of the z-buffer made
+    # XLA:CPU's rasterizer ~1.5x slower even for a single view
+    if pos.shape[0] == 1:
+        return jax.tree_util.tree_map(lambda a: None if a is None else a[None], one(pos[0]))
+    return jax.lax.map(one, pos)
 
 
 def rasterize(pos_clip: Float[Array, "*B V 4"], faces: Int[Array, "F 3"], resolution, *,

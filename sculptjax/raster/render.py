@@ -228,7 +228,7 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
         return RenderResult(jnp.clip(rgb, 0.0, 1.0), mask, depth, n, control_depth_map(depth, mask))
 
     if _is_batched(camera):
-        return jax.vmap(view)(camera)
+        return jax.lax.map(view, camera)  # one view at a time: see _rasterize_jit
     return view(camera)
 
 
