@@ -78,10 +78,8 @@ def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: i
     dropped. A dummy invalid triangle is appended so that padded index lists can point at it.
     """
     # Work on per-corner (F,) arrays: purely elementwise code fuses into a few XLA kernels.
-    x = [pos[faces[:, k], 0] for k in range(3)]
-    y = [pos[faces[:, k], 1] for k in range(3)]
-    z = [pos[faces[:, k], 2] for k in range(3)]
-    w = [pos[faces[:, k], 3] for k in range(3)]
+    corners = pos[faces]  # (F, 3, 4): one row gather per triangle
+    x, y, z, w = ([corners[:, k, c] for k in range(3)] for c in range(4))
     finite = _all([jnp.isfinite(c) for c in x + y + z + w])
     # Frustum culling: all three vertices outside the same clip plane.
     outside = (_all([x[k] > w[k] for k in range(3)]) | _all([x[k] < -w[k] for k in range(3)])
