@@ -7,6 +7,11 @@ side of a step (field, 512-sample volume rendering with analytic normals and all
 Adam) at the official resolutions. Prints steps/s per phase of the resolution schedule.
 
     python -m benchmarks.nerf_gpu [--steps 300] [--zero123 FOLDER] [key=value overrides]
+    python -m benchmarks.nerf_gpu --memory [chunk=4096]   # compile only: XLA's memory per phase
+
+A step renders its rays in rematerialised chunks of ``chunk`` rays (``render_rays_chunked``), so
+its memory is one chunk's graph plus per-ray outputs (~17 GiB at the default 2048 rays and 512
+samples); raise ``chunk`` on a larger GPU, lower it on a smaller one (``--memory`` shows the need).
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=300, help="timed steps (split over the phases)")
     ap.add_argument("--zero123", default=None, help="diffusers-format Zero-1-to-3 folder (optional)")
+    ap.add_argument("--memory", action="store_true", help="compile each phase's step and print XLA's memory "
+                    "analysis instead of timing it")
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_args(argv)
 
@@ -58,6 +65,13 @@ def main(argv=None):
         ref = prepare_reference(image, mask, cfg, p.ref_resolution)
         state = init_train_state(jax.random.PRNGKey(cfg.seed), fcfg, opt)
         state = state.replace(step=jnp.asarray(p.start, jnp.int32))
+        if a.memory:
+            m = step.lower(state, ref, guidance, w).compile().memory_analysis()
+            gib = lambda b: f"{b / 2 ** 30:.2f} GiB"  # noqa: E731
+            print(f"phase from step {p.start:4d}: ref {p.ref_resolution}^2, random {p.batch} x {p.rand_resolution}^2, "
+                  f"chunk {cfg.chunk} rays: " + ("no memory analysis on this backend" if m is None else
+                  f"temporaries {gib(m.temp_size_in_bytes)}, arguments {gib(m.argument_size_in_bytes)}"))
+            continue
         t = time.perf_counter()
         state, terms = step(state, ref, guidance, w)
         jax.block_until_ready(terms)
@@ -72,6 +86,8 @@ def main(argv=None):
         print(f"phase from step {p.start:4d}: ref {p.ref_resolution}^2, random {p.batch} x {p.rand_resolution}^2: "
               f"{per / dt:7.2f} steps/s (first step incl. compile {compile_s:.1f} s), "
               f"loss {float(terms['total']):.4g}")
+    if a.memory:
+        return
     ends = [q.start for q in ph[1:]] + [cfg.steps]
     sched = sum(min(e, cfg.steps) - p.start for p, e in zip(ph, ends))
     rate = total_n / total_t

@@ -15,7 +15,7 @@ background:
 - 1.0
 - 1.0
 - 1.0
-chunk: 8192
+chunk: 2048
 checkpoint_every: 100
 field:
   radius: 2.0

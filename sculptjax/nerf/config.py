@@ -114,7 +114,9 @@ class ReconstructConfig:
     num_samples: int = 512
     num_importance: int = 0
     background: List[float] = dc_field(default_factory=lambda: [1.0, 1.0, 1.0])
-    chunk: int = 8192
+    # rays per rematerialised chunk of a training step (its memory is one chunk's graph: ~8.5 MiB
+    # per ray at 512 samples, so 2048 rays ~17 GiB) and per chunk of evaluation renders
+    chunk: int = 2048
     checkpoint_every: int = 100
     field: FieldSchema = dc_field(default_factory=FieldSchema)
     optim: OptimSchema = dc_field(default_factory=OptimSchema)

@@ -34,7 +34,7 @@ from sculptjax.nerf.field import FieldConfig, init_field
 from sculptjax.nerf.losses import (LossWeights, mask_loss, normal_smooth_2d_loss, normal_smooth_3d_loss,
                                    opaque_loss, orientation_loss, rgb_loss, sparsity_loss, weighted_total)
 from sculptjax.nerf.sds import ViewBatch
-from sculptjax.nerf.volume_render import RenderConfig, camera_rays, render_rays
+from sculptjax.nerf.volume_render import RenderConfig, camera_rays, render_rays_chunked
 
 __all__ = ["TrainState", "make_optimizer", "optimizer_update", "init_train_state", "save_checkpoint", "restore_checkpoint",
            "latest_checkpoint", "check_finite", "Phase", "phases", "phase_at", "make_guided_step",
@@ -155,15 +155,16 @@ def phase_at(step: int, ph: Sequence[Phase]) -> Phase:
 
 # ------------------------------------------------------------------ the step
 def _render_views(params, fcfg, rcfg, cameras: Camera, key, bg):
-    """Render B cameras (a batched Camera) fully: dict of (B, H, W, ...) arrays and ray dirs."""
-    def one(cam, k):
-        o, d = camera_rays(cam)
-        out = render_rays(params, fcfg, rcfg, o, d, k, bg)
-        out["dirs"] = d
-        return out
+    """Render B cameras (a batched Camera) fully: dict of (B, H·W, ...) arrays and ray dirs.
 
-    b = cameras.fx.shape[0]
-    return jax.vmap(one)(cameras, jax.random.split(key, b))
+    The rays of all views go through one chunked, rematerialised render (``render_rays_chunked``).
+    """
+    o, d = jax.vmap(camera_rays)(cameras)                       # (B, H·W, 3) each
+    b, n = o.shape[:2]
+    out = render_rays_chunked(params, fcfg, rcfg, o.reshape(-1, 3), d.reshape(-1, 3), key, bg)
+    out = {k: v.reshape((b, n) + v.shape[1:]) for k, v in out.items()}
+    out["dirs"] = d
+    return out
 
 
 def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer) -> Callable:
@@ -182,7 +183,7 @@ def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer) -> Callabl
         k_ref, k_cam, k_rand, k_g = jax.random.split(key, 4)
         # (a) the reference view
         o, d = camera_rays(ref["camera"])
-        out = render_rays(params, fcfg, rcfg, o, d, k_ref, bg)
+        out = render_rays_chunked(params, fcfg, rcfg, o, d, k_ref, bg)
         h = ref["camera"].height
         terms = {
             "rgb": rgb_loss(out["rgb"], ref["rgb"].reshape(-1, 3), ref["mask"].reshape(-1), bg),

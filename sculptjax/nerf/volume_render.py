@@ -25,7 +25,7 @@ from sculptjax.nerf.field import FieldConfig, field_apply, field_with_normals
 from sculptjax.nerf.sampling import (OccupancyGrid, importance_edges, occupied_edges, ray_aabb,
                                      stratified_edges)
 
-__all__ = ["RenderConfig", "composite", "render_rays", "render_image", "camera_rays"]
+__all__ = ["RenderConfig", "composite", "render_rays", "render_rays_chunked", "render_image", "camera_rays"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,7 +37,7 @@ class RenderConfig:
     randomized: bool = True         # jitter samples (training); False for evaluation
     normals: bool = False           # compute analytic normals (needed by normal losses)
     normal_perturb: float = 0.01    # std of the 3D normal-smoothness perturbation (threestudio)
-    chunk: int = 4096               # rays per chunk in render_image
+    chunk: int = 4096               # rays per chunk in render_image and render_rays_chunked
 
     def __post_init__(self):
         if self.num_samples < 1 or self.num_importance < 0 or self.chunk < 1:
@@ -105,6 +105,33 @@ def render_rays(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Ar
         _, _, n2 = _eval(params, fcfg, pts + eps, True)
         out["normal_perturb_delta"] = jnp.sum(jnp.abs(normals - n2), axis=-1)
     return out
+
+
+def render_rays_chunked(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Array, "R 3"],
+                        dirs: Float[Array, "R 3"], key, background: Float[Array, "3"],
+                        grid: Optional[OccupancyGrid] = None) -> Dict[str, Array]:
+    """``render_rays`` over ``rcfg.chunk`` rays at a time, each chunk under ``jax.checkpoint``.
+
+    Same outputs as ``render_rays`` (R leading). Differentiating it keeps only each chunk's inputs
+    and recomputes that chunk's forward in the backward pass, so the memory of a training step is
+    one chunk's graph (second order through the hash grid included) plus the per-ray outputs,
+    whatever the number of rays: the official run renders 128²-512² reference views with 512
+    samples per ray, which unchunked needs ~265 GB for a 128² step. Chunk c draws its jitter from
+    ``fold_in(key, c)``.
+    """
+    n = origins.shape[0]
+    c = min(rcfg.chunk, n)
+    pad = (-n) % c
+    o_p = jnp.concatenate([origins, jnp.broadcast_to(origins[:1], (pad, 3))]).reshape(-1, c, 3)
+    d_p = jnp.concatenate([dirs, jnp.broadcast_to(dirs[:1], (pad, 3))]).reshape(-1, c, 3)
+    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(o_p.shape[0]))
+
+    @jax.checkpoint
+    def one(p, oo, dd, kk):
+        return render_rays(p, fcfg, rcfg, oo, dd, kk, background, grid)
+
+    res = jax.lax.map(lambda a: one(params, *a), (o_p, d_p, keys))
+    return {k: v.reshape((-1,) + v.shape[2:])[:n] for k, v in res.items()}
 
 
 def camera_rays(camera: Camera):

@@ -129,3 +129,40 @@ def test_sds_with_analytic_guidance_converges_to_target(key):
         img = step(img, jax.random.fold_in(key, s), s)
     err = float(jnp.abs(jax.image.resize(img, (2, 8, 8, 3), "bilinear", antialias=False) - target).mean())
     assert err < 0.05 * err0
+
+
+def test_chunked_render_equals_render_and_bounds_memory(key):
+    # render_rays_chunked: the same outputs and gradients as one render_rays call (no jitter), and
+    # a gradient through analytic normals whose memory follows the chunk, not the number of rays
+    from sculptjax.nerf.volume_render import RenderConfig, render_rays, render_rays_chunked
+
+    params = init_field(key, TINY)
+    r = 96
+    o = jnp.broadcast_to(jnp.array([0.0, 0.0, 3.0]), (r, 3))
+    d = jax.random.normal(jax.random.PRNGKey(2), (r, 3)) * 0.15 + jnp.array([0.0, 0.0, -1.0])
+    d = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
+    bg = jnp.ones(3)
+
+    def loss(p, render, rcfg):
+        out = render(p, TINY, rcfg, o, d, jax.random.PRNGKey(0), bg)
+        # (normal_perturb_delta is left out: its perturbation is random, drawn per chunk)
+        return jnp.sum(out["rgb"] ** 2) + jnp.sum(out["normal"] ** 2) + jnp.sum(out["opacity"])
+
+    whole = RenderConfig(num_samples=32, randomized=False, normals=True, chunk=r)
+    part = RenderConfig(num_samples=32, randomized=False, normals=True, chunk=16)
+    a = render_rays(params, TINY, whole, o, d, jax.random.PRNGKey(0), bg)
+    b = render_rays_chunked(params, TINY, part, o, d, jax.random.PRNGKey(0), bg)
+    assert set(a) == set(b)
+    for k in ("rgb", "opacity", "depth", "weights", "normal", "sample_normals"):
+        np.testing.assert_allclose(np.asarray(b[k]), np.asarray(a[k]), rtol=1e-5, atol=1e-6)
+    ga = jax.grad(loss)(params, render_rays, whole)
+    gb = jax.grad(loss)(params, render_rays_chunked, part)
+    for x, y in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
+        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-3, atol=1e-5 * float(jnp.abs(x).max() + 1e-30))
+    mem = {}
+    for name, render, rcfg in (("whole", render_rays, whole), ("part", render_rays_chunked, part)):
+        m = jax.jit(jax.grad(lambda p: loss(p, render, rcfg))).lower(params).compile().memory_analysis()
+        if m is None:
+            pytest.skip("this backend reports no memory analysis")
+        mem[name] = m.temp_size_in_bytes
+    assert mem["part"] < 0.5 * mem["whole"]
