@@ -2,11 +2,11 @@
 
 1. Hash-encoding throughput, the official config (16 levels x 2, table 2^19, base 16, scale
    1.447269) on 2^18 points: forward and forward+backward (gradient w.r.t. the table), ours (jit,
-   memory-lean custom-VJP backward; plain autodiff shown too) vs the same algorithm vectorised in torch (the CPU peer: tiny-cuda-nn has
-   no CPU path; threestudio without tcnn would run this). Medians after warm-up; ratio = torch / ours
-   (> 1: we are faster). Memory: XLA's buffer analysis of the compiled programs (lean vs plain
-   autodiff) and torch's peak allocation (tracemalloc does not see torch; we report its saved
-   tensors' sizes).
+   memory-lean custom-VJP backward; plain autodiff shown too) vs the same algorithm vectorised in
+   torch (the CPU peer: tiny-cuda-nn has no CPU path; threestudio without tcnn would run this).
+   Medians after warm-up; ratio = torch / ours (> 1: we are faster). Memory: XLA's buffer analysis
+   of the compiled programs (lean vs plain autodiff) and torch's peak allocation (tracemalloc does
+   not see torch; we report its saved tensors' sizes).
 2. ``photometric``: the full photometric reconstruction of the demo asset (held-out PSNR, Chamfer
    of the exported mesh relative to the bounding radius, wall time).
 

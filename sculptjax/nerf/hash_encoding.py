@@ -99,20 +99,35 @@ def _corner_offsets() -> np.ndarray:
     return np.array([[(c >> k) & 1 for k in range(3)] for c in range(8)], np.uint32)
 
 
-def _level_corners(x: Float[Array, "N 3"], lv: _Level):
-    """Corner rows (N, 8) int32 into the level's table and the fractional position (N, 3)."""
-    pos = x * jnp.float32(lv.scale) + jnp.float32(0.5)
+def _corner_rows(x: Float[Array, "N 3"], scale, res, size, dense):
+    """Corner rows (N, 8) int32 into one level's table and the fractional position (N, 3).
+
+    ``scale`` (s_l), ``res`` (N_l), ``size`` (T_l) are scalars; ``dense`` is a Python bool (one
+    index formula is built) or a traced bool (both are, and one is selected: the scanned path).
+    """
+    pos = x * scale + jnp.float32(0.5)
     cell = jnp.floor(pos)
     frac = pos - cell                                     # (N, 3), carries d/dx
     cell_u = cell.astype(jnp.int32).astype(jnp.uint32)    # inputs are clamped to [0,1]: cell >= 0
     corners = cell_u[:, None, :] + jnp.asarray(_corner_offsets())[None]   # (N, 8, 3)
-    if lv.dense:
-        r = jnp.uint32(lv.resolution)
-        idx = corners[..., 0] + corners[..., 1] * r + corners[..., 2] * (r * r)
+
+    def lin():   # dense storage: x + N y + N^2 z
+        return corners[..., 0] + corners[..., 1] * res + corners[..., 2] * (res * res)
+
+    def hashed():  # Instant-NGP eq. 4
+        return ((corners[..., 0] * jnp.uint32(_PRIMES[0])) ^ (corners[..., 1] * jnp.uint32(_PRIMES[1]))
+                ^ (corners[..., 2] * jnp.uint32(_PRIMES[2])))
+
+    if isinstance(dense, bool):
+        idx = lin() if dense else hashed()
     else:
-        idx = (corners[..., 0] * jnp.uint32(_PRIMES[0])) ^ (corners[..., 1] * jnp.uint32(_PRIMES[1])) \
-            ^ (corners[..., 2] * jnp.uint32(_PRIMES[2]))
-    return (idx % jnp.uint32(lv.size)).astype(jnp.int32), frac
+        idx = jnp.where(dense, lin(), hashed())
+    return (idx % size).astype(jnp.int32), frac
+
+
+def _level_corners(x: Float[Array, "N 3"], lv: _Level):
+    """``_corner_rows`` of a static level (rows local to the level's table)."""
+    return _corner_rows(x, jnp.float32(lv.scale), jnp.uint32(lv.resolution), jnp.uint32(lv.size), lv.dense)
 
 
 def _trilinear_factors(frac: Float[Array, "N 3"]) -> Float[Array, "N 8 3"]:
@@ -148,15 +163,8 @@ def _layout_arrays(layout) -> Tuple[Array, ...]:
 def _scanned_rows(x, level):
     """Global table rows (N, 8) and trilinear factors (N, 8, 3) of one level given as traced values."""
     scale, res, size, offset, dense = level
-    pos = x * scale + jnp.float32(0.5)
-    cell = jnp.floor(pos)
-    frac = pos - cell
-    corners = cell.astype(jnp.int32).astype(jnp.uint32)[:, None, :] + jnp.asarray(_corner_offsets())[None]
-    lin = corners[..., 0] + corners[..., 1] * res + corners[..., 2] * (res * res)
-    hashed = (corners[..., 0] * jnp.uint32(_PRIMES[0])) ^ (corners[..., 1] * jnp.uint32(_PRIMES[1])) \
-        ^ (corners[..., 2] * jnp.uint32(_PRIMES[2]))
-    idx = (jnp.where(dense, lin, hashed) % size).astype(jnp.int32) + offset
-    return idx, _trilinear_factors(frac)
+    idx, frac = _corner_rows(x, scale, res, size, dense)
+    return idx + offset, _trilinear_factors(frac)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
