@@ -67,10 +67,11 @@ def main(argv=None):
         state = state.replace(step=jnp.asarray(p.start, jnp.int32))
         if a.memory:
             m = step.lower(state, ref, guidance, w).compile().memory_analysis()
-            gib = lambda b: f"{b / 2 ** 30:.2f} GiB"  # noqa: E731
+            need = ("no memory analysis on this backend" if m is None else
+                    f"temporaries {m.temp_size_in_bytes / 2 ** 30:.2f} GiB, "
+                    f"arguments {m.argument_size_in_bytes / 2 ** 30:.2f} GiB")
             print(f"phase from step {p.start:4d}: ref {p.ref_resolution}^2, random {p.batch} x {p.rand_resolution}^2, "
-                  f"chunk {cfg.chunk} rays: " + ("no memory analysis on this backend" if m is None else
-                  f"temporaries {gib(m.temp_size_in_bytes)}, arguments {gib(m.argument_size_in_bytes)}"))
+                  f"chunk {cfg.chunk} rays: {need}")
             continue
         t = time.perf_counter()
         state, terms = step(state, ref, guidance, w)

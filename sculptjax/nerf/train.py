@@ -34,7 +34,7 @@ from sculptjax.nerf.field import FieldConfig, init_field
 from sculptjax.nerf.losses import (LossWeights, mask_loss, normal_smooth_2d_loss, normal_smooth_3d_loss,
                                    opaque_loss, orientation_loss, rgb_loss, sparsity_loss, weighted_total)
 from sculptjax.nerf.sds import ViewBatch
-from sculptjax.nerf.volume_render import RenderConfig, camera_rays, render_rays_chunked
+from sculptjax.nerf.volume_render import camera_rays, render_rays_chunked
 
 __all__ = ["TrainState", "make_optimizer", "optimizer_update", "init_train_state", "save_checkpoint", "restore_checkpoint",
            "latest_checkpoint", "check_finite", "Phase", "phases", "phase_at", "make_guided_step",

@@ -13,7 +13,7 @@ Notation (per ray, samples k = 0..S-1 on intervals [t_k, t_{k+1}]):
 from __future__ import annotations
 
 import dataclasses
-from typing import Dict, Optional
+from typing import Dict, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -109,10 +109,12 @@ def render_rays(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Ar
 
 def render_rays_chunked(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Array, "R 3"],
                         dirs: Float[Array, "R 3"], key, background: Float[Array, "3"],
-                        grid: Optional[OccupancyGrid] = None) -> Dict[str, Array]:
+                        grid: Optional[OccupancyGrid] = None,
+                        outputs: Optional[Sequence[str]] = None) -> Dict[str, Array]:
     """``render_rays`` over ``rcfg.chunk`` rays at a time, each chunk under ``jax.checkpoint``.
 
-    Same outputs as ``render_rays`` (R leading). Differentiating it keeps only each chunk's inputs
+    Same outputs as ``render_rays`` (R leading), or only the keys in ``outputs`` (the per-sample
+    ones are large). Differentiating it keeps only each chunk's inputs
     and recomputes that chunk's forward in the backward pass, so the memory of a training step is
     one chunk's graph (second order through the hash grid included) plus the per-ray outputs,
     whatever the number of rays: the official run renders 128²-512² reference views with 512
@@ -128,7 +130,8 @@ def render_rays_chunked(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: 
 
     @jax.checkpoint
     def one(p, oo, dd, kk):
-        return render_rays(p, fcfg, rcfg, oo, dd, kk, background, grid)
+        r = render_rays(p, fcfg, rcfg, oo, dd, kk, background, grid)
+        return r if outputs is None else {k: r[k] for k in outputs}
 
     res = jax.lax.map(lambda a: one(params, *a), (o_p, d_p, keys))
     return {k: v.reshape((-1,) + v.shape[2:])[:n] for k, v in res.items()}
@@ -155,21 +158,8 @@ def render_image(params, fcfg: FieldConfig, rcfg: RenderConfig, camera: Camera, 
     """
     h, w = camera.height, camera.width
     o, d = camera_rays(camera)
-    n = o.shape[0]
-    c = min(rcfg.chunk, n)
-    pad = (-n) % c
-    o_p = jnp.concatenate([o, jnp.broadcast_to(o[:1], (pad, 3))]).reshape(-1, c, 3)
-    d_p = jnp.concatenate([d, jnp.broadcast_to(d[:1], (pad, 3))]).reshape(-1, c, 3)
-    keys = jax.random.split(key, o_p.shape[0])
     keep = ("rgb", "opacity", "depth") + (("normal",) if rcfg.normals else ())
-
-    def one(args):
-        oo, dd, kk = args
-        r = render_rays(params, fcfg, rcfg, oo, dd, kk, background, grid)
-        return {k: r[k] for k in keep}
-
-    res = jax.lax.map(one, (o_p, d_p, keys))
-    res = {k: v.reshape((-1,) + v.shape[2:])[:n] for k, v in res.items()}
+    res = render_rays_chunked(params, fcfg, rcfg, o, d, key, background, grid, outputs=keep)
     forward = -camera.world_to_camera[2, :3]          # viewing axis in world coordinates
     z = res["depth"] * (d @ forward)
     out = {"rgb": res["rgb"].reshape(h, w, 3), "opacity": res["opacity"].reshape(h, w),

@@ -257,8 +257,6 @@ def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives)
 
     # views one after another (lax.map), not vmap: batching the scatters of the z-buffer made
     # XLA:CPU's rasterizer ~1.5x slower even for a single view
-    if pos.shape[0] == 1:
-        return jax.tree_util.tree_map(lambda a: a[None], one(pos[0]))
     return jax.lax.map(one, pos)
 
 
