@@ -112,8 +112,10 @@ def tiny(reps: int):
         err = float(np.max(np.abs(ours_out - ref_out)) / np.max(np.abs(ref_out)))
         tf()
         tt, tj = [], []
-        for _ in range(reps):
+        for _ in range(reps):  # an untimed call first: see timing.interleaved_median_times
+            tf()
             tt.append(_time(tf))
+            jf()
             tj.append(_time(jf))
         rows.append(dict(config=f"tiny SDXL-like {n_params / 1e6:.1f}M", size=f"{size}^2 b2",
                          torch_s=float(np.median(tt)), ours_s=float(np.median(tj)), compile_s=t_compile, rel_err=err))
