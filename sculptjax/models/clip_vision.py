@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
-from sculptjax.models.vit import activation, attention, interpolate_pos_embed
+from sculptjax.models.vit import DenseParams, activation, attention, fused_dense, interpolate_pos_embed
 
 __all__ = ["CLIPVisionConfig", "CLIPVisionModelWithProjection", "load_clip_vision"]
 
@@ -62,9 +62,8 @@ class _CLIPAttention(nn.Module):
         b, t, d = x.shape
         e = self.cfg.num_attention_heads
         dh = d // e
-        q = nn.Dense(d, name="q_proj")(x).reshape(b, t, e, dh)
-        k = nn.Dense(d, name="k_proj")(x).reshape(b, t, e, dh)
-        v = nn.Dense(d, name="v_proj")(x).reshape(b, t, e, dh)
+        projs = [DenseParams(d, name=n)(d) for n in ("q_proj", "k_proj", "v_proj")]
+        q, k, v = (y.reshape(b, t, e, dh) for y in fused_dense(x, projs))
         return nn.Dense(d, name="out_proj")(attention(q, k, v).reshape(b, t, d))
 
 
