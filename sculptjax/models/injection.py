@@ -29,6 +29,7 @@ import dataclasses
 from typing import Dict, Optional, Tuple
 
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 from jaxtyping import Array, Bool
 
@@ -91,10 +92,11 @@ def _overwrite(x: Array, src: Array, plan: InjectionPlan, gate) -> Array:
     xs = x.reshape((plan.n_streams, b) + x.shape[1:])
     if src.shape != xs.shape[1:]:
         raise ConfigError(f"injection: source features have shape {src.shape}, site wants {xs.shape[1:]}")
-    tgt = jnp.asarray(plan.targets)
-    cur = xs[tgt]
-    new = jnp.where(jnp.asarray(gate, jnp.bool_), jnp.broadcast_to(src.astype(x.dtype), cur.shape), cur)
-    return xs.at[tgt].set(new).reshape(x.shape)
+    # one elementwise select (static target mask and the traced gate), which XLA fuses with its
+    # neighbours, instead of a gather and a scatter of the target chunks
+    is_target = np.isin(np.arange(plan.n_streams), plan.targets).reshape((-1,) + (1,) * (xs.ndim - 1))
+    take_src = jnp.logical_and(jnp.asarray(gate, jnp.bool_), is_target)
+    return jnp.where(take_src, src.astype(x.dtype)[None], xs).reshape(x.shape)
 
 
 def inject_site(inj: Optional[Injection], name: str, x: Array, group: str,
