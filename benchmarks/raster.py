@@ -6,7 +6,10 @@ and Mitsuba 3 (llvm_ad_rgb).
 Workload: depth + mask + textured RGB (unlit albedo, bilinear) of a bumpy UV sphere of
 4*count^2 (101k for count=160) triangles with a 1024^2 texture, from the official reference view
 (elevation 0, azimuth 0, distance 3.8, fovy 20), and a 1024^2 rasterization in UV space (the
-texture-baking case). Every renderer gets one warm-up call, then the renderers are timed in
+texture-baking case). Each render size runs twice with the same work on both sides: both sides
+of every triangle (``rasterize``'s default; pyrender with SKIP_CULL_FACES; the ray casters), and
+back faces culled (pyrender's default for the single-sided material the official code renders;
+``cull_backfaces=True``); on a closed mesh both give the same image. Every renderer gets one warm-up call, then the renderers are timed in
 round-robin order (so that load on the machine hits all of them alike); the table shows medians
 in milliseconds and each peer's time divided by ours (> 1: we are faster). Peers that are not
 installed are reported and skipped. Finally it shows the compile counter of ``render`` while the
@@ -56,13 +59,13 @@ def timed(fn):
 
 
 # --------------------------------------------------------------------------- renderers
-def ours_render(v, f, uv, tex, cam):
+def ours_render(v, f, uv, tex, cam, cull=False):
     mesh = Mesh.create(v, f, uvs=uv, uv_faces=f, texture=tex)
     scene = Scene.create([mesh], cam)
-    pre = render_precompute(scene)
+    pre = render_precompute(scene, cull_backfaces=cull)
 
     def run():
-        r = render(scene, shading="albedo", antialias=False, precomputed=pre)
+        r = render(scene, shading="albedo", antialias=False, precomputed=pre, cull_backfaces=cull)
         jax.block_until_ready((r.rgb, r.depth, r.mask))
     return run, scene, pre
 
@@ -93,7 +96,7 @@ def ours_uv(uv, f, size):
     return run
 
 
-def pyrender_setup(v, f, uv, tex, cam=None, uv_space=False, size=512):
+def pyrender_setup(v, f, uv, tex, cam=None, uv_space=False, size=512, cull=False):
     import pyrender
     from PIL import Image
 
@@ -119,7 +122,9 @@ def pyrender_setup(v, f, uv, tex, cam=None, uv_space=False, size=512):
     scene.add(mesh)
     scene.add(camera, pose=pose)
     r = pyrender.OffscreenRenderer(w, h)
-    flags = pyrender.RenderFlags.FLAT
+    # pyrender culls back faces of single-sided materials (its default); SKIP_CULL_FACES renders
+    # both sides, as rasterize does by default
+    flags = pyrender.RenderFlags.FLAT | (0 if cull else pyrender.RenderFlags.SKIP_CULL_FACES)
 
     def run():
         color, depth = r.render(scene, flags=flags)
@@ -207,11 +212,16 @@ def main(argv=None):
     print(f"mesh: {len(f)} triangles, texture {tex.shape[1]}x{tex.shape[0]}; jax {jax.__version__} "
           f"on {jax.devices()[0].device_kind}, {os.cpu_count()} CPU cores")
     rows = []
-    workloads = [(f"render {s}x{s} (depth+mask+textured rgb)", s) for s in args.sizes]
-    workloads.append((f"uv-space rasterize {args.uv_size}x{args.uv_size}", None))
-    for title, size in workloads:
+    workloads = [(f"render {s}x{s}, both sides", s, False) for s in args.sizes]
+    workloads += [(f"render {s}x{s}, back faces culled", s, True) for s in args.sizes]
+    workloads.append((f"uv-space rasterize {args.uv_size}x{args.uv_size}", None, False))
+    for title, size, cull in workloads:
         runners = {}
-        if size is not None:
+        if size is not None and cull:  # pyrender's default; ray casters see both sides
+            cam = Camera.from_spherical(0.0, 0.0, 3.8, 20.0, width=size)
+            runners["sculptjax"], _, _ = ours_render(v, f, uv, tex, cam, cull=True)
+            peers = {"pyrender/OSMesa": lambda: pyrender_setup(v, f, uv, tex, cam, cull=True)[0]}
+        elif size is not None:
             cam = Camera.from_spherical(0.0, 0.0, 3.8, 20.0, width=size)
             runners["sculptjax"], _, _ = ours_render(v, f, uv, tex, cam)
             peers = {"pyrender/OSMesa": lambda: pyrender_setup(v, f, uv, tex, cam)[0],
