@@ -15,9 +15,10 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from sculptjax.models.injection import Injection, inject_site
+from sculptjax.errors import ConfigError
+from sculptjax.models.injection import Injection, inject_site, shared_source_gate
 
-__all__ = ["Attention", "scaled_dot_product_attention"]
+__all__ = ["Attention", "scaled_dot_product_attention", "source_weights_attention"]
 
 
 _BLOCK_BYTES = 16 * 2 ** 20  # largest logits block of one head (see scaled_dot_product_attention)
@@ -38,7 +39,7 @@ def _query_block(N: int, M: int) -> int:
     return bq
 
 
-def _head_attention(q: Float[Array, "N D"], kt: Float[Array, "D M"], v: Float[Array, "M D"], bq: int):
+def _head_attention(q: Float[Array, "N D"], kt: Float[Array, "D M"], v: Float[Array, "M Dv"], bq: int):
     """One head, queries in blocks of bq: plain 2D matrix products and a row softmax per block."""
     def block(qb):
         logits = jnp.dot(qb, kt, preferred_element_type=jnp.float32)
@@ -48,11 +49,11 @@ def _head_attention(q: Float[Array, "N D"], kt: Float[Array, "D M"], v: Float[Ar
 
     if bq == q.shape[0]:
         return block(q)
-    return jax.lax.map(block, q.reshape(-1, bq, q.shape[-1])).reshape(q.shape)
+    return jax.lax.map(block, q.reshape(-1, bq, q.shape[-1])).reshape(q.shape[0], v.shape[-1])
 
 
 def scaled_dot_product_attention(q: Float[Array, "B N H D"], k: Float[Array, "B M H D"],
-                                 v: Float[Array, "B M H D"]) -> Float[Array, "B N H D"]:
+                                 v: Float[Array, "B M H Dv"]) -> Float[Array, "B N H Dv"]:
     """softmax(q k^T / sqrt(D)) v per head; logits and softmax in float32.
 
     When all logits fit in _BLOCK_BYTES they are one batched product. Longer sequences go head
@@ -73,7 +74,24 @@ def scaled_dot_product_attention(q: Float[Array, "B N H D"], k: Float[Array, "B 
     vh = jnp.transpose(v, (0, 2, 1, 3)).reshape(B * H, M, D)
     bq = _query_block(N, M)
     o = jax.lax.map(lambda a: _head_attention(*a, bq), (qh, kt, vh))
-    return jnp.transpose(o.reshape(B, H, N, D), (0, 2, 1, 3))
+    return jnp.transpose(o.reshape(B, H, N, -1), (0, 2, 1, 3))
+
+
+def source_weights_attention(q: Float[Array, "B N H D"], k: Float[Array, "B M H D"], v: Float[Array, "B M H D"],
+                             n_streams: int, source: int) -> Float[Array, "B N H D"]:
+    """Attention of n_streams batch chunks that all use the query and key of chunk ``source``.
+
+    This is what PnP's self-attention injection computes for the target streams (their q, k are
+    overwritten by the source's): the attention weights softmax(q_s k_s^T / sqrt(D)) are the same
+    for every stream, so they are computed once and applied to all streams' values at once
+    (values side by side per head), instead of n_streams times.
+    """
+    B, N, H, D = q.shape
+    M, b = k.shape[1], B // n_streams
+    qs, ks = q[source * b:(source + 1) * b], k[source * b:(source + 1) * b]
+    vs = jnp.transpose(v.reshape(n_streams, b, M, H, D), (1, 2, 3, 0, 4)).reshape(b, M, H, n_streams * D)
+    o = scaled_dot_product_attention(qs, ks, vs).reshape(b, N, H, n_streams, D)
+    return jnp.transpose(o, (3, 0, 1, 2, 4)).reshape(B, N, H, D)
 
 
 class Attention(nn.Module):
@@ -96,14 +114,23 @@ class Attention(nn.Module):
         k = nn.Dense(inner, use_bias=self.bias, dtype=self.dtype, name="to_k")(ctx)
         v = nn.Dense(inner, use_bias=self.bias, dtype=self.dtype, name="to_v")(ctx)
         captured: Dict[str, Array] = {}
-        if context is None:
-            q, cq = inject_site(inj, self.site, q, "attentions", self.site + ".to_q")
-            k, ck = inject_site(inj, self.site, k, "attentions", self.site + ".to_k")
-            captured = {**cq, **ck}
         B, N, _ = q.shape
-        M = k.shape[1]
-        o = scaled_dot_product_attention(q.reshape(B, N, self.heads, self.dim_head),
-                                         k.reshape(B, M, self.heads, self.dim_head),
-                                         v.reshape(B, M, self.heads, self.dim_head))
+        heads = lambda t: t.reshape(t.shape[0], t.shape[1], self.heads, self.dim_head)  # noqa: E731
+        gate = shared_source_gate(inj, self.site) if context is None else None
+        if gate is not None:
+            # injection on: every stream attends with the source's weights, computed once;
+            # off: plain attention. A real branch under lax.scan (under vmap, both run).
+            plan = inj.plan
+            if B % plan.n_streams:
+                raise ConfigError(f"injection: batch {B} is not a multiple of n_streams={plan.n_streams}")
+            o = jax.lax.cond(
+                gate, lambda q, k, v: source_weights_attention(q, k, v, plan.n_streams, plan.source),
+                scaled_dot_product_attention, heads(q), heads(k), heads(v))
+        else:
+            if context is None:
+                q, cq = inject_site(inj, self.site, q, "attentions", self.site + ".to_q")
+                k, ck = inject_site(inj, self.site, k, "attentions", self.site + ".to_k")
+                captured = {**cq, **ck}
+            o = scaled_dot_product_attention(heads(q), heads(k), heads(v))
         o = nn.Dense(self.query_dim, use_bias=self.out_bias, dtype=self.dtype, name="to_out_0")(o.reshape(B, N, inner))
         return o, captured

@@ -35,7 +35,7 @@ from jaxtyping import Array, Bool
 
 from sculptjax.errors import ConfigError
 
-__all__ = ["InjectionPlan", "Injection", "pnp_plan", "inject_site"]
+__all__ = ["InjectionPlan", "Injection", "pnp_plan", "inject_site", "shared_source_gate"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,3 +121,20 @@ def inject_site(inj: Optional[Injection], name: str, x: Array, group: str,
         b = x.shape[0] // plan.n_streams
         src = x[plan.source * b:(plan.source + 1) * b]
     return _overwrite(x, src, plan, gate), captured
+
+
+def shared_source_gate(inj: Optional[Injection], name: str) -> Optional[Bool[Array, ""]]:
+    """The attention gate of self-attention site ``name`` when, with it on, every stream attends
+    with the source's query and key (so the attention weights can be computed once), else None.
+
+    That holds when the site is injected from the batch itself (no ``features`` for it), nothing is
+    captured, and every stream is the source or a target (the official [source, uncond, cond]).
+    """
+    if inj is None or inj.inject_attentions is None or name not in inj.plan.attentions:
+        return None
+    plan = inj.plan
+    if plan.capture or set(plan.targets) | {plan.source} != set(range(plan.n_streams)):
+        return None
+    if inj.features is not None and (name + ".to_q" in inj.features or name + ".to_k" in inj.features):
+        return None
+    return jnp.asarray(inj.inject_attentions, jnp.bool_)

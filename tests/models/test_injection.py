@@ -125,6 +125,28 @@ def test_in_batch_equals_precomputed_features(model, rng):
         assert rel_err(cap[k][:1], src_feats[k]) <= 1e-5
 
 
+def test_shared_source_weights_equal_overwritten_query_key(model, rng):
+    # Without capture, attention injection computes the source's weights once for all streams
+    # (source_weights_attention under lax.cond); with capture it overwrites q and k of the targets
+    # and attends per stream. Both must give the same outputs, gates on and off, and under vmap.
+    _, module, params, sites = model
+    f = _fn(module)
+    x, t, ctx, added = _inputs(rng, same=False)
+    shared = InjectionPlan(sites["resnets"][:1], sites["attentions"])
+    general = InjectionPlan(shared.resnets, shared.attentions, capture=True)
+    for g in (True, False):
+        gate = jnp.asarray(g)
+        a = f(params, x, t, ctx, added, Injection(shared, gate, gate))
+        b, _ = f(params, x, t, ctx, added, Injection(general, gate, gate))
+        assert rel_err(a, b) <= 1e-5, g
+    gates = jnp.asarray([True, False])
+    vm = jax.vmap(lambda g: module.apply({"params": params}, x, t, ctx, added_cond=added,
+                                         injection=Injection(shared, g, g)))(gates)
+    for i, g in enumerate((True, False)):
+        ref, _ = f(params, x, t, ctx, added, Injection(general, jnp.asarray(g), jnp.asarray(g)))
+        assert rel_err(vm[i], ref) <= 1e-5
+
+
 def test_gates_are_traced_no_recompile(model, rng):
     _, module, params, sites = model
     traces = []
