@@ -116,7 +116,7 @@ class Attention(nn.Module):
         captured: Dict[str, Array] = {}
         B, N, _ = q.shape
         heads = lambda t: t.reshape(t.shape[0], t.shape[1], self.heads, self.dim_head)  # noqa: E731
-        gate = shared_source_gate(inj, self.site) if context is None else None
+        gate = shared_source_gate(inj, self.site, "attentions") if context is None else None
         if gate is not None:
             # injection on: every stream attends with the source's weights, computed once;
             # off: plain attention. A real branch under lax.scan (under vmap, both run).

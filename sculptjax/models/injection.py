@@ -123,18 +123,21 @@ def inject_site(inj: Optional[Injection], name: str, x: Array, group: str,
     return _overwrite(x, src, plan, gate), captured
 
 
-def shared_source_gate(inj: Optional[Injection], name: str) -> Optional[Bool[Array, ""]]:
-    """The attention gate of self-attention site ``name`` when, with it on, every stream attends
-    with the source's query and key (so the attention weights can be computed once), else None.
+def shared_source_gate(inj: Optional[Injection], name: str, group: str) -> Optional[Bool[Array, ""]]:
+    """The gate of site ``name`` (group 'resnets' or 'attentions') when, with it on, every stream's
+    injected value is the source's own, so that it can be computed for the source alone; else None.
 
     That holds when the site is injected from the batch itself (no ``features`` for it), nothing is
     captured, and every stream is the source or a target (the official [source, uncond, cond]).
+    Attention then has one set of weights for all streams; a resnet one ``conv2`` output.
     """
-    if inj is None or inj.inject_attentions is None or name not in inj.plan.attentions:
+    gate = None if inj is None else (inj.inject_resnets if group == "resnets" else inj.inject_attentions)
+    if gate is None or name not in (inj.plan.resnets if group == "resnets" else inj.plan.attentions):
         return None
     plan = inj.plan
     if plan.capture or set(plan.targets) | {plan.source} != set(range(plan.n_streams)):
         return None
-    if inj.features is not None and (name + ".to_q" in inj.features or name + ".to_k" in inj.features):
+    keys = (name,) if group == "resnets" else (name + ".to_q", name + ".to_k")
+    if inj.features is not None and any(k in inj.features for k in keys):
         return None
-    return jnp.asarray(inj.inject_attentions, jnp.bool_)
+    return jnp.asarray(gate, jnp.bool_)

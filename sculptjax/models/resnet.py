@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
-from sculptjax.models.injection import Injection, inject_site
+from sculptjax.models.injection import Injection, inject_site, shared_source_gate
 from sculptjax.models.layers import GroupNorm, activation, conv2d
 
 __all__ = ["ResnetBlock2D"]
@@ -36,27 +36,50 @@ class ResnetBlock2D(nn.Module):
     @nn.compact
     def __call__(self, x: Float[Array, "B H W C"], temb: Optional[Float[Array, "B T"]],
                  inj: Optional[Injection] = None) -> Tuple[Float[Array, "B H W O"], Dict[str, Array]]:
-        act = activation(self.act_fn)
-        h = act(GroupNorm(self.groups, self.eps, self.dtype, name="norm1")(x))
-        h = conv2d(self.out_channels, 3, dtype=self.dtype, name="conv1")(h)
         if self.time_embedding_norm not in ("default", "scale_shift"):
             raise ConfigError(f"resnet_time_scale_shift={self.time_embedding_norm!r} is not supported "
                               "(supported: 'default', 'scale_shift')")
-        scale_shift = None
-        if temb is not None:
-            t = temb if self.skip_time_act else act(temb)
-            mult = 2 if self.time_embedding_norm == "scale_shift" else 1
-            t = nn.Dense(self.out_channels * mult, dtype=self.dtype, name="time_emb_proj")(t)[:, None, None, :]
-            if mult == 1:
-                h = h + t
-            else:
-                scale_shift = jnp.split(t, 2, axis=-1)
-        h = GroupNorm(self.groups, self.eps, self.dtype, name="norm2")(h)
-        if scale_shift is not None:
-            scale, shift = scale_shift
-            h = h * (1 + scale) + shift
-        h = conv2d(self.out_channels, 3, dtype=self.dtype, name="conv2")(act(h))
-        h, captured = inject_site(inj, self.site, h, "resnets")
+        act = activation(self.act_fn)
+
+        def residual(x, temb):
+            # norm1 -> conv1 (+ time embedding) -> norm2 -> conv2; modules defined inline, so that
+            # both branches of nn.cond below share them
+            h = act(GroupNorm(self.groups, self.eps, self.dtype, name="norm1")(x))
+            h = conv2d(self.out_channels, 3, dtype=self.dtype, name="conv1")(h)
+            scale_shift = None
+            if temb is not None:
+                t = temb if self.skip_time_act else act(temb)
+                mult = 2 if self.time_embedding_norm == "scale_shift" else 1
+                t = nn.Dense(self.out_channels * mult, dtype=self.dtype, name="time_emb_proj")(t)[:, None, None, :]
+                if mult == 1:
+                    h = h + t
+                else:
+                    scale_shift = jnp.split(t, 2, axis=-1)
+            h = GroupNorm(self.groups, self.eps, self.dtype, name="norm2")(h)
+            if scale_shift is not None:
+                scale, shift = scale_shift
+                h = h * (1 + scale) + shift
+            return conv2d(self.out_channels, 3, dtype=self.dtype, name="conv2")(act(h))
+
+        captured: Dict[str, Array] = {}
+        gate = shared_source_gate(inj, self.site, "resnets")
+        if gate is not None:
+            # injection on: every stream's conv2 output is the source's, so the residual branch
+            # runs on the source chunk alone; off: on the whole batch (a real branch under scan)
+            n, s = inj.plan.n_streams, inj.plan.source
+            if x.shape[0] % n:
+                raise ConfigError(f"injection: batch {x.shape[0]} is not a multiple of n_streams={n}")
+            b = x.shape[0] // n
+
+            def source_only(mdl, x, temb):
+                chunk = lambda a: None if a is None else a[s * b:(s + 1) * b]  # noqa: E731
+                h = residual(chunk(x), chunk(temb))
+                return jnp.tile(h, (n,) + (1,) * (h.ndim - 1))
+
+            h = nn.cond(gate, source_only, lambda mdl, x, temb: residual(x, temb), self, x, temb)
+        else:
+            h = residual(x, temb)
+            h, captured = inject_site(inj, self.site, h, "resnets")
         if x.shape[-1] != self.out_channels:
             x = conv2d(self.out_channels, 1, dtype=self.dtype, name="conv_shortcut")(x)
         out = x + h

@@ -125,10 +125,11 @@ def test_in_batch_equals_precomputed_features(model, rng):
         assert rel_err(cap[k][:1], src_feats[k]) <= 1e-5
 
 
-def test_shared_source_weights_equal_overwritten_query_key(model, rng):
-    # Without capture, attention injection computes the source's weights once for all streams
-    # (source_weights_attention under lax.cond); with capture it overwrites q and k of the targets
-    # and attends per stream. Both must give the same outputs, gates on and off, and under vmap.
+def test_source_only_shortcuts_equal_overwriting(model, rng):
+    # Without capture, injection computes what it injects for the source alone (attention weights
+    # once for all streams, a resnet's residual branch on the source chunk; lax.cond on the gate);
+    # with capture it overwrites the targets' q, k and conv2 outputs. Both must give the same
+    # outputs, gates on and off, and under vmap of the gates.
     _, module, params, sites = model
     f = _fn(module)
     x, t, ctx, added = _inputs(rng, same=False)
