@@ -60,8 +60,9 @@ def scaled_dot_product_attention(q: Float[Array, "B N H D"], k: Float[Array, "B 
     by head (``lax.map``) and, within a head, in query blocks whose logits fit in _BLOCK_BYTES:
     XLA:CPU's batched matrix products over (batch, head) run at a third of its 2D GEMM speed,
     and the (B, H, N, M) logits would not stay in cache. Measured at SDXL's 64^2 self-attention
-    (4096 tokens, 10 heads of 64): 420 ms against 950 ms batched in query blocks, with
-    N / bq times less memory than the whole logits; the result is the same up to float rounding.
+    (4096 tokens, 10 heads of 64): 361 ms against 1140 ms batched in query blocks (torch's flash
+    SDPA: 212 ms), with N / bq times less memory than the whole logits; the result is the same
+    up to float rounding.
     """
     B, N, H, D = q.shape
     M = k.shape[1]
