@@ -10,9 +10,9 @@ texture-baking case). Each render size runs twice with the same work on both sid
 of every triangle (``rasterize``'s default; pyrender with SKIP_CULL_FACES; the ray casters), and
 back faces culled (pyrender's default for the single-sided material the official code renders;
 ``cull_backfaces=True``); on a closed mesh both give the same image. Every renderer gets one
-warm-up call, then the renderers are timed in round-robin order (so that load on the machine hits all of them alike); the table shows medians
-in milliseconds and each peer's time divided by ours (> 1: we are faster). Peers that are not
-installed are reported and skipped. Finally it shows the compile counter of ``render`` while the
+warm-up call, then the renderers are timed in round-robin order (so that load on the machine
+hits all of them alike); the table shows medians in milliseconds and each peer's time divided by
+ours (> 1: we are faster). Peers that are not installed are reported and skipped. Finally it shows the compile counter of ``render`` while the
 camera and the vertex positions change (it must not grow).
 """
 
