@@ -141,8 +141,8 @@ def test_source_only_shortcuts_equal_overwriting(model, rng):
         b, _ = f(params, x, t, ctx, added, Injection(general, gate, gate))
         assert rel_err(a, b) <= 1e-5, g
     gates = jnp.asarray([True, False])
-    vm = jax.vmap(lambda g: module.apply({"params": params}, x, t, ctx, added_cond=added,
-                                         injection=Injection(shared, g, g)))(gates)
+    vm = jax.jit(jax.vmap(lambda g: module.apply({"params": params}, x, t, ctx, added_cond=added,
+                                                 injection=Injection(shared, g, g))))(gates)
     for i, g in enumerate((True, False)):
         ref, _ = f(params, x, t, ctx, added, Injection(general, jnp.asarray(g), jnp.asarray(g)))
         assert rel_err(vm[i], ref) <= 1e-5
