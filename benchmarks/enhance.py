@@ -7,7 +7,8 @@ Goal (issue 9): a PnP step costs at most 1.6x a plain DDIM step (three streams b
 versus CFG's two). Rows:
   pnp step         [source, uncond, cond] in one UNet call, injection on (official layer sets)
   ddim step        plain CFG DDIM step, [uncond, cond]
-  pnp 3 calls      the unbatched alternative: source, uncond, cond as three UNet calls
+  pnp 3 calls      source, uncond, cond as three UNet calls without injection (a bound, not an
+                   alternative: injection links the calls)
   sampler          the whole N-step PnP sampler (lax.scan) vs the diffusers loop
 
 Run: ``python -m benchmarks.enhance [--steps 100] [--latent 16] [--repeats 5]`` (tiny random SDXL-like
