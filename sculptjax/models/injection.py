@@ -35,7 +35,7 @@ from jaxtyping import Array, Bool
 
 from sculptjax.errors import ConfigError
 
-__all__ = ["InjectionPlan", "Injection", "pnp_plan", "inject_site", "shared_source_gate"]
+__all__ = ["InjectionPlan", "Injection", "pnp_plan", "inject_site", "shared_source_gate", "source_chunk"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,11 +84,18 @@ def pnp_plan(up_resnets, up_attn1, *, capture: bool = False, n_streams: int = 3,
     return InjectionPlan(tuple(up_resnets), tuple(up_attn1), capture, n_streams, source, targets)
 
 
+def source_chunk(x: Optional[Array], plan: InjectionPlan) -> Optional[Array]:
+    """The source stream's chunk (b, ...) of a batch of plan.n_streams chunks (None passes)."""
+    if x is None:
+        return None
+    if x.shape[0] % plan.n_streams:
+        raise ConfigError(f"injection: batch {x.shape[0]} is not a multiple of n_streams={plan.n_streams}")
+    b = x.shape[0] // plan.n_streams
+    return x[plan.source * b:(plan.source + 1) * b]
+
+
 def _overwrite(x: Array, src: Array, plan: InjectionPlan, gate) -> Array:
-    B = x.shape[0]
-    if B % plan.n_streams:
-        raise ConfigError(f"injection: batch {B} is not a multiple of n_streams={plan.n_streams}")
-    b = B // plan.n_streams
+    b = source_chunk(x, plan).shape[0]
     xs = x.reshape((plan.n_streams, b) + x.shape[1:])
     if src.shape != xs.shape[1:]:
         raise ConfigError(f"injection: source features have shape {src.shape}, site wants {xs.shape[1:]}")
@@ -118,8 +125,7 @@ def inject_site(inj: Optional[Injection], name: str, x: Array, group: str,
     if inj.features is not None and key in inj.features:
         src = inj.features[key]
     else:
-        b = x.shape[0] // plan.n_streams
-        src = x[plan.source * b:(plan.source + 1) * b]
+        src = source_chunk(x, plan)
     return _overwrite(x, src, plan, gate), captured
 
 

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
-from sculptjax.models.injection import Injection, inject_site, shared_source_gate
+from sculptjax.models.injection import Injection, inject_site, shared_source_gate, source_chunk
 from sculptjax.models.layers import GroupNorm, activation, conv2d
 
 __all__ = ["ResnetBlock2D"]
@@ -66,15 +66,11 @@ class ResnetBlock2D(nn.Module):
         if gate is not None:
             # injection on: every stream's conv2 output is the source's, so the residual branch
             # runs on the source chunk alone; off: on the whole batch (a real branch under scan)
-            n, s = inj.plan.n_streams, inj.plan.source
-            if x.shape[0] % n:
-                raise ConfigError(f"injection: batch {x.shape[0]} is not a multiple of n_streams={n}")
-            b = x.shape[0] // n
+            plan = inj.plan
 
             def source_only(mdl, x, temb):
-                chunk = lambda a: None if a is None else a[s * b:(s + 1) * b]  # noqa: E731
-                h = residual(chunk(x), chunk(temb))
-                return jnp.tile(h, (n,) + (1,) * (h.ndim - 1))
+                h = residual(source_chunk(x, plan), source_chunk(temb, plan))
+                return jnp.tile(h, (plan.n_streams,) + (1,) * (h.ndim - 1))
 
             h = nn.cond(gate, source_only, lambda mdl, x, temb: residual(x, temb), self, x, temb)
         else:
