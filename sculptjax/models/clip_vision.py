@@ -22,7 +22,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
-from sculptjax.models.vit import DenseParams, activation, attention, fused_dense, interpolate_pos_embed
+from sculptjax.models.attention import scaled_dot_product_attention
+from sculptjax.models.vit import DenseParams, activation, fused_dense, interpolate_pos_embed
 
 __all__ = ["CLIPVisionConfig", "CLIPVisionModelWithProjection", "load_clip_vision"]
 
@@ -64,7 +65,7 @@ class _CLIPAttention(nn.Module):
         dh = d // e
         projs = [DenseParams(d, name=n)(d) for n in ("q_proj", "k_proj", "v_proj")]
         q, k, v = (y.reshape(b, t, e, dh) for y in fused_dense(x, projs))
-        return nn.Dense(d, name="out_proj")(attention(q, k, v).reshape(b, t, d))
+        return nn.Dense(d, name="out_proj")(scaled_dot_product_attention(q, k, v).reshape(b, t, d))
 
 
 class _CLIPMLP(nn.Module):

@@ -79,10 +79,20 @@ class LayerNorm(nn.Module):
         return y.astype(self.dtype)
 
 
+def gelu_erf(x: Array) -> Array:
+    """Exact GELU, ``0.5 x (1 + erf(x / sqrt 2))``, elementwise (Hendrycks & Gimpel 2016).
+
+    The formula torch's GELU kernels evaluate. ``jax.nn.gelu(approximate=False)`` uses the ``erfc``
+    form instead, which XLA:CPU evaluates about 3x slower than ``erf`` (3.9 vs 1.3 ms on a
+    1576x1536 float32 array, `docs/metrics.md`); the two differ by float rounding only.
+    """
+    return 0.5 * x * (1 + jax.lax.erf(x * 0.7071067811865476))  # python floats keep x.dtype
+
+
 _ACTS = {
     "silu": nn.silu,
     "swish": nn.silu,
-    "gelu": lambda x: jax.nn.gelu(x, approximate=False),  # torch's default GELU is exact
+    "gelu": gelu_erf,  # torch's default GELU is exact
     "gelu_tanh": lambda x: jax.nn.gelu(x, approximate=True),
     "relu": nn.relu,
     "mish": lambda x: x * jnp.tanh(jax.nn.softplus(x)),

@@ -17,7 +17,7 @@ from jaxtyping import Array, Float
 
 from sculptjax.models.attention import Attention
 from sculptjax.models.injection import Injection
-from sculptjax.models.layers import GroupNorm, LayerNorm, conv2d
+from sculptjax.models.layers import GroupNorm, LayerNorm, conv2d, gelu_erf
 
 __all__ = ["GEGLUFeedForward", "BasicTransformerBlock", "Transformer2D"]
 
@@ -43,7 +43,7 @@ class _GEGLU(nn.Module):
     @nn.compact
     def __call__(self, x):
         a, g = jnp.split(nn.Dense(self.inner * 2, dtype=self.dtype, name="proj")(x), 2, axis=-1)
-        return a * jax.nn.gelu(g, approximate=False)
+        return a * gelu_erf(g)
 
 
 class BasicTransformerBlock(nn.Module):

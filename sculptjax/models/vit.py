@@ -26,6 +26,8 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
+from sculptjax.models.attention import scaled_dot_product_attention
+from sculptjax.models.layers import gelu_erf
 
 __all__ = [
     "ViTConfig",
@@ -98,7 +100,7 @@ def resize_torch(x: Float[Array, "*B H W C"], size: Tuple[int, int], method: str
 def activation(name: str):
     """The activation function transformers calls ``name`` (exact GELU for 'gelu', as torch)."""
     table = {
-        "gelu": lambda x: jax.nn.gelu(x, approximate=False),
+        "gelu": gelu_erf,
         "gelu_new": lambda x: jax.nn.gelu(x, approximate=True),
         "gelu_pytorch_tanh": lambda x: jax.nn.gelu(x, approximate=True),
         "quick_gelu": lambda x: x * jax.nn.sigmoid(1.702 * x),
@@ -158,7 +160,7 @@ class SelfAttention(nn.Module):
         dh = self.hidden_size // self.num_heads
         projs = [DenseParams(self.hidden_size, self.qkv_bias, name=n)(d) for n in ("query", "key", "value")]
         q, k, v = (y.reshape(b, t, self.num_heads, dh) for y in fused_dense(x, projs))
-        return attention(q, k, v).reshape(b, t, self.hidden_size)
+        return scaled_dot_product_attention(q, k, v).reshape(b, t, self.hidden_size)
 
 
 class DenseParams(nn.Module):
@@ -190,19 +192,6 @@ def fused_dense(x: Float[Array, "... Din"], projs) -> Tuple[Float[Array, "... Do
     bias = jnp.concatenate([(b if b is not None else jnp.zeros(k.shape[1])).astype(dtype) for k, b in projs])
     y = jnp.dot(x.astype(dtype), kernel) + bias
     return tuple(jnp.split(y, np.cumsum([k.shape[1] for k, _ in projs])[:-1].tolist(), axis=-1))
-
-
-def attention(q: Float[Array, "B T E Dh"], k: Float[Array, "B S E Dh"], v: Float[Array, "B S E Dh"]
-              ) -> Float[Array, "B T E Dh"]:
-    """softmax(q k^T / sqrt(Dh)) v per head (Vaswani et al. 2017, eq. 1).
-
-    Heads are moved in front of the tokens first so both products are plain batched matmuls
-    (measured 5-20% faster on XLA:CPU for ViT-S/16 than the equivalent einsums).
-    """
-    scale = jnp.asarray(q.shape[-1] ** -0.5, q.dtype)
-    q, k, v = (jnp.swapaxes(a, 1, 2) for a in (q * scale, k, v))  # (B, E, T, Dh)
-    w = jax.nn.softmax(jnp.matmul(q, jnp.swapaxes(k, -1, -2)), axis=-1)
-    return jnp.swapaxes(jnp.matmul(w, v), 1, 2)
 
 
 class _Attention(nn.Module):

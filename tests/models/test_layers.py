@@ -1,0 +1,31 @@
+"""Elementwise layers against torch: the exact GELU every network here uses."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import torch
+
+from sculptjax.models.layers import activation, gelu_erf
+
+
+def test_gelu_erf_equals_torch_exact_gelu():
+    # wide range, including the far tails where erf saturates and the erf/erfc forms differ most
+    x = np.concatenate([np.linspace(-12, 12, 20001), np.random.default_rng(0).standard_normal(4096) * 3])
+    x = x.astype(np.float32)
+    ours = np.asarray(jax.jit(gelu_erf)(jnp.asarray(x)))
+    ref = torch.nn.functional.gelu(torch.from_numpy(x)).numpy()
+    # float32 rounding of values up to 12 (torch itself is 1e-6 from float64); tanh-GELU is 5e-4 off
+    np.testing.assert_allclose(ours, ref, rtol=0, atol=1.5e-6)
+    assert activation("gelu") is gelu_erf
+
+
+def test_gelu_erf_gradient_equals_exact_derivative():
+    x = jnp.linspace(-6.0, 6.0, 241)
+    grad = jax.vmap(jax.grad(gelu_erf))(x)
+    phi = jnp.exp(-0.5 * x**2) / jnp.sqrt(2 * jnp.pi)
+    cdf = 0.5 * (1 + jax.scipy.special.erf(x / jnp.sqrt(2.0)))
+    np.testing.assert_allclose(np.asarray(grad), np.asarray(cdf + x * phi), rtol=0, atol=1e-6)
+
+
+def test_gelu_erf_keeps_low_precision_dtype():
+    assert gelu_erf(jnp.ones(3, jnp.bfloat16)).dtype == jnp.bfloat16
