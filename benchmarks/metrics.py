@@ -64,15 +64,16 @@ def main(argv=None) -> None:
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--full", action="store_true", help="also CLIP ViT-B/32 and DPT-Hybrid at full size")
     ap.add_argument("--torch-threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
-    ap.add_argument("--single-thread", action="store_true",
-                    help="both sides on one thread (XLA eigen threading off, torch 1 thread): a fair "
-                         "comparison on a shared machine; must be given before jax is imported")
+    ap.add_argument("--single-core", action="store_true",
+                    help="pin the whole process to one core (both sides on one thread): the per-core comparison; "
+                         "must be given before jax is imported")
     args = ap.parse_args(argv)
-    if args.single_thread:
+    if args.single_core:
         if "jax" in sys.modules:
-            raise SystemExit("--single-thread must be set before jax is imported (run as python -m benchmarks.metrics)")
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "").replace("--xla_cpu_multi_thread_eigen=true", "")
-                                   + " --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+            raise SystemExit("--single-core must be set before jax is imported (run as python -m benchmarks.metrics)")
+        # pinning is what holds XLA:CPU to one core: its multi_thread_eigen flag alone leaves the
+        # matrix products on both (measured: CPU time 1.85x the wall time with the flag off)
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
         args.torch_threads = 1
     global jax, jnp, torch
     import jax
@@ -84,7 +85,7 @@ def main(argv=None) -> None:
     if args.torch_threads:
         torch.set_num_threads(args.torch_threads)
     print(f"jax {jax.__version__} ({jax.default_backend()}), torch {torch.__version__}, "
-          f"torch threads {torch.get_num_threads()}, XLA single-thread {args.single_thread}, batch {args.batch}")
+          f"torch threads {torch.get_num_threads()}, single core {args.single_core}, batch {args.batch}")
     print("| workload                  | ours (img/s) | torch (img/s) | ours/torch | jit (s) |")
     print("|---------------------------|--------------|---------------|------------|---------|")
     rng = np.random.default_rng(0)
