@@ -2,6 +2,10 @@
 
 __version__ = "0.1.0"
 
+from sculptjax._xla_flags import apply_cpu_flags  # noqa: E402
+
+apply_cpu_flags()  # before any computation starts XLA's CPU backend (see _xla_flags.py)
+
 from sculptjax import errors  # noqa: E402,F401
 
 __all__ = ["__version__", "errors"]

@@ -1,0 +1,46 @@
+"""XLA:CPU compiler flags sculptjax sets for the process before the CPU backend starts.
+
+XLA reads ``XLA_FLAGS`` once, when the first computation creates its backend, so these take
+effect when ``sculptjax`` is imported before anything runs on the CPU (``import jax`` alone is
+fine). A flag the user already set in ``XLA_FLAGS`` is left as they set it;
+``SCULPTJAX_XLA_FLAGS=0`` disables all of this. They only choose which kernel library runs an
+operation, so results agree with the defaults to float rounding (the parity tests run with them).
+Measured on the 2-core development machine (`docs/architecture.md`, "XLA:CPU flags"):
+
+* convolutions through XNNPACK instead of YNNPACK: a 3x3 convolution at SDXL's shapes
+  (64² x 640, 32² x 1280, 128² x 320 channels) ran 1.3-2x faster, within 0-15 % of torch's
+  oneDNN; the full SDXL UNet at 64² latents 10.7 s instead of 12.3 s per forward.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib import metadata
+
+# the flags are experimental: XLA aborts at start-up on a flag it does not know, so they are
+# set only for the jaxlib releases they were measured on
+TESTED_JAXLIB = ("0.10.",)
+
+CPU_FLAGS = {
+    "--xla_cpu_experimental_ynn_fusion_type": "-individual_convolution",
+    "--xla_cpu_experimental_xnn_fusion_type": "individual_convolution",
+}
+
+
+def apply_cpu_flags(environ=os.environ) -> str:
+    """Append CPU_FLAGS the user has not set to ``environ['XLA_FLAGS']``; returns the new value."""
+    if environ.get("SCULPTJAX_XLA_FLAGS", "1") == "0" or not _jaxlib_version().startswith(TESTED_JAXLIB):
+        return environ.get("XLA_FLAGS", "")
+    current = environ.get("XLA_FLAGS", "")
+    set_names = {tok.split("=", 1)[0] for tok in current.split()}
+    extra = [f"{name}={value}" for name, value in CPU_FLAGS.items() if name not in set_names]
+    if extra:
+        environ["XLA_FLAGS"] = " ".join([current] + extra).strip()
+    return environ.get("XLA_FLAGS", "")
+
+
+def _jaxlib_version() -> str:
+    try:
+        return metadata.version("jaxlib")
+    except metadata.PackageNotFoundError:
+        return ""

@@ -1,0 +1,45 @@
+"""sculptjax's XLA:CPU flags: set on import, never over the user's own, and really in effect."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from sculptjax import _xla_flags
+from sculptjax._xla_flags import CPU_FLAGS, apply_cpu_flags
+
+
+def test_flags_added_once_and_user_flags_win(monkeypatch):
+    monkeypatch.setattr(_xla_flags, "_jaxlib_version", lambda: "0.10.2")
+    env = {"XLA_FLAGS": "--xla_cpu_experimental_xnn_fusion_type=dot --xla_foo=1"}
+    out = apply_cpu_flags(env)
+    assert "--xla_cpu_experimental_xnn_fusion_type=dot" in out.split()
+    assert out.count("xnn_fusion_type") == 1
+    assert f"--xla_cpu_experimental_ynn_fusion_type={CPU_FLAGS['--xla_cpu_experimental_ynn_fusion_type']}" in out
+    assert apply_cpu_flags(env) == out  # idempotent
+    assert apply_cpu_flags({"SCULPTJAX_XLA_FLAGS": "0"}) == ""
+
+
+def test_untested_jaxlib_gets_no_flags(monkeypatch):
+    monkeypatch.setattr(_xla_flags, "_jaxlib_version", lambda: "9.0.0")
+    env = {}
+    assert apply_cpu_flags(env) == "" and "XLA_FLAGS" not in env
+
+
+@pytest.mark.skipif(not _xla_flags._jaxlib_version().startswith(_xla_flags.TESTED_JAXLIB),
+                    reason="flags only set on tested jaxlib releases")
+def test_import_takes_convolutions_off_ynnpack():
+    # in a fresh process: importing sculptjax before any computation changes the compiled kernel
+    code = ("import sculptjax, jax, jax.numpy as jnp\n"
+            "f = jax.jit(lambda x, w: jax.lax.conv_general_dilated(x, w, (1, 1), 'SAME',"
+            " dimension_numbers=('NHWC', 'HWIO', 'NHWC')))\n"
+            "print(f.lower(jnp.ones((1, 32, 32, 64)), jnp.ones((3, 3, 64, 64))).compile().as_text())\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SCULPTJAX_XLA_FLAGS")}
+    on = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    off = subprocess.run([sys.executable, "-c", code], env=dict(env, SCULPTJAX_XLA_FLAGS="0"),
+                         capture_output=True, text=True, check=True).stdout
+    # XLA's default wraps this convolution in a YNNPACK fusion; with the flags it is a plain
+    # convolution instruction, which the XNNPACK flag then claims at thunk emission
+    assert "__ynn_fusion" in off
+    assert "__ynn_fusion" not in on and "convolution(" in on
