@@ -135,7 +135,7 @@ def _child(side: str, size: int, reps: int):
         from sculptjax.models.convert import flatten_params, unflatten_params
         from sculptjax.models.load_unet import unet_from_config
         jnp.zeros(1).block_until_ready()  # the runtime is up: part of the baseline
-    baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20  # libraries, before any model
+    baseline = _rss_gib("VmRSS")  # libraries, before any model
     t_build = time.perf_counter()
     if side == "torch":
         torch.manual_seed(0)
@@ -154,7 +154,7 @@ def _child(side: str, size: int, reps: int):
         compiled = fwd.lower(template, x, t, ctx, added).compile()
         t_compile = time.perf_counter() - t_compile
         _trim_heap()
-        rss_compiled = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
+        rss_compiled = _rss_gib("VmHWM")
         # random values from one shared pool (speed does not depend on the values; drawing 2.57 B
         # normals one by one takes minutes on this machine)
         pool = np.random.default_rng(0).standard_normal(1 << 24, dtype=np.float32)
@@ -182,11 +182,27 @@ def _child(side: str, size: int, reps: int):
     t_build = time.perf_counter() - t_build
     t_first = _time(fn) + (t_compile if side == "ours" else 0.0)
     ts = [_time(fn) for _ in range(reps)]
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20  # KiB -> GiB
+    peak = _rss_gib("VmHWM")
     extra = {"peak_after_compile_gib": rss_compiled} if side == "ours" else {}
     print(json.dumps(dict(side=side, size=size, n_params=n_params, build_s=t_build, first_s=t_first,
                           median_s=float(np.median(ts)), peak_gib=peak, baseline_gib=baseline, **extra)),
           flush=True)
+
+
+def _rss_gib(field: str) -> float:
+    """This process's resident set (VmRSS) or its peak (VmHWM) in GiB.
+
+    Read from /proc: ``getrusage``'s ru_maxrss survives fork + exec, so a child started by a
+    parent that had run the tiny benchmark reported the parent's 1.26 GiB as its own baseline.
+    """
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1]) / 2 ** 20  # kB -> GiB
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
 
 
 def _trim_heap():
