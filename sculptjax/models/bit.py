@@ -23,6 +23,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
+from sculptjax.models.layers import GroupNorm
 from sculptjax.models.vit import activation
 
 __all__ = ["BitConfig", "BitBackbone", "make_div"]
@@ -119,7 +120,7 @@ class WSConv(nn.Module):
 
 def _group_norm_act(cfg: BitConfig, name: str, apply_activation: bool = True):
     """A GroupNorm whose params sit directly under ``name`` (scale, bias), then the activation."""
-    gn = nn.GroupNorm(num_groups=cfg.num_groups, epsilon=1e-5, use_fast_variance=False, name=name)
+    gn = GroupNorm(cfg.num_groups, 1e-5, name=name)
     act = activation(cfg.hidden_act) if apply_activation else (lambda y: y)
     return lambda x: act(gn(x))
 

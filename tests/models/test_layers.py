@@ -29,3 +29,21 @@ def test_gelu_erf_gradient_equals_exact_derivative():
 
 def test_gelu_erf_keeps_low_precision_dtype():
     assert gelu_erf(jnp.ones(3, jnp.bfloat16)).dtype == jnp.bfloat16
+
+
+def test_group_norm_equals_torch_on_offset_data():
+    from sculptjax.models.layers import GroupNorm
+
+    rng = np.random.default_rng(1)
+    x = (rng.standard_normal((2, 5, 7, 48)) * 3 + 10).astype(np.float32)  # large mean: two-pass matters
+    scale, bias = rng.standard_normal(48).astype(np.float32), rng.standard_normal(48).astype(np.float32)
+    ref = torch.nn.GroupNorm(6, 48, eps=1e-6)
+    ref.weight.data, ref.bias.data = torch.from_numpy(scale), torch.from_numpy(bias)
+    with torch.no_grad():
+        want = ref(torch.from_numpy(x.transpose(0, 3, 1, 2).copy())).numpy().transpose(0, 2, 3, 1)
+    params = {"params": {"scale": jnp.asarray(scale), "bias": jnp.asarray(bias)}}
+    got = jax.jit(lambda p, x: GroupNorm(6, 1e-6).apply(p, x))(params, jnp.asarray(x))
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-5)
+    # (B, N, C) input: the same statistics as the (B, H, W, C) layout
+    flat = GroupNorm(6, 1e-6).apply(params, jnp.asarray(x.reshape(2, 35, 48)))
+    np.testing.assert_allclose(np.asarray(flat).reshape(x.shape), np.asarray(got), rtol=1e-6, atol=1e-6)
