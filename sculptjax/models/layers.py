@@ -38,7 +38,7 @@ class GroupNorm(nn.Module):
     (B, ..., C) -> same shape. Params: ``scale`` (C,), ``bias`` (C,) (torch ``weight``, ``bias``).
     Statistics are reduced per channel over the positions first (contiguous rows in NHWC), then
     per group over the few channel sums, and the output is one multiply-add per element with
-    per-channel factors: 2-3x faster on XLA:CPU than reducing the (…, G, C/G) view directly
+    per-channel factors, as torch's CPU kernel computes it: 2-3x faster on XLA:CPU than reducing the (…, G, C/G) view directly
     (64² x 640: 2.9 vs 5.8 ms, torch 2.8 ms), the same numbers to float rounding.
     """
 
@@ -64,7 +64,7 @@ class GroupNorm(nn.Module):
         d = xf - mean
         var = jnp.sum(d * d, axis=1).reshape(b, g, c // g).sum(-1) / count
         a = per_channel(jax.lax.rsqrt(var + jnp.float32(self.epsilon))) * scale
-        y = xf * a + (bias - mean * a)
+        y = xf * a + (bias - mean * a)  # torch's formula too; one pass that does not keep d
         return y.reshape(x.shape).astype(self.dtype)
 
 

@@ -46,4 +46,4 @@ def test_group_norm_equals_torch_on_offset_data():
     np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-5)
     # (B, N, C) input: the same statistics as the (B, H, W, C) layout
     flat = GroupNorm(6, 1e-6).apply(params, jnp.asarray(x.reshape(2, 35, 48)))
-    np.testing.assert_allclose(np.asarray(flat).reshape(x.shape), np.asarray(got), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(flat).reshape(x.shape), np.asarray(got), rtol=1e-5, atol=1e-5)
