@@ -5,11 +5,12 @@ effect when ``sculptjax`` is imported before anything runs on the CPU (``import 
 fine). A flag the user already set in ``XLA_FLAGS`` is left as they set it;
 ``SCULPTJAX_XLA_FLAGS=0`` disables all of this. They only choose which kernel library runs an
 operation, so results agree with the defaults to float rounding (the parity tests run with them).
-Measured on the 2-core development machine (`docs/architecture.md`, "XLA:CPU flags"):
+Measured on the 2-core development machine (`docs/architecture.md`, departures from the card):
 
-* convolutions through XNNPACK instead of YNNPACK: a 3x3 convolution at SDXL's shapes
-  (64² x 640, 32² x 1280, 128² x 320 channels) ran 1.3-2x faster, within 0-15 % of torch's
-  oneDNN; the full SDXL UNet at 64² latents 10.7 s instead of 12.3 s per forward.
+* convolutions off YNNPACK (to XNNPACK): 3x3 convolutions at SDXL's shapes (64² x 640,
+  32² x 1280, 128² x 320 channels) ran at 0.62-0.77x torch's oneDNN speed with XLA's default
+  and 0.93-1.02x with these flags (torch timed in the same process each time); the full SDXL
+  UNet at 64² latents took 10.7 s instead of 12.3 s per forward.
 """
 
 from __future__ import annotations

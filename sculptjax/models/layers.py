@@ -38,8 +38,9 @@ class GroupNorm(nn.Module):
     (B, ..., C) -> same shape. Params: ``scale`` (C,), ``bias`` (C,) (torch ``weight``, ``bias``).
     Statistics are reduced per channel over the positions first (contiguous rows in NHWC), then
     per group over the few channel sums, and the output is one multiply-add per element with
-    per-channel factors, as torch's CPU kernel computes it: 2-3x faster on XLA:CPU than reducing the (…, G, C/G) view directly
-    (64² x 640: 2.9 vs 5.8 ms, torch 2.8 ms), the same numbers to float rounding.
+    per-channel factors, as torch's CPU kernel computes it. 2-3x faster on XLA:CPU than reducing
+    the (…, G, C/G) view directly (64² x 640: 2.9 vs 5.8 ms, torch 2.8 ms); same numbers to
+    float rounding.
     """
 
     num_groups: int
