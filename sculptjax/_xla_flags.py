@@ -7,7 +7,7 @@ fine). A flag the user already set in ``XLA_FLAGS`` is left as they set it;
 operation, so results agree with the defaults to float rounding (the parity tests run with them).
 Measured on the 2-core development machine (`docs/architecture.md`, departures from the card):
 
-* convolutions off YNNPACK (to XNNPACK): 3x3 convolutions at SDXL's shapes (64² x 640,
+* convolutions off YNNPACK (and offered to XNNPACK): 3x3 convolutions at SDXL's shapes (64² x 640,
   32² x 1280, 128² x 320 channels) ran at 0.62-0.77x torch's oneDNN speed with XLA's default
   and 0.93-1.02x with these flags (torch timed in the same process each time); the full SDXL
   UNet at 64² latents took 10.7 s instead of 12.3 s per forward.

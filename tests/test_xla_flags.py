@@ -39,7 +39,7 @@ def test_import_takes_convolutions_off_ynnpack():
     on = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
     off = subprocess.run([sys.executable, "-c", code], env=dict(env, SCULPTJAX_XLA_FLAGS="0"),
                          capture_output=True, text=True, check=True).stdout
-    # XLA's default wraps this convolution in a YNNPACK fusion; with the flags it is a plain
-    # convolution instruction, which the XNNPACK flag then claims at thunk emission
+    # XLA's default wraps this convolution in a YNNPACK fusion; with the flags it stays a plain
+    # convolution instruction (which library then runs it does not show in the HLO)
     assert "__ynn_fusion" in off
     assert "__ynn_fusion" not in on and "convolution(" in on

@@ -1,4 +1,4 @@
-"""Elementwise layers against torch: the exact GELU every network here uses."""
+"""Shared layers against torch: the exact GELU and the GroupNorm every network here uses."""
 
 import jax
 import jax.numpy as jnp
