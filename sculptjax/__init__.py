@@ -1,8 +1,8 @@
 """sculptjax: precise, 3D-aware image editing in JAX (Image Sculpting, CVPR 2024)."""
 
-__version__ = "0.1.0"
+from sculptjax._xla_flags import apply_cpu_flags
 
-from sculptjax._xla_flags import apply_cpu_flags  # noqa: E402
+__version__ = "0.1.0"
 
 apply_cpu_flags()  # before any computation starts XLA's CPU backend (see _xla_flags.py)
 
