@@ -44,6 +44,10 @@ class TriangleSetup(NamedTuple):
         za, zb, zc: (F+1,) depth plane zw = za (X-ox) + zb (Y-oy) + zc.
         i0, j0: (F+1,) int32 first pixel row / column of the screen bounding box (clamped).
         size: (F+1,) int32 larger side of the bounding box in pixels (H*W+1 for the full screen).
+        rw: (F+1, 3) perspective weights of the corners: 1 / w_k in the screen-space form (where
+            l_k are screen-space barycentrics), 1 in the homogeneous form (where l = M^-1 (X, Y, 1)
+            already is proportional to the perspective-correct barycentrics). Perspective-correct
+            barycentrics are b_k = l_k rw_k / sum_i l_i rw_i.
         valid: (F+1,) bool, False for culled, degenerate, off-screen or dummy triangles.
         homogeneous: (F+1,) bool, True where the homogeneous (full-screen) form is used.
     """
@@ -59,6 +63,7 @@ class TriangleSetup(NamedTuple):
     i0: Int[Array, "F1"]
     j0: Int[Array, "F1"]
     size: Int[Array, "F1"]
+    rw: Float[Array, "F1 3"]
     valid: Bool[Array, "F1"]
     homogeneous: Bool[Array, "F1"]
 
@@ -155,8 +160,10 @@ def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: i
 
     sel = lambda hv, sv: jnp.where(hom, hv, sv)
     sel3 = lambda hv, sv: jnp.stack([sel(hv[i], sv[i]) for i in range(3)], axis=1)
+    one = jnp.ones_like(ws[0])
     fields = [Xs[0], Ys[0], sel3(ha, sa), sel3(hb, sb), sel3(hc, sc),
-              sel(hza, sza), sel(hzb, szb), sel(hzc, szc), i0, j0, size, valid, hom]
+              sel(hza, sza), sel(hzb, szb), sel(hzc, szc), i0, j0, size,
+              sel3([one] * 3, [1.0 / ws[k] for k in range(3)]), valid, hom]
     fields = [jnp.where(valid.reshape(valid.shape + (1,) * (f.ndim - 1)), f, jnp.zeros_like(f))
               if f.dtype != jnp.bool_ else f for f in fields]
     pad = lambda f: jnp.concatenate([f, jnp.zeros((1,) + f.shape[1:], f.dtype)], axis=0)

@@ -12,8 +12,8 @@ with static shapes):
    z/w over all covered window pixels, then one scatter-max of the triangle ids that reach it.
 3. Triangles crossing the eye plane, or spilling out of the last level, run on the full-screen
    path (a ``while_loop`` over chunks), merged into the same z-buffer.
-4. Barycentrics are recomputed per pixel from the winning triangle's clip vertices, which makes
-   them differentiable with respect to ``pos_clip`` (visibility itself is not, as in nvdiffrast).
+4. Barycentrics are computed per pixel from the winning triangle's edge functions (the setup of
+   step 1, differentiable with respect to ``pos_clip``; visibility itself is not, as in nvdiffrast).
 
 Work is proportional to the sum over triangles of their window areas, never pixels x triangles.
 """
@@ -30,7 +30,7 @@ from jaxtyping import Array, Float, Int
 
 from sculptjax.errors import InputError
 from sculptjax.raster.binning import BIG, WINDOWS, RasterPlan, default_plan, raster_plan, triangle_levels
-from sculptjax.raster.clip import HOMOGENEOUS_LIMIT, pixel_ndc, triangle_setup
+from sculptjax.raster.clip import TriangleSetup, pixel_ndc, triangle_setup
 
 __all__ = ["Fragments", "rasterize", "MAX_RESOLUTION"]
 
@@ -142,11 +142,10 @@ def _full_screen(s, ids, height: int, width: int):
     return jnp.where(cover, zw, jnp.inf)
 
 
-def _visibility(pos, faces, height: int, width: int, plan: RasterPlan, cull_backfaces: bool):
+def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
     """Triangle id and z/w per pixel of one view: ((H*W,) int32, (H*W,) float32, spilled)."""
-    F = faces.shape[0]
+    F = s.ox.shape[0] - 1
     hw = height * width
-    s = triangle_setup(pos, faces, height, width, cull_backfaces)
     lvl = triangle_levels(s.size, s.valid)
     zbuf = jnp.full((hw,), jnp.inf, jnp.float32)
     spill = jnp.zeros((F + 1,), bool)
@@ -194,70 +193,64 @@ def _visibility(pos, faces, height: int, width: int, plan: RasterPlan, cull_back
 
 
 # --------------------------------------------------------------------------- barycentrics
-def _bary_point(x, y, w, X, Y):
-    """Perspective-correct barycentrics at NDC points (X, Y) of triangles with clip corners.
+def _bary_table(s) -> Float[Array, "F1 14"]:
+    """Per triangle, what its barycentrics at a pixel need: ox, oy, ea (3), eb (3), ec (3), rw (3)."""
+    return jnp.concatenate([s.ox[:, None], s.oy[:, None], s.ea, s.eb, s.ec, s.rw], axis=1)
 
-    x, y, w: lists of 3 arrays (one per corner, any common shape) of clip x, y, w; X, Y: NDC
-    coordinates of the same shape. Returns a list of 3 barycentric arrays summing to 1.
+
+def _bary_at(c: Float[Array, "N 14"], X: Float[Array, "N"], Y: Float[Array, "N"]) -> Float[Array, "N 3"]:
+    """Perspective-correct barycentrics b_k = l_k rw_k / sum_i l_i rw_i at NDC points (X, Y).
+
+    c: rows of ``_bary_table`` (one per point). l_k are the edge functions the visibility test
+    used (screen-space barycentrics relative to the first corner, or the homogeneous
+    l = M^-1 (X, Y, 1)), so b >= 0 exactly on the pixels the triangle was found to cover.
     """
-    ws = [jnp.where(w[k] > 0, w[k], 1.0) for k in range(3)]
-    PX = [x[k] / ws[k] for k in range(3)]
-    PY = [y[k] / ws[k] for k in range(3)]
-    ok = (w[0] > 0) & (w[1] > 0) & (w[2] > 0)
-    for k in range(3):
-        ok = ok & (jnp.abs(PX[k]) <= HOMOGENEOUS_LIMIT) & (jnp.abs(PY[k]) <= HOMOGENEOUS_LIMIT)
-    nx, nn = (1, 2, 0), (2, 0, 1)
-    q = []
-    for i in range(3):
-        a, b = nx[i], nn[i]
-        # Screen-space sub-area relative to the point (accurate for tiny triangles), over w.
-        q2 = ((PX[a] - X) * (PY[b] - Y) - (PX[b] - X) * (PY[a] - Y)) / ws[i]
-        # Homogeneous form: row i of adj(M) applied to (X, Y, 1).
-        qh = ((y[a] * w[b] - w[a] * y[b]) * X + (w[a] * x[b] - x[a] * w[b]) * Y
-              + (x[a] * y[b] - y[a] * x[b]))
-        q.append(jnp.where(ok, q2, qh))
-    den = q[0] + q[1] + q[2]
-    den = jnp.where(den == 0, 1.0, den)
-    return [qi / den for qi in q]
+    u = (X - c[:, 0])[:, None]
+    v = (Y - c[:, 1])[:, None]
+    t = (c[:, 2:5] * u + c[:, 5:8] * v + c[:, 8:11]) * c[:, 11:14]
+    den = jnp.sum(t, axis=1, keepdims=True)
+    return t / jnp.where(den == 0, 1.0, den)
 
 
-def _barycentrics(pos, faces, tri_id, height: int, width: int, derivatives: bool):
-    """(H, W, 3) barycentrics (and optionally (H, W, 3, 2) pixel derivatives) of one view."""
+def _barycentrics(table: Float[Array, "F1 14"], tri_id, height: int, width: int, derivatives: bool):
+    """(H, W, 3) barycentrics (and optionally (H, W, 3, 2) pixel derivatives) of one view.
+
+    table: ``_bary_table`` of the view's triangle setup (differentiable in the clip positions).
+    One row gather of 14 values per pixel; gathering the clip corners instead and re-deriving
+    the perspective-correct barycentrics per pixel took about twice as long at 1024^2.
+    """
     i, j = jnp.divmod(jnp.arange(height * width, dtype=jnp.int32), width)
     X, Y = pixel_ndc(i, j, height, width)
     tid = tri_id.reshape(-1)
-    hit = tid >= 0
-    # one row gather per pixel of the triangle's (x, y, w) corners, laid out per triangle first,
-    # instead of a face gather followed by three vertex gathers (4x fewer gathered rows)
-    corners = pos[faces][:, :, jnp.array([0, 1, 3])].reshape(-1, 9)  # (F, 9): x0 y0 w0 x1 ...
-    c = jnp.take(corners, jnp.maximum(tid, 0), axis=0)               # (HW, 9)
-    x = [c[:, 3 * k] for k in range(3)]
-    y = [c[:, 3 * k + 1] for k in range(3)]
-    w = [c[:, 3 * k + 2] for k in range(3)]
-    b = _bary_point(x, y, w, X, Y)
-    bary = jnp.where(hit[:, None], jnp.stack(b, -1), 0.0).reshape(height, width, 3)
+    hit = (tid >= 0)[:, None]
+    c = table.at[jnp.maximum(tid, 0)].get(mode="promise_in_bounds")  # (HW, 14); tid < F + 1 always
+    bary = jnp.where(hit, _bary_at(c, X, Y), 0.0).reshape(height, width, 3)
     if not derivatives:
         return bary, None
     ones = jnp.ones_like(X)
-    _, dbx = jax.jvp(lambda X_: _bary_point(x, y, w, X_, Y), (X,), (ones,))
-    _, dby = jax.jvp(lambda Y_: _bary_point(x, y, w, X, Y_), (Y,), (ones,))
-    db = jnp.stack([jnp.stack(dbx, -1) * (2.0 / width), jnp.stack(dby, -1) * (-2.0 / height)], -1)
-    db = jnp.where(hit[:, None, None], db, 0.0).reshape(height, width, 3, 2)
+    _, dbx = jax.jvp(lambda X_: _bary_at(c, X_, Y), (X,), (ones,))
+    _, dby = jax.jvp(lambda Y_: _bary_at(c, X, Y_), (Y,), (ones,))
+    db = jnp.stack([dbx * (2.0 / width), dby * (-2.0 / height)], -1)
+    db = jnp.where(hit[..., None], db, 0.0).reshape(height, width, 3, 2)
     return bary, db
 
 
 @partial(jax.jit, static_argnames=("height", "width", "plan", "cull_backfaces", "derivatives"))
 def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives):
-    def one(p):
-        tid, zw, spilled = _visibility(jax.lax.stop_gradient(p), faces, height, width, plan,
-                                       cull_backfaces)
+    # The setup of every view is computed before the loop over views, so that inside it the
+    # per-pixel gathers read materialised tables: XLA:CPU otherwise fuses the setup into the
+    # gather and recomputes it for every gathered value (290 ms instead of 7 at 1024^2).
+    setups = jax.vmap(lambda p: triangle_setup(p, faces, height, width, cull_backfaces))(pos)
+    tables = jax.vmap(_bary_table)(setups)
+
+    def one(args):
+        s, table = args
+        tid, zw, spilled = _visibility(jax.lax.stop_gradient(s), height, width, plan)
         tid = tid.reshape(height, width)
-        bary, db = _barycentrics(p, faces, tid, height, width, derivatives)
+        bary, db = _barycentrics(table, tid, height, width, derivatives)
         return Fragments(tid, bary, zw.reshape(height, width), db, spilled)
 
-    # views one after another (lax.map), not vmap: batching the scatters of the z-buffer made
-    # XLA:CPU's rasterizer ~1.5x slower even for a single view
-    return jax.lax.map(one, pos)
+    return jax.lax.map(one, (setups, tables))
 
 
 def rasterize(pos_clip: Float[Array, "*B V 4"], faces: Int[Array, "F 3"], resolution, *,

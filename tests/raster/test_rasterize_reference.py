@@ -91,3 +91,45 @@ def test_near_plane_crossing_has_no_mirrored_geometry():
     assert np.all(np.isfinite(np.asarray(frags.bary)))
     stats = compare(verts, faces, cam, tid, _depth(verts, faces, frags, cam))
     assert stats["id_agreement"] >= 0.999 and stats["max_rel_depth"] <= 1e-4, stats
+
+
+def _float64_barycentrics(pos, faces, tri_id, res, offset=(0.0, 0.0)):
+    """Perspective-correct barycentrics at the pixel centres (shifted by ``offset`` pixels) in
+    float64: the solution l of M l = (X, Y, 1) with M the (x, y, w) clip columns, normalised."""
+    hit = tri_id.reshape(-1) >= 0
+    i, j = np.divmod(np.arange(res * res), res)
+    X = (2 * (j + offset[0]) + 1) / res - 1
+    Y = 1 - (2 * (i + offset[1]) + 1) / res
+    c = np.asarray(pos, np.float64)[np.asarray(faces)[tri_id.reshape(-1)[hit]]]  # (n, 3, 4)
+    M = np.stack([c[..., 0], c[..., 1], c[..., 3]], 1)
+    lam = np.linalg.solve(M, np.stack([X[hit], Y[hit], np.ones(hit.sum())], 1)[..., None])[..., 0]
+    return hit, lam / lam.sum(1, keepdims=True)
+
+
+@pytest.mark.parametrize("k", range(len(CASES["sphere"][2])))
+def test_barycentrics_and_derivatives_match_float64(k):
+    """bary and bary_db against the float64 solution of the same clip-space triangles, at cameras
+    in front of the sphere, with the near plane cutting it, and inside it (homogeneous triangles)."""
+    _, res, cams = CASES["sphere"]
+    e, a, d, f, n = cams[k]
+    vertices, faces = _sphere()
+    cam = Camera.from_spherical(e, a, d, f, width=res, near=n)
+    pos = cam.to_clip(jnp.asarray(vertices, jnp.float32))
+    fr = rasterize(pos, jnp.asarray(faces, jnp.int32), res, derivatives=True)
+    tri = np.asarray(fr.tri_id)
+    hit, ref = _float64_barycentrics(pos, faces, tri, res)
+    assert hit.sum() > 0.2 * res * res
+    ours = np.asarray(fr.bary).reshape(-1, 3)
+    assert np.all(ours[~hit] == 0)
+    # Triangles seen edge-on at the silhouette are ill-conditioned for float32 inputs (up to ~8e-4
+    # there, as for the corner-based formula this replaced), so the bound is on 99.9 % of pixels.
+    err = np.abs(ours[hit] - ref).max(1)
+    assert np.quantile(err, 0.999) <= 5e-5 and err.max() <= 2e-3, (np.quantile(err, 0.999), err.max())
+    # derivatives per pixel step: central differences of the float64 solution
+    h = 1e-3
+    db = np.asarray(fr.bary_db).reshape(-1, 3, 2)[hit]
+    for axis, (dx, dy) in enumerate([(h, 0.0), (0.0, h)]):
+        fd = (_float64_barycentrics(pos, faces, tri, res, (dx, dy))[1]
+              - _float64_barycentrics(pos, faces, tri, res, (-dx, -dy))[1]) / (2 * h)
+        derr = np.abs(db[..., axis] - fd).max(1) / max(1e-3, np.abs(fd).max())
+        assert np.quantile(derr, 0.999) <= 1e-3, (axis, np.quantile(derr, 0.999))
