@@ -216,8 +216,9 @@ def _barycentrics(table: Float[Array, "F1 14"], tri_id, height: int, width: int,
     """(H, W, 3) barycentrics (and optionally (H, W, 3, 2) pixel derivatives) of one view.
 
     table: ``_bary_table`` of the view's triangle setup (differentiable in the clip positions).
-    One row gather of 14 values per pixel; gathering the clip corners instead and re-deriving
-    the perspective-correct barycentrics per pixel took about twice as long at 1024^2.
+    One row gather of 14 values per pixel, instead of gathering the clip corners and re-deriving
+    the perspective-correct barycentrics per pixel: ``rasterize`` of 101k triangles at 1024^2
+    went from 247 to 222 ms (camera view) and from 245 to 177 ms (UV space) in one A/B run.
     """
     i, j = jnp.divmod(jnp.arange(height * width, dtype=jnp.int32), width)
     X, Y = pixel_ndc(i, j, height, width)
