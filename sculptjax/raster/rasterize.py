@@ -240,7 +240,8 @@ def _barycentrics(table: Float[Array, "F1 14"], tri_id, height: int, width: int,
 def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives):
     # The setup of every view is computed before the loop over views, so that inside it the
     # per-pixel gathers read materialised tables: XLA:CPU otherwise fuses the setup into the
-    # gather and recomputes it for every gathered value (290 ms instead of 7 at 1024^2).
+    # gather and recomputes it for every gathered value (that gather took 290 ms at 1024^2 in a
+    # profile, 12 ms now).
     setups = jax.vmap(lambda p: triangle_setup(p, faces, height, width, cull_backfaces))(pos)
     tables = jax.vmap(_bary_table)(setups)
 
@@ -251,6 +252,8 @@ def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives)
         bary, db = _barycentrics(table, tid, height, width, derivatives)
         return Fragments(tid, bary, zw.reshape(height, width), db, spilled)
 
+    # views one after another (lax.map), not vmap: batching the scatters of the z-buffer made
+    # XLA:CPU's rasterizer ~1.5x slower even for a single view
     return jax.lax.map(one, (setups, tables))
 
 

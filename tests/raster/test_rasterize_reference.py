@@ -106,30 +106,31 @@ def _float64_barycentrics(pos, faces, tri_id, res, offset=(0.0, 0.0)):
     return hit, lam / lam.sum(1, keepdims=True)
 
 
-@pytest.mark.parametrize("k", range(len(CASES["sphere"][2])))
-def test_barycentrics_and_derivatives_match_float64(k):
+def test_barycentrics_and_derivatives_match_float64():
     """bary and bary_db against the float64 solution of the same clip-space triangles, at cameras
-    in front of the sphere, with the near plane cutting it, and inside it (homogeneous triangles)."""
+    in front of the sphere, with the near plane cutting it, and inside it (homogeneous triangles);
+    all four views in one batched call."""
     _, res, cams = CASES["sphere"]
-    e, a, d, f, n = cams[k]
     vertices, faces = _sphere()
-    cam = Camera.from_spherical(e, a, d, f, width=res, near=n)
-    pos = cam.to_clip(jnp.asarray(vertices, jnp.float32))
-    fr = rasterize(pos, jnp.asarray(faces, jnp.int32), res, derivatives=True)
-    tri = np.asarray(fr.tri_id)
-    hit, ref = _float64_barycentrics(pos, faces, tri, res)
-    assert hit.sum() > 0.2 * res * res
-    ours = np.asarray(fr.bary).reshape(-1, 3)
-    assert np.all(ours[~hit] == 0)
-    # Triangles seen edge-on at the silhouette are ill-conditioned for float32 inputs (up to ~8e-4
-    # there, as for the corner-based formula this replaced), so the bound is on 99.9 % of pixels.
-    err = np.abs(ours[hit] - ref).max(1)
-    assert np.quantile(err, 0.999) <= 5e-5 and err.max() <= 2e-3, (np.quantile(err, 0.999), err.max())
-    # derivatives per pixel step: central differences of the float64 solution
+    f32 = jnp.asarray(faces, jnp.int32)
+    cameras = [Camera.from_spherical(e, a, d, f, width=res, near=n) for e, a, d, f, n in cams]
+    pos = jnp.stack([c.to_clip(jnp.asarray(vertices, jnp.float32)) for c in cameras])
+    frags = rasterize(pos, f32, res, derivatives=True)
     h = 1e-3
-    db = np.asarray(fr.bary_db).reshape(-1, 3, 2)[hit]
-    for axis, (dx, dy) in enumerate([(h, 0.0), (0.0, h)]):
-        fd = (_float64_barycentrics(pos, faces, tri, res, (dx, dy))[1]
-              - _float64_barycentrics(pos, faces, tri, res, (-dx, -dy))[1]) / (2 * h)
-        derr = np.abs(db[..., axis] - fd).max(1) / max(1e-3, np.abs(fd).max())
-        assert np.quantile(derr, 0.999) <= 1e-3, (axis, np.quantile(derr, 0.999))
+    for k in range(len(cams)):
+        tri = np.asarray(frags.tri_id[k])
+        hit, ref = _float64_barycentrics(pos[k], faces, tri, res)
+        assert hit.sum() > 0.2 * res * res
+        ours = np.asarray(frags.bary[k]).reshape(-1, 3)
+        assert np.all(ours[~hit] == 0)
+        # Triangles seen edge-on at the silhouette are ill-conditioned for float32 inputs (up to
+        # ~8e-4 there, as for the corner-based formula this replaced): the bound is on 99.9 %.
+        err = np.abs(ours[hit] - ref).max(1)
+        assert np.quantile(err, 0.999) <= 5e-5 and err.max() <= 2e-3, (cams[k], np.quantile(err, 0.999), err.max())
+        # derivatives per pixel step: central differences of the float64 solution
+        db = np.asarray(frags.bary_db[k]).reshape(-1, 3, 2)[hit]
+        for axis, (dx, dy) in enumerate([(h, 0.0), (0.0, h)]):
+            fd = (_float64_barycentrics(pos[k], faces, tri, res, (dx, dy))[1]
+                  - _float64_barycentrics(pos[k], faces, tri, res, (-dx, -dy))[1]) / (2 * h)
+            derr = np.abs(db[..., axis] - fd).max(1) / max(1e-3, np.abs(fd).max())
+            assert np.quantile(derr, 0.999) <= 1e-3, (cams[k], axis, np.quantile(derr, 0.999))
