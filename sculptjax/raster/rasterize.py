@@ -193,7 +193,7 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
 
 
 # --------------------------------------------------------------------------- barycentrics
-def _bary_table(s) -> Float[Array, "F1 14"]:
+def _bary_table(s: TriangleSetup) -> Float[Array, "F1 14"]:
     """Per triangle, what its barycentrics at a pixel need: ox, oy, ea (3), eb (3), ec (3), rw (3)."""
     return jnp.concatenate([s.ox[:, None], s.oy[:, None], s.ea, s.eb, s.ec, s.rw], axis=1)
 
@@ -203,7 +203,7 @@ def _bary_at(c: Float[Array, "N 14"], X: Float[Array, "N"], Y: Float[Array, "N"]
 
     c: rows of ``_bary_table`` (one per point). l_k are the edge functions the visibility test
     used (screen-space barycentrics relative to the first corner, or the homogeneous
-    l = M^-1 (X, Y, 1)), so b >= 0 exactly on the pixels the triangle was found to cover.
+    l = M^-1 (X, Y, 1)), so b >= 0 on the pixels the triangle was found to cover, up to rounding.
     """
     u = (X - c[:, 0])[:, None]
     v = (Y - c[:, 1])[:, None]
