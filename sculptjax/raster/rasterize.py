@@ -239,22 +239,20 @@ def _barycentrics(table: Float[Array, "F1 14"], tri_id, height: int, width: int,
 @partial(jax.jit, static_argnames=("height", "width", "plan", "cull_backfaces", "derivatives"))
 def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives):
     # The setup of every view is computed before the loop over views, so that inside it the
-    # per-pixel gathers read materialised tables: XLA:CPU otherwise fuses the setup into the
-    # gather and recomputes it for every gathered value (that gather took 290 ms at 1024^2 in a
-    # profile, 12 ms now).
+    # per-pixel gathers read materialised setup fields: XLA:CPU otherwise fuses the setup into
+    # the gather and recomputes it for every gathered value (that gather took 290 ms at 1024^2
+    # in a profile, 12 ms now).
     setups = jax.vmap(lambda p: triangle_setup(p, faces, height, width, cull_backfaces))(pos)
-    tables = jax.vmap(_bary_table)(setups)
 
-    def one(args):
-        s, table = args
+    def one(s):
         tid, zw, spilled = _visibility(jax.lax.stop_gradient(s), height, width, plan)
         tid = tid.reshape(height, width)
-        bary, db = _barycentrics(table, tid, height, width, derivatives)
+        bary, db = _barycentrics(_bary_table(s), tid, height, width, derivatives)
         return Fragments(tid, bary, zw.reshape(height, width), db, spilled)
 
     # views one after another (lax.map), not vmap: batching the scatters of the z-buffer made
     # XLA:CPU's rasterizer ~1.5x slower even for a single view
-    return jax.lax.map(one, (setups, tables))
+    return jax.lax.map(one, setups)
 
 
 def rasterize(pos_clip: Float[Array, "*B V 4"], faces: Int[Array, "F 3"], resolution, *,
