@@ -8,8 +8,10 @@ with static shapes):
 1. Triangle setup (``clip.triangle_setup``): culling, 2D-homogeneous near-plane handling, affine
    edge and depth functions, pixel bounding boxes.
 2. Binning by bounding-box size into levels of fixed capacity (``binning``); each triangle of level
-   k is evaluated on a WINDOWS[k]^2 pixel window; a z-buffer is resolved with one scatter-min of
-   z/w over all covered window pixels, then one scatter-max of the triangle ids that reach it.
+   k is evaluated on a WINDOWS[k]^2 pixel window (its edge and depth functions stepped from the
+   window's first pixel); a z-buffer is resolved with one window scatter-min of z/w per level
+   (one index per triangle, the window is the update), then one window scatter-max of the
+   triangle ids that reach it.
 3. Triangles crossing the eye plane, or spilling out of the last level, run on the full-screen
    path (a ``while_loop`` over chunks), merged into the same z-buffer.
 4. Barycentrics are computed per pixel from the winning triangle's edge functions (the setup of
@@ -109,24 +111,56 @@ def _check_inputs(pos_clip, faces, resolution):
 
 
 # --------------------------------------------------------------------------- visibility
-def _window_candidates(s, idx, wnd: int, height: int, width: int):
-    """Covered pixels of the triangles ``idx`` on their wnd x wnd windows: (pix, zw) flat arrays."""
-    d = jnp.arange(wnd, dtype=jnp.int32)
-    dy, dx = jnp.meshgrid(d, d, indexing="ij")
-    i = s.i0[idx][:, None] + dy.reshape(1, -1)
-    j = s.j0[idx][:, None] + dx.reshape(1, -1)
-    X, Y = pixel_ndc(i, j, height, width)
-    u = X - s.ox[idx][:, None]
-    v = Y - s.oy[idx][:, None]
-    ea, eb, ec = s.ea[idx], s.eb[idx], s.ec[idx]
-    l0 = ea[:, 0:1] * u + eb[:, 0:1] * v + ec[:, 0:1]
-    l1 = ea[:, 1:2] * u + eb[:, 1:2] * v + ec[:, 1:2]
-    l2 = ea[:, 2:3] * u + eb[:, 2:3] * v + ec[:, 2:3]
-    zw = s.za[idx][:, None] * u + s.zb[idx][:, None] * v + s.zc[idx][:, None]
-    cover = ((l0 >= 0) & (l1 >= 0) & (l2 >= 0) & (l0 + l1 + l2 > 0) & (zw >= -1) & (zw <= 1)
-             & (i < height) & (j < width) & s.valid[idx][:, None])
-    pix = jnp.where(cover, i * width + j, height * width)
-    return pix.reshape(-1), zw.reshape(-1)
+class _WindowTable(NamedTuple):
+    """Per triangle, its edge and depth functions stepped from its bounding box's first pixel.
+
+    f: (F+1, 12) float32 columns l_0..l_2 at the first pixel (-inf for invalid triangles, so no
+       pixel passes the coverage test), their steps per column (3) and per row (3), then z/w at
+       the first pixel and its column and row steps.
+    ij: (F+1, 2) int32 row and column of the first pixel.
+    """
+
+    f: Float[Array, "F1 12"]
+    ij: Int[Array, "F1 2"]
+
+
+def _window_table(s: TriangleSetup, height: int, width: int) -> _WindowTable:
+    """The affine edge and depth functions of every triangle in pixel-offset form (one view)."""
+    X0, Y0 = pixel_ndc(s.i0, s.j0, height, width)
+    u0, v0 = (X0 - s.ox)[:, None], (Y0 - s.oy)[:, None]
+    base = jnp.where(s.valid[:, None], s.ea * u0 + s.eb * v0 + s.ec, -jnp.inf)
+    z0 = s.za * u0[:, 0] + s.zb * v0[:, 0] + s.zc
+    f = jnp.concatenate([base, s.ea * (2.0 / width), s.eb * (-2.0 / height),
+                         jnp.stack([z0, s.za * (2.0 / width), s.zb * (-2.0 / height)], 1)], 1)
+    return _WindowTable(f, jnp.stack([s.i0, s.j0], 1))
+
+
+def _window_depths(f: Float[Array, "N 12"], wnd: int) -> Float[Array, "N wnd wnd"]:
+    """z/w of N triangles on their wnd x wnd windows, +inf on the pixels they do not cover.
+
+    f: rows of ``_window_table``. The edge and depth functions are affine in the pixel offset
+    (dy, dx) inside the window, so they are stepped from the window's first pixel: two
+    multiply-adds per function and pixel. The rows are gathered once per level; computing them
+    from the setup here would let XLA fuse that arithmetic into the per-pixel loop and repeat it
+    for every pixel.
+    """
+    d = jnp.arange(wnd, dtype=jnp.float32)
+    dy, dx = d[None, :, None], d[None, None, :]
+    g = lambda c: f[:, c, None, None]
+    l0, l1, l2 = (g(k) + dx * g(3 + k) + dy * g(6 + k) for k in range(3))
+    zw = g(9) + dx * g(10) + dy * g(11)
+    cover = (l0 >= 0) & (l1 >= 0) & (l2 >= 0) & (l0 + l1 + l2 > 0) & (zw >= -1) & (zw <= 1)
+    return jnp.where(cover, zw, jnp.inf)
+
+
+# Windowed scatter / gather: update k is the wnd x wnd block of the 2-D buffer at ij[k]. One
+# index per triangle instead of one per pixel: the window scatter-min of 7 M candidates took
+# 15 ms against 34 ms for the flat scatter with its per-pixel index (1024^2, 2-core CPU).
+_WIN_SCATTER = jax.lax.ScatterDimensionNumbers(update_window_dims=(1, 2), inserted_window_dims=(),
+                                               scatter_dims_to_operand_dims=(0, 1))
+_WIN_GATHER = jax.lax.GatherDimensionNumbers(offset_dims=(1, 2), collapsed_slice_dims=(),
+                                             start_index_map=(0, 1))
+_IN_BOUNDS = jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS
 
 
 def _full_screen(s, ids, height: int, width: int):
@@ -147,7 +181,12 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
     F = s.ox.shape[0] - 1
     hw = height * width
     lvl = triangle_levels(s.size, s.valid)
-    zbuf = jnp.full((hw,), jnp.inf, jnp.float32)
+    table = _window_table(s, height, width)
+    # The buffers extend past the image by the largest window, so that every window (anchored
+    # at its triangle's first pixel, inside the image) lies in them; what lands in the margin is
+    # cut off below, so no per-pixel bounds test is needed.
+    pad = max([wnd for cap, wnd in zip(plan.capacities, WINDOWS) if cap] + [0])
+    zbuf = jnp.full((height + pad, width + pad), jnp.inf, jnp.float32)
     spill = jnp.zeros((F + 1,), bool)
     spilled = jnp.zeros((), jnp.int32)
     levels = []
@@ -160,14 +199,17 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
         spill = cand & ~sel
         spilled = spilled + jnp.sum(sel & (lvl != k), dtype=jnp.int32)
         (idx,) = jnp.nonzero(sel, size=cap, fill_value=F)
-        pix, zw = _window_candidates(s, idx, wnd, height, width)
-        zbuf = zbuf.at[pix].min(zw, mode="drop")
-        levels.append((idx, pix, zw, wnd))
-    idbuf = jnp.full((hw,), -1, jnp.int32)
-    for idx, pix, zw, wnd in levels:
-        hit = zbuf.at[pix].get(mode="fill", fill_value=-jnp.inf) == zw
-        tid = jnp.repeat(idx.astype(jnp.int32), wnd * wnd)
-        idbuf = idbuf.at[jnp.where(hit, pix, hw)].max(tid, mode="drop")
+        f, ij = table.f[idx], table.ij[idx]
+        zbuf = jax.lax.scatter_min(zbuf, ij, _window_depths(f, wnd), _WIN_SCATTER, mode=_IN_BOUNDS)
+        levels.append((idx, f, ij, wnd))
+    idbuf = jnp.full(zbuf.shape, -1, jnp.int32)
+    for idx, f, ij, wnd in levels:
+        zw = _window_depths(f, wnd)
+        best = jax.lax.gather(zbuf, ij, _WIN_GATHER, (wnd, wnd), mode=_IN_BOUNDS)
+        tid = jnp.where((zw == best) & (zw < jnp.inf), idx.astype(jnp.int32)[:, None, None], -1)
+        idbuf = jax.lax.scatter_max(idbuf, ij, tid, _WIN_SCATTER, mode=_IN_BOUNDS)
+    zbuf = zbuf[:height, :width].reshape(-1)
+    idbuf = idbuf[:height, :width].reshape(-1)
 
     # Full-screen path: homogeneous triangles and whatever spilled out of the last level.
     cand = (lvl == BIG) | spill
