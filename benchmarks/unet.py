@@ -10,7 +10,9 @@ in its own subprocess (so each peak RSS is its own), one warm-up + ``--reps`` ti
 JAX side compiles the forward from parameter shapes first (ahead of time, before any weight
 exists), then builds its random parameters leaf by leaf (no ``module.init`` graph) and passes them
 to the compiled forward as arguments. Peak memory is the process's peak RSS, and that peak less
-the RSS once the libraries are imported (what the model, its compilation and its activations add).
+the RSS once the libraries are imported (what the model, its compilation and its activations add);
+"forward peak" is the peak RSS of the forward calls alone (the peak counter is reset once the
+model is built, on both sides), which leaves out how the benchmark builds its random weights.
 """
 
 from __future__ import annotations
@@ -157,19 +159,31 @@ def _child(side: str, size: int, reps: int):
         rss_compiled = _rss_gib("VmHWM")
         # random values from one shared pool (speed does not depend on the values; drawing 2.57 B
         # normals one by one takes minutes on this machine)
+        # Each leaf is filled in place from the pool (no index arrays: an int64 index per value
+        # made the construction, not the forward, set this side's peak RSS, 0.35 GiB above the
+        # steady state).
         pool = np.random.default_rng(0).standard_normal(1 << 24, dtype=np.float32)
-        flat, off = {}, 0
+        flat, off, built = {}, 0, 0
         for path, leaf in flatten_params(template).items():
             n = int(np.prod(leaf.shape))
             if path[-1] == "scale":
                 arr = np.ones(leaf.shape, np.float32)
             else:
                 fan_in = int(np.prod(leaf.shape[:-1])) if len(leaf.shape) > 1 else leaf.shape[0]
-                idx = (off + np.arange(n)) % pool.size
-                off = (off + 7919 * n) % pool.size
-                arr = (pool[idx] * np.float32(fan_in ** -0.5)).reshape(leaf.shape)
+                arr = np.empty(n, np.float32)
+                done = 0
+                while done < n:
+                    k = min(n - done, pool.size - off)
+                    np.multiply(pool[off:off + k], np.float32(fan_in ** -0.5), out=arr[done:done + k])
+                    done, off = done + k, (off + k) % pool.size
+                off = (off + 7919) % pool.size
+                arr = arr.reshape(leaf.shape)
             flat[path] = jnp.asarray(arr)
             del arr
+            built += n
+            if built >= 1 << 26:  # hand the freed per-leaf host buffers back every 256 MiB
+                _trim_heap()
+                built = 0
         del pool
         params = unflatten_params(flat)
         n_params = sum(int(np.prod(v.shape)) for v in flat.values())
@@ -180,13 +194,28 @@ def _child(side: str, size: int, reps: int):
         def fn():
             return compiled(params, *args).block_until_ready()
     t_build = time.perf_counter() - t_build
+    _trim_heap()
+    peak_build = _rss_gib("VmHWM")
+    forward_reset = _reset_peak_rss()  # from here VmHWM is the peak of the forward calls alone
     t_first = _time(fn) + (t_compile if side == "ours" else 0.0)
     ts = [_time(fn) for _ in range(reps)]
-    peak = _rss_gib("VmHWM")
+    peak_forward = _rss_gib("VmHWM")
     extra = {"peak_after_compile_gib": rss_compiled} if side == "ours" else {}
     print(json.dumps(dict(side=side, size=size, n_params=n_params, build_s=t_build, first_s=t_first,
-                          median_s=float(np.median(ts)), peak_gib=peak, baseline_gib=baseline, **extra)),
+                          median_s=float(np.median(ts)), peak_gib=max(peak_build, peak_forward),
+                          peak_forward_gib=peak_forward if forward_reset else None,
+                          baseline_gib=baseline, **extra)),
           flush=True)
+
+
+def _reset_peak_rss() -> bool:
+    """Reset this process's VmHWM to its current RSS (Linux ``clear_refs`` 5); False if refused."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
 
 
 def _rss_gib(field: str) -> float:
@@ -234,6 +263,7 @@ def full(sizes, reps: int):
                              torch_s=res["torch"]["median_s"], ours_s=res["ours"]["median_s"],
                              compile_s=res["ours"]["first_s"], torch_peak=res["torch"]["peak_gib"],
                              ours_peak=res["ours"]["peak_gib"],
+                             torch_fwd=res["torch"]["peak_forward_gib"], ours_fwd=res["ours"]["peak_forward_gib"],
                              torch_model=res["torch"]["peak_gib"] - res["torch"]["baseline_gib"],
                              ours_model=res["ours"]["peak_gib"] - res["ours"]["baseline_gib"]))
     return rows
@@ -241,13 +271,15 @@ def full(sizes, reps: int):
 
 def _print(rows):
     print(f"{'config':28s} {'latent':10s} {'diffusers s':>12s} {'ours s':>9s} {'torch/ours':>10s} "
-          f"{'our 1st call s':>14s} {'peak GiB torch/ours':>20s} {'above libs torch/ours':>22s} {'rel err':>9s}")
+          f"{'our 1st call s':>14s} {'peak GiB torch/ours':>20s} {'forward peak':>13s} {'above libs torch/ours':>22s} "
+          f"{'rel err':>9s}")
     for r in rows:
         peak = f"{r['torch_peak']:.2f}/{r['ours_peak']:.2f}" if "torch_peak" in r else "-"
+        fwd = f"{r['torch_fwd']:.2f}/{r['ours_fwd']:.2f}" if r.get("torch_fwd") and r.get("ours_fwd") else "-"
         model = f"{r['torch_model']:.2f}/{r['ours_model']:.2f}" if "torch_model" in r else "-"
         err = f"{r['rel_err']:.1e}" if "rel_err" in r else "-"
         print(f"{r['config']:28s} {r['size']:10s} {r['torch_s']:12.4f} {r['ours_s']:9.4f} "
-              f"{r['torch_s'] / r['ours_s']:10.2f} {r['compile_s']:14.2f} {peak:>20s} {model:>22s} {err:>9s}")
+              f"{r['torch_s'] / r['ours_s']:10.2f} {r['compile_s']:14.2f} {peak:>20s} {fwd:>13s} {model:>22s} {err:>9s}")
 
 
 def main(argv=None):

@@ -9,9 +9,10 @@ with static shapes):
    edge and depth functions, pixel bounding boxes.
 2. Binning by bounding-box size into levels of fixed capacity (``binning``); each triangle of level
    k is evaluated on a WINDOWS[k]^2 pixel window (its edge and depth functions stepped from the
-   window's first pixel); a z-buffer is resolved with one window scatter-min of z/w per level
-   (one index per triangle, the window is the update), then one window scatter-max of the
-   triangle ids that reach it.
+   window's first pixel); a z-buffer is resolved with window scatter-mins of z/w (one index per
+   triangle, the window is the update), then window scatter-maxes of the triangle ids that
+   reach it. Each level loops over the triangles it actually holds in chunks (a ``while_loop``
+   with a dynamic trip count), so its static capacity bounds memory, not time.
 3. Triangles crossing the eye plane, or spilling out of the last level, run on the full-screen
    path (a ``while_loop`` over chunks), merged into the same z-buffer.
 4. Barycentrics are computed per pixel from the winning triangle's edge functions (the setup of
@@ -153,6 +154,16 @@ def _window_depths(f: Float[Array, "N 12"], wnd: int) -> Float[Array, "N wnd wnd
     return jnp.where(cover, zw, jnp.inf)
 
 
+# Window slots (triangles x window pixels) per step of a level's loop. The loop runs over the
+# triangles the level actually holds, so the plan's headroom costs index memory, not time.
+_CHUNK_SLOTS = 1 << 18
+
+
+def _level_chunk(cap: int, wnd: int) -> int:
+    """Triangles per loop step of a level with capacity ``cap`` and window side ``wnd``."""
+    return max(1, min(cap, _CHUNK_SLOTS // (wnd * wnd)))
+
+
 # Windowed scatter / gather: update k is the wnd x wnd block of the 2-D buffer at ij[k]. One
 # index per triangle instead of one per pixel: the window scatter-min of 7 M candidates took
 # 15 ms against 34 ms for the flat scatter with its per-pixel index (1024^2, 2-core CPU).
@@ -198,16 +209,34 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
         sel = cand & (jnp.cumsum(cand) <= cap)
         spill = cand & ~sel
         spilled = spilled + jnp.sum(sel & (lvl != k), dtype=jnp.int32)
-        (idx,) = jnp.nonzero(sel, size=cap, fill_value=F)
-        f, ij = table.f[idx], table.ij[idx]
-        zbuf = jax.lax.scatter_min(zbuf, ij, _window_depths(f, wnd), _WIN_SCATTER, mode=_IN_BOUNDS)
-        levels.append((idx, f, ij, wnd))
-    idbuf = jnp.full(zbuf.shape, -1, jnp.int32)
-    for idx, f, ij, wnd in levels:
+        chunk = _level_chunk(cap, wnd)
+        (idx,) = jnp.nonzero(sel, size=-(-cap // chunk) * chunk, fill_value=F)
+        steps = -(-jnp.sum(sel, dtype=jnp.int32) // chunk)
+        levels.append((idx.astype(jnp.int32), steps, chunk, wnd))
+
+    def over_chunks(buf, idx, steps, chunk, wnd, update):
+        """Apply ``update(buf, ids, f, ij)`` to the level's triangles, ``chunk`` at a time."""
+        def body(state):
+            i, b = state
+            ids = jax.lax.dynamic_slice(idx, (i * chunk,), (chunk,))
+            return i + 1, update(b, ids, table.f[ids], table.ij[ids], wnd)
+        return jax.lax.while_loop(lambda st: st[0] < steps, body, (jnp.zeros((), jnp.int32), buf))[1]
+
+    def depth_update(z, ids, f, ij, wnd):
+        return jax.lax.scatter_min(z, ij, _window_depths(f, wnd), _WIN_SCATTER, mode=_IN_BOUNDS)
+
+    for lv in levels:
+        zbuf = over_chunks(zbuf, *lv, depth_update)
+
+    def id_update(ib, ids, f, ij, wnd):
         zw = _window_depths(f, wnd)
         best = jax.lax.gather(zbuf, ij, _WIN_GATHER, (wnd, wnd), mode=_IN_BOUNDS)
-        tid = jnp.where((zw == best) & (zw < jnp.inf), idx.astype(jnp.int32)[:, None, None], -1)
-        idbuf = jax.lax.scatter_max(idbuf, ij, tid, _WIN_SCATTER, mode=_IN_BOUNDS)
+        tid = jnp.where((zw == best) & (zw < jnp.inf), ids[:, None, None], -1)
+        return jax.lax.scatter_max(ib, ij, tid, _WIN_SCATTER, mode=_IN_BOUNDS)
+
+    idbuf = jnp.full(zbuf.shape, -1, jnp.int32)
+    for lv in levels:
+        idbuf = over_chunks(idbuf, *lv, id_update)
     zbuf = zbuf[:height, :width].reshape(-1)
     idbuf = idbuf[:height, :width].reshape(-1)
 
