@@ -106,22 +106,13 @@ def raster_plan(pos_clip, faces, resolution, *, cull_backfaces: bool = False,
 def default_plan(num_faces: int, height: int, width: int) -> RasterPlan:
     """A plan from static shapes only (for calls under jit where the data cannot be measured).
 
-    It budgets for a mesh that covers the frame with triangles of the typical size implied by
-    F and H*W; triangles that do not fit spill to bigger windows (slower, still exact).
+    Every level that a box of the image can reach holds all F triangles: a level's loop runs
+    over the triangles it actually holds, so unused capacity costs index memory (4 bytes per
+    triangle and level), not time, and nothing spills whatever the triangle sizes.
     """
-    pixels = float(height * width)
-    typical = max(1.0, math.sqrt(pixels / max(num_faces, 1)))  # side of a typical triangle
-    caps = []
+    side = max(height, width)
+    caps, prev = [], 0
     for wnd in WINDOWS:
-        if wnd < typical / 2:
-            share = 0.25
-        elif wnd <= 4 * typical:
-            share = 1.0
-        else:
-            share = 0.0
-        caps.append(_round_capacity(share * num_faces) if share else 0)
-    # Always keep a little room on the large levels for big triangles.
-    for k, wnd in enumerate(WINDOWS):
-        if caps[k] == 0 and wnd > 4 * typical:
-            caps[k] = _round_capacity(min(num_faces, 16 * pixels / (wnd * wnd) / 16))
+        caps.append(_round_capacity(num_faces) if prev < side else 0)  # some box side in (prev, wnd]
+        prev = wnd
     return RasterPlan(tuple(caps), 4)
