@@ -11,6 +11,12 @@ Measured on the 2-core development machine (`docs/architecture.md`, departures f
   32² x 1280, 128² x 320 channels) ran at 0.62-0.77x torch's oneDNN speed with XLA's default
   and 0.93-1.02x with these flags (torch timed in the same process each time); the full SDXL
   UNet at 64² latents took 10.7 s instead of 12.3 s per forward.
+* the memory-optimised instruction scheduler instead of the concurrency-optimised default: XLA's
+  temporary buffer for the full SDXL UNet forward (batch 1, fp32) is 0.016 / 0.060 / 0.241 GiB at
+  32² / 64² / 128² latents instead of 0.064 / 0.129 / 0.647 GiB (``compiled.memory_analysis()``),
+  at the same speed within noise (tiny UNet at 32² and 128², ``render`` at 512² and 1024²,
+  separate processes, alternated); the default schedules independent work side by side so that
+  both cores can take it, and keeps more buffers alive for it.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ TESTED_JAXLIB = ("0.10.",)
 CPU_FLAGS = {
     "--xla_cpu_experimental_ynn_fusion_type": "-individual_convolution",
     "--xla_cpu_experimental_xnn_fusion_type": "individual_convolution",
+    "--xla_cpu_scheduler_type": "CPU_SCHEDULER_TYPE_MEMORY_OPTIMIZED",
 }
 
 

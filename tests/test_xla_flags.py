@@ -43,3 +43,24 @@ def test_import_takes_convolutions_off_ynnpack():
     # convolution instruction (which library then runs it does not show in the HLO)
     assert "__ynn_fusion" in off
     assert "__ynn_fusion" not in on and "convolution(" in on
+
+
+@pytest.mark.skipif(not _xla_flags._jaxlib_version().startswith(_xla_flags.TESTED_JAXLIB),
+                    reason="flags only set on tested jaxlib releases")
+def test_import_selects_the_memory_optimised_scheduler():
+    # a chain whose independent branches the concurrency-optimised scheduler runs side by side:
+    # with the memory-optimised one XLA needs a smaller temporary buffer
+    code = ("import sculptjax, jax, jax.numpy as jnp\n"
+            "def f(x):\n"
+            "    ys = [jnp.sin(x * (i + 1)) @ x for i in range(8)]\n"
+            "    out = ys[0]\n"
+            "    for y in ys[1:]:\n"
+            "        out = jnp.tanh(out @ x) + y\n"
+            "    return out\n"
+            "c = jax.jit(f).lower(jnp.ones((256, 256))).compile()\n"
+            "print(c.memory_analysis().temp_size_in_bytes)\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SCULPTJAX_XLA_FLAGS")}
+    run = lambda e: int(subprocess.run([sys.executable, "-c", code], env=e, capture_output=True,
+                                       text=True, check=True).stdout.split()[-1])
+    on, off = run(env), run(dict(env, SCULPTJAX_XLA_FLAGS="0"))
+    assert on < off, (on, off)
