@@ -181,7 +181,7 @@ def _child(side: str, size: int, reps: int):
             flat[path] = jnp.asarray(arr)
             del arr
             built += n
-            if built >= 1 << 26:  # hand the freed per-leaf host buffers back every 256 MiB
+            if built >= 1 << 24:  # hand the freed per-leaf host buffers back every 64 MiB
                 _trim_heap()
                 built = 0
         del pool

@@ -206,13 +206,17 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
         if cap == 0:
             spill = cand
             continue
-        sel = cand & (jnp.cumsum(cand) <= cap)
+        # one prefix sum gives both the capacity test and each selected triangle's slot
+        slot = jnp.cumsum(cand, dtype=jnp.int32) - 1
+        sel = cand & (slot < cap)
         spill = cand & ~sel
         spilled = spilled + jnp.sum(sel & (lvl != k), dtype=jnp.int32)
         chunk = _level_chunk(cap, wnd)
-        (idx,) = jnp.nonzero(sel, size=-(-cap // chunk) * chunk, fill_value=F)
-        steps = -(-jnp.sum(sel, dtype=jnp.int32) // chunk)
-        levels.append((idx.astype(jnp.int32), steps, chunk, wnd))
+        size = -(-cap // chunk) * chunk
+        idx = jnp.full((size,), F, jnp.int32).at[jnp.where(sel, slot, size)].set(
+            jnp.arange(F + 1, dtype=jnp.int32), mode="drop")
+        steps = -(-jnp.minimum(slot[-1] + 1, cap) // chunk)
+        levels.append((idx, steps, chunk, wnd))
 
     def over_chunks(buf, idx, steps, chunk, wnd, update):
         """Apply ``update(buf, ids, f, ij)`` to the level's triangles, ``chunk`` at a time."""
