@@ -190,7 +190,6 @@ def _full_screen(s, ids, height: int, width: int):
 def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
     """Triangle id and z/w per pixel of one view: ((H*W,) int32, (H*W,) float32, spilled)."""
     F = s.ox.shape[0] - 1
-    hw = height * width
     lvl = triangle_levels(s.size, s.valid)
     table = _window_table(s, height, width)
     # The buffers extend past the image by the largest window, so that every window (anchored
@@ -219,7 +218,11 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
         levels.append((idx, steps, chunk, wnd))
 
     def over_chunks(buf, idx, steps, chunk, wnd, update):
-        """Apply ``update(buf, ids, f, ij)`` to the level's triangles, ``chunk`` at a time."""
+        """Apply ``update(buf, ids, f, ij, wnd)`` to the level's triangles, ``chunk`` at a time.
+
+        ids: the chunk's triangle indices, f / ij their ``_window_table`` rows. The trip count is
+        the number of chunks the level holds (padding indices point at the dummy triangle).
+        """
         def body(state):
             i, b = state
             ids = jax.lax.dynamic_slice(idx, (i * chunk,), (chunk,))
