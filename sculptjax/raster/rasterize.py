@@ -174,16 +174,21 @@ _WIN_GATHER = jax.lax.GatherDimensionNumbers(offset_dims=(1, 2), collapsed_slice
 _IN_BOUNDS = jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS
 
 
-def _full_screen(s, ids, height: int, width: int):
-    """Depth of the triangles ``ids`` (C,) on every pixel: (C, H*W) z/w, +inf where uncovered."""
+def _full_screen(t: _WindowTable, ids, height: int, width: int):
+    """Depth of the triangles ``ids`` (C,) on every pixel: (C, H*W) z/w, +inf where uncovered.
+
+    The same stepped edge and depth functions as the window levels (``_window_depths``), with
+    offsets from each triangle's first pixel, so a triangle covers the same pixels on either
+    path (a triangle that spilled here keeps its edges watertight with its neighbours).
+    """
     i, j = jnp.divmod(jnp.arange(height * width, dtype=jnp.int32), width)
-    X, Y = pixel_ndc(i, j, height, width)
-    u = X[None] - s.ox[ids][:, None]
-    v = Y[None] - s.oy[ids][:, None]
-    ls = [s.ea[ids][:, k:k + 1] * u + s.eb[ids][:, k:k + 1] * v + s.ec[ids][:, k:k + 1] for k in range(3)]
-    zw = s.za[ids][:, None] * u + s.zb[ids][:, None] * v + s.zc[ids][:, None]
-    cover = ((ls[0] >= 0) & (ls[1] >= 0) & (ls[2] >= 0) & (ls[0] + ls[1] + ls[2] > 0)
-             & (zw >= -1) & (zw <= 1) & s.valid[ids][:, None])
+    f, ij = t.f[ids], t.ij[ids]
+    dy = (i[None] - ij[:, 0:1]).astype(jnp.float32)
+    dx = (j[None] - ij[:, 1:2]).astype(jnp.float32)
+    g = lambda c: f[:, c:c + 1]
+    l0, l1, l2 = (g(k) + dx * g(3 + k) + dy * g(6 + k) for k in range(3))
+    zw = g(9) + dx * g(10) + dy * g(11)
+    cover = (l0 >= 0) & (l1 >= 0) & (l2 >= 0) & (l0 + l1 + l2 > 0) & (zw >= -1) & (zw <= 1)
     return jnp.where(cover, zw, jnp.inf)
 
 
@@ -258,7 +263,7 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
     def body(state):
         k, zb, ib = state
         ids = jax.lax.dynamic_slice(big_idx, (k * chunk,), (chunk,))
-        z = _full_screen(s, ids, height, width)
+        z = _full_screen(table, ids, height, width)
         best = jnp.argmin(z, axis=0)
         zmin = jnp.min(z, axis=0)
         upd = zmin < zb

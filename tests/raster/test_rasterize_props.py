@@ -74,6 +74,36 @@ def test_overflowing_plan_spills_and_stays_exact(sphere, views):
     np.testing.assert_allclose(np.asarray(a.zw), np.asarray(b.zw), atol=1e-6)
 
 
+def _random_triangles(rng, trial):
+    """Random overlapping triangles in clip space (every fifth set has vertices behind the eye)."""
+    H, W = (int(x) for x in rng.choice([1, 3, 17, 64, 100, 257], 2))
+    F = int(rng.integers(1, 400))
+    scale = float(rng.choice([0.01, 0.1, 0.5, 3.0]))
+    xy = (rng.uniform(-1.2, 1.2, (F, 1, 2)) + rng.normal(0, scale, (F, 3, 2))).reshape(3 * F, 2)
+    w = rng.uniform(0.5, 2.0, (3 * F, 1)) if trial % 3 else np.ones((3 * F, 1))
+    if trial % 5 == 0:
+        w[rng.random(3 * F) < 0.05] *= -1
+    z = rng.uniform(-1.1, 1.1, (3 * F, 1))
+    pos = np.concatenate([xy * np.abs(w), z * np.abs(w), w], 1).astype(np.float32)
+    return pos, np.arange(3 * F, dtype=np.int32).reshape(F, 3), (H, W)
+
+
+def test_coverage_does_not_depend_on_the_path_a_triangle_takes():
+    # With a plan of one triangle per level nearly every triangle spills to the full-screen
+    # path, which must cover exactly the pixels the window levels cover (else a triangle's edge
+    # pixels change with the plan, and shared edges can crack). On the fifth and eighth sets of
+    # this stream the rasterizer as it stood before the seventh session gave 3 and 1 differing
+    # pixels; both paths now evaluate the same stepped edge functions.
+    rng = np.random.default_rng(1)
+    sets = [_random_triangles(rng, trial) for trial in range(8)]
+    for trial in (4, 7):
+        pos, faces, hw = sets[trial]
+        a = rasterize(pos, faces, hw)
+        b = rasterize(pos, faces, hw, plan=RasterPlan((1,) * len(WINDOWS), big_chunk=2))
+        assert int(a.spilled) == 0 and int(b.spilled) > 0
+        np.testing.assert_array_equal(np.asarray(a.tri_id), np.asarray(b.tri_id), err_msg=f"set {trial}")
+
+
 def test_no_recompilation_when_camera_or_vertices_change(sphere, views):
     v, f = sphere
     pos, plan = views
