@@ -179,7 +179,7 @@ def _full_screen(t: _WindowTable, ids, height: int, width: int):
 
     The same stepped edge and depth functions as the window levels (``_window_depths``), with
     offsets from each triangle's first pixel, so a triangle covers the same pixels on either
-    path (a triangle that spilled here keeps its edges watertight with its neighbours).
+    path and its image does not depend on the plan.
     """
     i, j = jnp.divmod(jnp.arange(height * width, dtype=jnp.int32), width)
     f, ij = t.f[ids], t.ij[ids]
