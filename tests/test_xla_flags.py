@@ -27,26 +27,33 @@ def test_untested_jaxlib_gets_no_flags(monkeypatch):
     assert apply_cpu_flags(env) == "" and "XLA_FLAGS" not in env
 
 
-@pytest.mark.skipif(not _xla_flags._jaxlib_version().startswith(_xla_flags.TESTED_JAXLIB),
-                    reason="flags only set on tested jaxlib releases")
+only_tested_jaxlib = pytest.mark.skipif(not _xla_flags._jaxlib_version().startswith(_xla_flags.TESTED_JAXLIB),
+                                        reason="flags only set on tested jaxlib releases")
+
+
+def _stdout_with_and_without_flags(code: str):
+    """stdout of ``code`` in fresh processes: sculptjax's flags on, then off (SCULPTJAX_XLA_FLAGS=0)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SCULPTJAX_XLA_FLAGS")}
+    run = lambda e: subprocess.run([sys.executable, "-c", code], env=e, capture_output=True,  # noqa: E731
+                                   text=True, check=True).stdout
+    return run(env), run(dict(env, SCULPTJAX_XLA_FLAGS="0"))
+
+
+@only_tested_jaxlib
 def test_import_takes_convolutions_off_ynnpack():
-    # in a fresh process: importing sculptjax before any computation changes the compiled kernel
+    # importing sculptjax before any computation changes the compiled kernel
     code = ("import sculptjax, jax, jax.numpy as jnp\n"
             "f = jax.jit(lambda x, w: jax.lax.conv_general_dilated(x, w, (1, 1), 'SAME',"
             " dimension_numbers=('NHWC', 'HWIO', 'NHWC')))\n"
             "print(f.lower(jnp.ones((1, 32, 32, 64)), jnp.ones((3, 3, 64, 64))).compile().as_text())\n")
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SCULPTJAX_XLA_FLAGS")}
-    on = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
-    off = subprocess.run([sys.executable, "-c", code], env=dict(env, SCULPTJAX_XLA_FLAGS="0"),
-                         capture_output=True, text=True, check=True).stdout
+    on, off = _stdout_with_and_without_flags(code)
     # XLA's default wraps this convolution in a YNNPACK fusion; with the flags it stays a plain
     # convolution instruction (which library then runs it does not show in the HLO)
     assert "__ynn_fusion" in off
     assert "__ynn_fusion" not in on and "convolution(" in on
 
 
-@pytest.mark.skipif(not _xla_flags._jaxlib_version().startswith(_xla_flags.TESTED_JAXLIB),
-                    reason="flags only set on tested jaxlib releases")
+@only_tested_jaxlib
 def test_import_selects_the_memory_optimised_scheduler():
     # a chain whose independent branches the concurrency-optimised scheduler runs side by side:
     # with the memory-optimised one XLA needs a smaller temporary buffer
@@ -59,8 +66,5 @@ def test_import_selects_the_memory_optimised_scheduler():
             "    return out\n"
             "c = jax.jit(f).lower(jnp.ones((256, 256))).compile()\n"
             "print(c.memory_analysis().temp_size_in_bytes)\n")
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SCULPTJAX_XLA_FLAGS")}
-    run = lambda e: int(subprocess.run([sys.executable, "-c", code], env=e, capture_output=True,
-                                       text=True, check=True).stdout.split()[-1])
-    on, off = run(env), run(dict(env, SCULPTJAX_XLA_FLAGS="0"))
+    on, off = (int(out.split()[-1]) for out in _stdout_with_and_without_flags(code))
     assert on < off, (on, off)
