@@ -174,6 +174,28 @@ _WIN_GATHER = jax.lax.GatherDimensionNumbers(offset_dims=(1, 2), collapsed_slice
 _IN_BOUNDS = jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS
 
 
+_NO_KEY = np.iinfo(np.int64).max
+
+
+def _depth_keys(zw, ids, F: int):
+    """int64 keys ordered as (z/w, F - id): the minimum is the nearest triangle, ties to the
+    highest id. z/w's float bits are mapped to a signed integer of the same order (negative
+    floats have their magnitude bits flipped). Uncovered (+inf) gives _NO_KEY. Needs x64 mode."""
+    bits = jax.lax.bitcast_convert_type(zw, jnp.int32)
+    mono = bits ^ ((bits >> 31) & 0x7FFFFFFF)
+    key = (mono.astype(jnp.int64) << 32) | (F - ids).astype(jnp.int64)
+    return jnp.where(zw < jnp.inf, key, _NO_KEY)
+
+
+def _decode_keys(keys, F: int):
+    """Inverse of ``_depth_keys``: (int32 id, -1 where no key; float32 z/w, +inf there)."""
+    mono = (keys >> 32).astype(jnp.int32)
+    zw = jax.lax.bitcast_convert_type(mono ^ ((mono >> 31) & 0x7FFFFFFF), jnp.float32)
+    hit = keys != _NO_KEY
+    tid = F - (keys & 0xFFFFFFFF).astype(jnp.int32)
+    return jnp.where(hit, tid, -1), jnp.where(hit, zw, jnp.inf)
+
+
 def _full_screen(t: _WindowTable, ids, height: int, width: int):
     """Depth of the triangles ``ids`` (C,) on every pixel: (C, H*W) z/w, +inf where uncovered.
 
@@ -201,7 +223,6 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
     # at its triangle's first pixel, inside the image) lies in them; what lands in the margin is
     # cut off below, so no per-pixel bounds test is needed.
     pad = max([wnd for cap, wnd in zip(plan.capacities, WINDOWS) if cap] + [0])
-    zbuf = jnp.full((height + pad, width + pad), jnp.inf, jnp.float32)
     spill = jnp.zeros((F + 1,), bool)
     spilled = jnp.zeros((), jnp.int32)
     levels = []
@@ -234,23 +255,19 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
             return i + 1, update(b, ids, table.f[ids], table.ij[ids], wnd)
         return jax.lax.while_loop(lambda st: st[0] < steps, body, (jnp.zeros((), jnp.int32), buf))[1]
 
-    def depth_update(z, ids, f, ij, wnd):
-        return jax.lax.scatter_min(z, ij, _window_depths(f, wnd), _WIN_SCATTER, mode=_IN_BOUNDS)
+    # One scatter-min of 64-bit keys (depth bits above, F - id below) resolves depth and id
+    # together; int64 needs x64 mode, which is switched on for this part of the trace only.
+    with jax.enable_x64(True):
+        def key_update(kb, ids, f, ij, wnd):
+            keys = _depth_keys(_window_depths(f, wnd), ids[:, None, None], F)
+            return jax.lax.scatter_min(kb, ij, keys, _WIN_SCATTER, mode=_IN_BOUNDS)
 
-    for lv in levels:
-        zbuf = over_chunks(zbuf, *lv, depth_update)
-
-    def id_update(ib, ids, f, ij, wnd):
-        zw = _window_depths(f, wnd)
-        best = jax.lax.gather(zbuf, ij, _WIN_GATHER, (wnd, wnd), mode=_IN_BOUNDS)
-        tid = jnp.where((zw == best) & (zw < jnp.inf), ids[:, None, None], -1)
-        return jax.lax.scatter_max(ib, ij, tid, _WIN_SCATTER, mode=_IN_BOUNDS)
-
-    idbuf = jnp.full(zbuf.shape, -1, jnp.int32)
-    for lv in levels:
-        idbuf = over_chunks(idbuf, *lv, id_update)
-    zbuf = zbuf[:height, :width].reshape(-1)
-    idbuf = idbuf[:height, :width].reshape(-1)
+        kbuf = jnp.full((height + pad, width + pad), _NO_KEY, jnp.int64)
+        for lv in levels:
+            kbuf = over_chunks(kbuf, *lv, key_update)
+        idbuf, zbuf = _decode_keys(kbuf[:height, :width], F)
+    zbuf = zbuf.reshape(-1)
+    idbuf = idbuf.reshape(-1)
 
     # Full-screen path: homogeneous triangles and whatever spilled out of the last level.
     cand = (lvl == BIG) | spill
