@@ -293,38 +293,42 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
 
 
 # --------------------------------------------------------------------------- barycentrics
-def _bary_table(s: TriangleSetup) -> Float[Array, "F1 14"]:
-    """Per triangle, what its barycentrics at a pixel need: ox, oy, ea (3), eb (3), ec (3), rw (3)."""
-    return jnp.concatenate([s.ox[:, None], s.oy[:, None], s.ea, s.eb, s.ec, s.rw], axis=1)
+def _bary_table(s: TriangleSetup) -> Float[Array, "14 F1"]:
+    """Per triangle, what its barycentrics at a pixel need, one row per quantity:
+    ox, oy, ea (3), eb (3), ec (3), rw (3)."""
+    return jnp.concatenate([s.ox[None], s.oy[None], s.ea.T, s.eb.T, s.ec.T, s.rw.T], axis=0)
 
 
-def _bary_at(c: Float[Array, "N 14"], X: Float[Array, "N"], Y: Float[Array, "N"]) -> Float[Array, "N 3"]:
+def _bary_at(c, X: Float[Array, "N"], Y: Float[Array, "N"]) -> Float[Array, "N 3"]:
     """Perspective-correct barycentrics b_k = l_k rw_k / sum_i l_i rw_i at NDC points (X, Y).
 
-    c: rows of ``_bary_table`` (one per point). l_k are the edge functions the visibility test
-    used (screen-space barycentrics relative to the first corner, or the homogeneous
-    l = M^-1 (X, Y, 1)), so b >= 0 on the pixels the triangle was found to cover, up to rounding.
+    c: the 14 quantities of ``_bary_table`` gathered per point, each (N,). l_k are the edge
+    functions the visibility test used (screen-space barycentrics relative to the first corner,
+    or the homogeneous l = M^-1 (X, Y, 1)), so b >= 0 on the pixels the triangle was found to
+    cover, up to rounding.
     """
-    u = (X - c[:, 0])[:, None]
-    v = (Y - c[:, 1])[:, None]
-    t = (c[:, 2:5] * u + c[:, 5:8] * v + c[:, 8:11]) * c[:, 11:14]
-    den = jnp.sum(t, axis=1, keepdims=True)
-    return t / jnp.where(den == 0, 1.0, den)
+    u, v = X - c[0], Y - c[1]
+    t = [(c[2 + k] * u + c[5 + k] * v + c[8 + k]) * c[11 + k] for k in range(3)]
+    den = t[0] + t[1] + t[2]
+    den = jnp.where(den == 0, 1.0, den)
+    return jnp.stack([tk / den for tk in t], axis=1)
 
 
-def _barycentrics(table: Float[Array, "F1 14"], tri_id, height: int, width: int, derivatives: bool):
+def _barycentrics(table: Float[Array, "14 F1"], tri_id, height: int, width: int, derivatives: bool):
     """(H, W, 3) barycentrics (and optionally (H, W, 3, 2) pixel derivatives) of one view.
 
     table: ``_bary_table`` of the view's triangle setup (differentiable in the clip positions).
-    One row gather of 14 values per pixel, instead of gathering the clip corners and re-deriving
-    the perspective-correct barycentrics per pixel: ``rasterize`` of 101k triangles at 1024^2
-    went from 247 to 222 ms (camera view) and from 245 to 177 ms (UV space) in one A/B run.
+    Per pixel, 14 scalar gathers from the table's rows: XLA:CPU fuses those into the arithmetic,
+    where one gather of a 14-value row per pixel was a separate, ~4x slower pass (the whole
+    function 30.5 -> 7.7 ms at 1024^2). Gathering the triangle's setup, not its clip corners,
+    saves re-deriving the edge functions per pixel (247 -> 222 ms for ``rasterize`` in 2026).
     """
     i, j = jnp.divmod(jnp.arange(height * width, dtype=jnp.int32), width)
     X, Y = pixel_ndc(i, j, height, width)
     tid = tri_id.reshape(-1)
     hit = (tid >= 0)[:, None]
-    c = table.at[jnp.maximum(tid, 0)].get(mode="promise_in_bounds")  # (HW, 14); tid < F + 1 always
+    t = jnp.maximum(tid, 0)  # < F + 1 always
+    c = [row.at[t].get(mode="promise_in_bounds") for row in table]
     bary = jnp.where(hit, _bary_at(c, X, Y), 0.0).reshape(height, width, 3)
     if not derivatives:
         return bary, None
