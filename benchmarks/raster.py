@@ -3,7 +3,8 @@ and Mitsuba 3 (llvm_ad_rgb).
 
     PYOPENGL_PLATFORM=osmesa python -m benchmarks.raster [--sizes 512 1024] [--reps 7] [--count 160]
 
-Workload: depth + mask + textured RGB (unlit albedo, bilinear) of a bumpy UV sphere of
+Workload: depth + mask + textured RGB (unlit albedo, bilinear; ``render(...,
+outputs=('rgb', 'mask', 'depth'))``, what pyrender returns) of a bumpy UV sphere of
 4*count^2 (101k for count=160) triangles with a 1024^2 texture, from the official reference view
 (elevation 0, azimuth 0, distance 3.8, fovy 20), and a 1024^2 rasterization in UV space (the
 texture-baking case). Each render size runs twice with the same work on both sides: both sides
@@ -59,13 +60,18 @@ def timed(fn):
 
 
 # --------------------------------------------------------------------------- renderers
+# what pyrender gives too (colour and depth, the mask from depth): no normals, no control depth
+BENCH_OUTPUTS = ("rgb", "mask", "depth")
+
+
 def ours_render(v, f, uv, tex, cam, cull=False):
     mesh = Mesh.create(v, f, uvs=uv, uv_faces=f, texture=tex)
     scene = Scene.create([mesh], cam)
     pre = render_precompute(scene, cull_backfaces=cull)
 
     def run():
-        r = render(scene, shading="albedo", antialias=False, precomputed=pre, cull_backfaces=cull)
+        r = render(scene, shading="albedo", antialias=False, precomputed=pre, cull_backfaces=cull,
+                   outputs=BENCH_OUTPUTS)
         jax.block_until_ready((r.rgb, r.depth, r.mask))
     return run, scene, pre
 

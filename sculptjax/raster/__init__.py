@@ -10,7 +10,7 @@ from sculptjax.raster.antialias import antialias, antialias_topology
 from sculptjax.raster.binning import WINDOWS, RasterPlan, default_plan, raster_plan
 from sculptjax.raster.interpolate import interpolate
 from sculptjax.raster.rasterize import MAX_RESOLUTION, Fragments, rasterize
-from sculptjax.raster.render import (RenderPrecompute, RenderResult, control_depth_map, render,
+from sculptjax.raster.render import (RENDER_OUTPUTS, RenderPrecompute, RenderResult, control_depth_map, render,
                                      render_precompute, uv_clip_positions,
                                      write_render_outputs)
 from sculptjax.raster.texture import FILTERS, WRAPS, MipStack, texture, texture_mipmaps
@@ -19,6 +19,6 @@ __all__ = [
     "rasterize", "Fragments", "MAX_RESOLUTION", "RasterPlan", "raster_plan", "default_plan", "WINDOWS",
     "interpolate", "texture", "texture_mipmaps", "MipStack", "FILTERS", "WRAPS",
     "antialias", "antialias_topology",
-    "render", "render_precompute", "RenderPrecompute", "RenderResult", "control_depth_map",
+    "render", "render_precompute", "RenderPrecompute", "RenderResult", "RENDER_OUTPUTS", "control_depth_map",
     "uv_clip_positions", "write_render_outputs",
 ]

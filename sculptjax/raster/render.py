@@ -14,7 +14,7 @@ inverse depth min-max normalised over the object pixels (nearest 1, farthest 0),
 from __future__ import annotations
 
 from functools import partial
-from typing import NamedTuple, Optional, Tuple
+from typing import NamedTuple, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -32,9 +32,10 @@ from sculptjax.raster.rasterize import MAX_RESOLUTION, _rasterize_jit
 from sculptjax.raster.texture import texture
 
 __all__ = ["RenderResult", "RenderPrecompute", "render", "render_precompute", "control_depth_map",
-           "uv_clip_positions", "write_render_outputs", "SHADINGS"]
+           "uv_clip_positions", "write_render_outputs", "SHADINGS", "RENDER_OUTPUTS"]
 
 SHADINGS = ("albedo", "official")
+RENDER_OUTPUTS = ("rgb", "mask", "depth", "normals", "control_depth")
 AMBIENT = 0.1
 DEFAULT_ALBEDO = 0.7
 
@@ -49,13 +50,14 @@ class RenderResult(NamedTuple):
         normals: (H, W, 3) unit world-space surface normals (interpolated vertex normals), 0 on
             background.
         control_depth: (H, W) normalised inverse depth (see ``control_depth_map``).
+    A field is None when ``render(..., outputs=...)`` did not ask for it (it is not computed).
     """
 
-    rgb: Float[Array, "*B H W 3"]
-    mask: Float[Array, "*B H W"]
-    depth: Float[Array, "*B H W"]
-    normals: Float[Array, "*B H W 3"]
-    control_depth: Float[Array, "*B H W"]
+    rgb: Optional[Float[Array, "*B H W 3"]]
+    mask: Optional[Float[Array, "*B H W"]]
+    depth: Optional[Float[Array, "*B H W"]]
+    normals: Optional[Float[Array, "*B H W 3"]]
+    control_depth: Optional[Float[Array, "*B H W"]]
 
 
 class RenderPrecompute(NamedTuple):
@@ -159,11 +161,15 @@ def render_precompute(scene: Scene, camera: Optional[Camera] = None, *, cull_bac
     return RenderPrecompute(jnp.asarray(faces), antialias_topology(faces), plan)
 
 
-@partial(jax.jit, static_argnames=("shading", "aa", "cull_backfaces", "plan"))
-def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_backfaces, plan):
+@partial(jax.jit, static_argnames=("shading", "aa", "cull_backfaces", "plan", "outputs"))
+def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_backfaces, plan,
+                outputs=RENDER_OUTPUTS):
     h, w = camera.height, camera.width
+    want_rgb = "rgb" in outputs
+    want_normals = "normals" in outputs or (want_rgb and shading == "official")
+    want_depth = "depth" in outputs or "control_depth" in outputs
     verts = _world_vertices(scene)
-    normals_v = _vertex_normals(verts, faces)
+    normals_v = _vertex_normals(verts, faces) if want_normals else None
 
     # Static layout of the objects in the concatenated arrays.
     f_off, v_off = [0], [0]
@@ -178,7 +184,7 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
         else:
             colors.append(vc[:, :3] if vc.shape[1] >= 3 else jnp.repeat(vc[:, :1], 3, 1))
     colors = jnp.concatenate(colors, 0)
-    textured = [k for k, o in enumerate(scene.objects) if o.mesh.texture is not None]
+    textured = [k for k, o in enumerate(scene.objects) if want_rgb and o.mesh.texture is not None]
     if textured:
         uvs, uv_faces, t_off = [], [], 0
         for k, o in enumerate(scene.objects):
@@ -198,34 +204,42 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
         tri = fr.tri_id
         hit = tri >= 0
         interp = lambda attr, fcs: _interp_one(attr, tri, fr.bary, None, fcs)[0]
-        albedo = interp(colors, faces)
-        if textured:
-            uv = interp(uvs, uv_faces)
+        mask = hit.astype(jnp.float32)
+        n = depth = rgb = control = None
+        if want_normals:
+            n = interp(normals_v, faces)
+            n = n / jnp.maximum(jnp.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+            n = jnp.where(hit[..., None], n, 0.0)
+        if want_depth:
+            zview = -cam.to_view(verts)[:, 2:3]
+            depth = jnp.where(hit, interp(zview, faces)[..., 0], 0.0)
+            if "control_depth" in outputs:
+                control = control_depth_map(depth, mask)
+        if want_rgb:
+            albedo = interp(colors, faces)
+            uv = interp(uvs, uv_faces) if textured else None
             for k in textured:
                 tex = scene.objects[k].mesh.texture
                 tex = tex[..., :3] if tex.shape[2] >= 3 else jnp.repeat(tex, 3, axis=2)
                 sample = texture(tex, uv, filter="linear", wrap="repeat")
                 in_k = (tri >= f_off[k]) & (tri < f_off[k + 1])
                 albedo = jnp.where(in_k[..., None], sample, albedo)
-        n = interp(normals_v, faces)
-        n = n / jnp.maximum(jnp.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
-        n = jnp.where(hit[..., None], n, 0.0)
-        zview = -cam.to_view(verts)[:, 2:3]
-        depth = jnp.where(hit, interp(zview, faces)[..., 0], 0.0)
-        if shading == "official":
-            p = interp(verts, faces)
-            l = cam.position - p
-            l = l / jnp.maximum(jnp.linalg.norm(l, axis=-1, keepdims=True), 1e-12)
-            ndl = jnp.maximum(jnp.sum(n * l, -1, keepdims=True), 0.0)
-            rgb_obj = albedo * jnp.minimum(1.0, AMBIENT + ndl)
-        else:
-            rgb_obj = albedo
-        bg = scene.background if scene.background is not None else jnp.zeros((h, w, 3), jnp.float32)
-        rgb = jnp.where(hit[..., None], rgb_obj, bg)
-        if aa:
-            rgb = _antialias_one(rgb, tri, fr.zw, pos, faces, topo)
-        mask = hit.astype(jnp.float32)
-        return RenderResult(jnp.clip(rgb, 0.0, 1.0), mask, depth, n, control_depth_map(depth, mask))
+            if shading == "official":
+                p = interp(verts, faces)
+                l = cam.position - p
+                l = l / jnp.maximum(jnp.linalg.norm(l, axis=-1, keepdims=True), 1e-12)
+                ndl = jnp.maximum(jnp.sum(n * l, -1, keepdims=True), 0.0)
+                rgb_obj = albedo * jnp.minimum(1.0, AMBIENT + ndl)
+            else:
+                rgb_obj = albedo
+            bg = scene.background if scene.background is not None else jnp.zeros((h, w, 3), jnp.float32)
+            rgb = jnp.where(hit[..., None], rgb_obj, bg)
+            if aa:
+                rgb = _antialias_one(rgb, tri, fr.zw, pos, faces, topo)
+            rgb = jnp.clip(rgb, 0.0, 1.0)
+        keep = lambda name, value: value if name in outputs else None
+        return RenderResult(keep("rgb", rgb), keep("mask", mask), keep("depth", depth),
+                            keep("normals", n), control)
 
     if _is_batched(camera):
         return jax.lax.map(view, camera)  # one view at a time: see _rasterize_jit
@@ -234,7 +248,8 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
 
 def render(scene: Scene, camera: Optional[Camera] = None, *, shading: str = "albedo",
            antialias: bool = True, cull_backfaces: bool = False,
-           precomputed: Optional[RenderPrecompute] = None) -> RenderResult:
+           precomputed: Optional[RenderPrecompute] = None,
+           outputs: Sequence[str] = RENDER_OUTPUTS) -> RenderResult:
     """Render every object of ``scene`` from ``camera`` (default: the scene's camera).
 
     Args:
@@ -246,6 +261,8 @@ def render(scene: Scene, camera: Optional[Camera] = None, *, shading: str = "alb
         cull_backfaces: skip back-facing triangles (same image for closed meshes, faster).
         precomputed: ``render_precompute(scene)``; computed here when None. Pass it for camera or
             vertex sweeps: with a fixed precompute the compiled program is reused.
+        outputs: which of RENDER_OUTPUTS to compute (default all); the others are None in the
+            result and cost nothing (e.g. ('rgb', 'mask', 'depth') skips the normals).
 
     Returns:
         RenderResult (see its docstring). Differentiable in vertices, transforms, textures,
@@ -253,6 +270,8 @@ def render(scene: Scene, camera: Optional[Camera] = None, *, shading: str = "alb
     """
     if shading not in SHADINGS:
         raise InputError(f"shading must be one of {SHADINGS}, got {shading!r}")
+    if isinstance(outputs, str) or not set(outputs) or not set(outputs) <= set(RENDER_OUTPUTS):
+        raise InputError(f"outputs must be a non-empty sequence of {RENDER_OUTPUTS}, got {outputs!r}")
     camera = scene.camera if camera is None else camera
     _check_scene(scene, camera)
     if scene.background is not None and scene.background.shape[:2] != (camera.height, camera.width):
@@ -269,8 +288,9 @@ def render(scene: Scene, camera: Optional[Camera] = None, *, shading: str = "alb
         v = o.mesh.vertices
         if not isinstance(v, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(v))):
             raise InputError(f"scene object {k} ({o.name}) has NaN or inf vertices")
+    outputs = tuple(o for o in RENDER_OUTPUTS if o in set(outputs))  # one compiled variant per set
     return _render_jit(scene, camera, precomputed.faces, precomputed.topology, shading,
-                       bool(antialias), bool(cull_backfaces), precomputed.plan)
+                       bool(antialias), bool(cull_backfaces), precomputed.plan, outputs)
 
 
 def write_render_outputs(result: RenderResult, out_dir) -> dict:
@@ -283,6 +303,9 @@ def write_render_outputs(result: RenderResult, out_dir) -> dict:
     from sculptjax.io.depth import save_depth_exr
     from sculptjax.io.images import save_image
 
+    missing = [k for k in ("rgb", "mask", "depth", "control_depth") if getattr(result, k) is None]
+    if missing:
+        raise InputError(f"write_render_outputs needs {missing}: render them (outputs=...)")
     if result.rgb.ndim != 3:
         raise InputError(f"write_render_outputs takes one view, got rgb of shape {result.rgb.shape}")
     out = Path(out_dir)

@@ -9,7 +9,7 @@ import trimesh
 
 from sculptjax.core import Camera, Mesh, Scene, SceneObject, sample_spherical_cameras
 from sculptjax.errors import InputError
-from sculptjax.raster import control_depth_map, render, render_precompute
+from sculptjax.raster import control_depth_map, render, render_precompute, write_render_outputs
 
 RES = 48
 
@@ -108,6 +108,25 @@ def test_render_bad_input():
     nan = _sphere().replace(vertices=_sphere().vertices.at[0, 0].set(jnp.nan))
     with pytest.raises(InputError, match="NaN"):
         render(Scene.create([nan], CAM))
+    for outputs in ("rgb", (), ("rgb", "alpha")):
+        with pytest.raises(InputError, match="outputs"):
+            render(Scene.create([_sphere()], CAM), outputs=outputs)
+
+
+def test_selected_outputs_equal_the_full_render_and_the_rest_are_none(tmp_path):
+    scene = Scene.create([_placed(_sphere(), (0.2, 0.1, 0.0))], CAM)
+    for shading in ("albedo", "official"):  # official shading needs the normals internally
+        full = render(scene, shading=shading)
+        for outputs in (("rgb", "mask", "depth"), ("control_depth",), ("normals", "rgb")):
+            part = render(scene, shading=shading, outputs=outputs)
+            for name in full._fields:
+                got = getattr(part, name)
+                if name in outputs:
+                    np.testing.assert_array_equal(np.asarray(got), np.asarray(getattr(full, name)))
+                else:
+                    assert got is None, name
+    with pytest.raises(InputError, match="control_depth"):
+        write_render_outputs(render(scene, outputs=("rgb", "mask", "depth")), tmp_path)
 
 
 def test_cli_render_writes_outputs(tmp_path):
