@@ -216,14 +216,15 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
             if "control_depth" in outputs:
                 control = control_depth_map(depth, mask)
         if want_rgb:
-            albedo = interp(colors, faces)
+            # vertex colours only where some object has no texture
+            albedo = None if len(textured) == len(scene.objects) else interp(colors, faces)
             uv = interp(uvs, uv_faces) if textured else None
             for k in textured:
                 tex = scene.objects[k].mesh.texture
                 tex = tex[..., :3] if tex.shape[2] >= 3 else jnp.repeat(tex, 3, axis=2)
                 sample = texture(tex, uv, filter="linear", wrap="repeat")
                 in_k = (tri >= f_off[k]) & (tri < f_off[k + 1])
-                albedo = jnp.where(in_k[..., None], sample, albedo)
+                albedo = sample if albedo is None else jnp.where(in_k[..., None], sample, albedo)
             if shading == "official":
                 p = interp(verts, faces)
                 l = cam.position - p

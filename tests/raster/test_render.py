@@ -168,3 +168,22 @@ def test_demo_stage_render(tmp_path):
     far[:, 1:] &= ~mask[:, :-1]
     far[:, :-1] &= ~mask[:, 1:]
     np.testing.assert_allclose(rgb[far], bg[far], atol=1.0 / 255)  # background shows around it
+
+
+def test_each_textured_object_samples_its_own_texture():
+    def textured(colour):
+        m = trimesh.creation.icosphere(subdivisions=2, radius=0.45)
+        uv = np.random.default_rng(0).random((len(m.vertices), 2)).astype(np.float32)
+        tex = np.broadcast_to(np.asarray(colour, np.float32), (4, 4, 3)).copy()
+        return Mesh.create(m.vertices, m.faces, uvs=uv, uv_faces=m.faces, texture=tex)
+    objs = [_placed(textured((1.0, 0.0, 0.0)), (0.0, 0.5, 0.0)),
+            _placed(textured((0.0, 1.0, 0.0)), (0.0, -0.5, 0.0)),
+            _placed(_sphere(0.3, (0.0, 0.0, 1.0)), (0.0, 0.0, 0.6))]  # untextured, in front
+    for scene_objs in (objs[:2], objs):  # all textured, and mixed with vertex colours
+        r = render(Scene.create(scene_objs, CAM), antialias=False)
+        rgb, hit = np.asarray(r.rgb), np.asarray(r.mask) > 0
+        for o, colour in zip(scene_objs, np.eye(3)):
+            alone = np.asarray(render(Scene.create([o], CAM), antialias=False).mask) > 0
+            own = alone & hit & (np.abs(rgb - colour).sum(-1) < 1e-5)
+            assert own.sum() > 0.5 * alone.sum()
+        assert np.all(np.isclose(rgb[hit][:, None], np.eye(3)[None], atol=1e-5).all(-1).any(-1))
