@@ -9,14 +9,15 @@ with static shapes):
    edge and depth functions, pixel bounding boxes.
 2. Binning by bounding-box size into levels of fixed capacity (``binning``); each triangle of level
    k is evaluated on a WINDOWS[k]^2 pixel window (its edge and depth functions stepped from the
-   window's first pixel); a z-buffer is resolved with window scatter-mins of z/w (one index per
-   triangle, the window is the update), then window scatter-maxes of the triangle ids that
-   reach it. Each level loops over the triangles it actually holds in chunks (a ``while_loop``
-   with a dynamic trip count), so its static capacity bounds memory, not time.
+   window's first pixel); the z-buffer and the id buffer are resolved together by window
+   scatter-mins of int64 keys (z/w bits above, F - id below; one index per triangle, the window
+   is the update). Each level loops over the triangles it actually holds in chunks (a
+   ``while_loop`` with a dynamic trip count), so its static capacity bounds memory, not time.
 3. Triangles crossing the eye plane, or spilling out of the last level, run on the full-screen
    path (a ``while_loop`` over chunks), merged into the same z-buffer.
 4. Barycentrics are computed per pixel from the winning triangle's edge functions (the setup of
-   step 1, differentiable with respect to ``pos_clip``; visibility itself is not, as in nvdiffrast).
+   step 1, gathered as 14 scalars per pixel; differentiable with respect to ``pos_clip``;
+   visibility itself is not, as in nvdiffrast).
 
 Work is proportional to the sum over triangles of their window areas, never pixels x triangles.
 """
