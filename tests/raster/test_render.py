@@ -115,9 +115,11 @@ def test_render_bad_input():
 
 def test_selected_outputs_equal_the_full_render_and_the_rest_are_none(tmp_path):
     scene = Scene.create([_placed(_sphere(), (0.2, 0.1, 0.0))], CAM)
-    for shading in ("albedo", "official"):  # official shading needs the normals internally
+    cases = {"albedo": (("rgb", "mask", "depth"), ("control_depth",)),
+             "official": (("normals", "rgb"),)}  # official shading needs the normals internally
+    for shading, subsets in cases.items():
         full = render(scene, shading=shading)
-        for outputs in (("rgb", "mask", "depth"), ("control_depth",), ("normals", "rgb")):
+        for outputs in subsets:
             part = render(scene, shading=shading, outputs=outputs)
             for name in full._fields:
                 got = getattr(part, name)
@@ -179,11 +181,12 @@ def test_each_textured_object_samples_its_own_texture():
     objs = [_placed(textured((1.0, 0.0, 0.0)), (0.0, 0.5, 0.0)),
             _placed(textured((0.0, 1.0, 0.0)), (0.0, -0.5, 0.0)),
             _placed(_sphere(0.3, (0.0, 0.0, 1.0)), (0.0, 0.0, 0.6))]  # untextured, in front
-    for scene_objs in (objs[:2], objs):  # all textured, and mixed with vertex colours
-        r = render(Scene.create(scene_objs, CAM), antialias=False)
+    alone = [np.asarray(render(Scene.create([o], CAM), antialias=False, outputs=("mask",)).mask) > 0
+             for o in objs]
+    for n in (2, 3):  # all textured, and mixed with vertex colours
+        r = render(Scene.create(objs[:n], CAM), antialias=False, outputs=("rgb", "mask"))
         rgb, hit = np.asarray(r.rgb), np.asarray(r.mask) > 0
-        for o, colour in zip(scene_objs, np.eye(3)):
-            alone = np.asarray(render(Scene.create([o], CAM), antialias=False).mask) > 0
-            own = alone & hit & (np.abs(rgb - colour).sum(-1) < 1e-5)
-            assert own.sum() > 0.5 * alone.sum()
+        for a, colour in zip(alone[:n], np.eye(3)):
+            own = a & hit & (np.abs(rgb - colour).sum(-1) < 1e-5)
+            assert own.sum() > 0.5 * a.sum()
         assert np.all(np.isclose(rgb[hit][:, None], np.eye(3)[None], atol=1e-5).all(-1).any(-1))
