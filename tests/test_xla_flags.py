@@ -34,8 +34,10 @@ only_tested_jaxlib = pytest.mark.skipif(not _xla_flags._jaxlib_version().startsw
 def _stdout_with_and_without_flags(code: str):
     """stdout of ``code`` in fresh processes: sculptjax's flags on, then off (SCULPTJAX_XLA_FLAGS=0)."""
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "SCULPTJAX_XLA_FLAGS")}
-    run = lambda e: subprocess.run([sys.executable, "-c", code], env=e, capture_output=True,  # noqa: E731
-                                   text=True, check=True).stdout
+
+    def run(e):
+        return subprocess.run([sys.executable, "-c", code], env=e, capture_output=True, text=True,
+                              check=True).stdout
     return run(env), run(dict(env, SCULPTJAX_XLA_FLAGS="0"))
 
 

@@ -165,13 +165,11 @@ def _level_chunk(cap: int, wnd: int) -> int:
     return max(1, min(cap, _CHUNK_SLOTS // (wnd * wnd)))
 
 
-# Windowed scatter / gather: update k is the wnd x wnd block of the 2-D buffer at ij[k]. One
-# index per triangle instead of one per pixel: the window scatter-min of 7 M candidates took
-# 15 ms against 34 ms for the flat scatter with its per-pixel index (1024^2, 2-core CPU).
+# Windowed scatter: update k is the wnd x wnd block of the 2-D buffer at ij[k]. One index per
+# triangle instead of one per pixel: the window scatter-min of 7 M candidates took 15 ms
+# against 34 ms for the flat scatter with its per-pixel index (1024^2, 2-core CPU).
 _WIN_SCATTER = jax.lax.ScatterDimensionNumbers(update_window_dims=(1, 2), inserted_window_dims=(),
                                                scatter_dims_to_operand_dims=(0, 1))
-_WIN_GATHER = jax.lax.GatherDimensionNumbers(offset_dims=(1, 2), collapsed_slice_dims=(),
-                                             start_index_map=(0, 1))
 _IN_BOUNDS = jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS
 
 
@@ -244,28 +242,25 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
         steps = -(-jnp.minimum(slot[-1] + 1, cap) // chunk)
         levels.append((idx, steps, chunk, wnd))
 
-    def over_chunks(buf, idx, steps, chunk, wnd, update):
-        """Apply ``update(buf, ids, f, ij, wnd)`` to the level's triangles, ``chunk`` at a time.
+    def scatter_level(kbuf, idx, steps, chunk, wnd):
+        """Scatter-min the keys of a level's triangles into ``kbuf``, ``chunk`` triangles a step.
 
-        ids: the chunk's triangle indices, f / ij their ``_window_table`` rows. The trip count is
-        the number of chunks the level holds (padding indices point at the dummy triangle).
+        The trip count is the number of chunks the level holds (padding indices point at the
+        dummy triangle).
         """
         def body(state):
-            i, b = state
+            i, kb = state
             ids = jax.lax.dynamic_slice(idx, (i * chunk,), (chunk,))
-            return i + 1, update(b, ids, table.f[ids], table.ij[ids], wnd)
-        return jax.lax.while_loop(lambda st: st[0] < steps, body, (jnp.zeros((), jnp.int32), buf))[1]
+            keys = _depth_keys(_window_depths(table.f[ids], wnd), ids[:, None, None], F)
+            return i + 1, jax.lax.scatter_min(kb, table.ij[ids], keys, _WIN_SCATTER, mode=_IN_BOUNDS)
+        return jax.lax.while_loop(lambda st: st[0] < steps, body, (jnp.zeros((), jnp.int32), kbuf))[1]
 
     # One scatter-min of 64-bit keys (depth bits above, F - id below) resolves depth and id
     # together; int64 needs x64 mode, which is switched on for this part of the trace only.
     with jax.enable_x64(True):
-        def key_update(kb, ids, f, ij, wnd):
-            keys = _depth_keys(_window_depths(f, wnd), ids[:, None, None], F)
-            return jax.lax.scatter_min(kb, ij, keys, _WIN_SCATTER, mode=_IN_BOUNDS)
-
         kbuf = jnp.full((height + pad, width + pad), _NO_KEY, jnp.int64)
         for lv in levels:
-            kbuf = over_chunks(kbuf, *lv, key_update)
+            kbuf = scatter_level(kbuf, *lv)
         idbuf, zbuf = _decode_keys(kbuf[:height, :width], F)
     zbuf = zbuf.reshape(-1)
     idbuf = idbuf.reshape(-1)
