@@ -394,7 +394,7 @@ def arap_solve(data: ArapData, handle_targets: Float[Array, "B 3"], *, max_iters
     tgt = jnp.asarray(handle_targets)
     if tgt.shape != (B, 3):
         raise InputError(f"handle_targets must have shape ({B}, 3) for {B} handles, got {tgt.shape}")
-    if not isinstance(tgt, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(tgt))):
+    if not isinstance(tgt, jax.core.Tracer) and not np.isfinite(np.asarray(tgt)).all():
         raise InputError("handle_targets contain NaN or inf")
     if int(max_iters) < 1:
         raise InputError(f"max_iters must be at least 1, got {max_iters}")

@@ -91,7 +91,7 @@ def _check_inputs(pos_clip, faces, resolution):
         raise InputError(f"pos_clip must have shape (V, 4) or (B, V, 4), got {pos.shape}")
     if not jnp.issubdtype(pos.dtype, jnp.floating):
         raise InputError(f"pos_clip must be floating point, got {pos.dtype}")
-    if _is_concrete(pos_clip) and not bool(jnp.all(jnp.isfinite(pos))):
+    if _is_concrete(pos_clip) and not np.isfinite(np.asarray(pos_clip)).all():
         bad = np.argwhere(~np.isfinite(np.asarray(pos)))[0]
         raise InputError(f"pos_clip contains NaN or inf (first at index {tuple(int(b) for b in bad)})")
     if _is_concrete(faces):

@@ -27,8 +27,9 @@ from sculptjax.errors import InputError
 from sculptjax.raster.antialias import _one as _antialias_one
 from sculptjax.raster.antialias import antialias_topology
 from sculptjax.raster.binning import RasterPlan, raster_plan
-from sculptjax.raster.interpolate import _one as _interp_one
-from sculptjax.raster.rasterize import MAX_RESOLUTION, _rasterize_jit
+from sculptjax.raster.clip import triangle_setup
+from sculptjax.raster.planes import attribute_planes, eval_planes
+from sculptjax.raster.rasterize import MAX_RESOLUTION, _visibility
 from sculptjax.raster.texture import texture
 
 __all__ = ["RenderResult", "RenderPrecompute", "render", "render_precompute", "control_depth_map",
@@ -197,28 +198,52 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
         uvs = jnp.concatenate(uvs, 0)
         uv_faces = jnp.concatenate(uv_faces, 0)
 
-    def view(cam: Camera):
+    # The per-pixel attributes, each with its channel count; every one comes from a single
+    # pass over plane coefficients of the visible triangle (``planes``), not from barycentrics
+    # plus a gather of corner values per attribute.
+    channels = [(name, size) for name, size, on in (
+        ("depth", 1, want_depth), ("normals", 3, want_normals),
+        ("colors", 3, want_rgb and len(textured) < len(scene.objects)),  # vertex colours
+        ("uv", 2, bool(textured)), ("position", 3, want_rgb and shading == "official")) if on]
+
+    def tables(cam: Camera):
+        """Per-triangle work of one view: clip positions, setup, attribute planes."""
         pos = cam.to_clip(verts)
-        fr = _rasterize_jit(pos[None], faces, h, w, plan, cull_backfaces, False)
-        fr = jax.tree_util.tree_map(lambda a: a[0], fr)
-        tri = fr.tri_id
+        setup = triangle_setup(pos, faces, h, w, cull_backfaces)
+        at_corners = lambda attr, fcs: attr.T[:, fcs.T]  # (C, 3, F)
+        corner_values = {"depth": lambda: -cam.to_view(verts)[:, 2:3],
+                         "normals": lambda: normals_v, "colors": lambda: colors, "uv": lambda: uvs,
+                         "position": lambda: verts}
+        if not channels:  # e.g. outputs=('mask',)
+            return pos, setup, None
+        corners = jnp.concatenate([at_corners(corner_values[name](), uv_faces if name == "uv" else faces)
+                                   for name, _ in channels], 0)
+        return pos, setup, attribute_planes(setup, corners)
+
+    def view(args):
+        cam, pos, setup, planes = args
+        tri, zw, _ = _visibility(jax.lax.stop_gradient(setup), h, w, plan)
+        tri = tri.reshape(h, w)
         hit = tri >= 0
-        interp = lambda attr, fcs: _interp_one(attr, tri, fr.bary, None, fcs)[0]
         mask = hit.astype(jnp.float32)
+        values = None if planes is None else eval_planes(planes, tri)
+        attr, k = {}, 0
+        for name, c in channels:
+            attr[name] = values[..., k:k + c]
+            k += c
         n = depth = rgb = control = None
         if want_normals:
-            n = interp(normals_v, faces)
+            n = attr["normals"]
             n = n / jnp.maximum(jnp.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
             n = jnp.where(hit[..., None], n, 0.0)
         if want_depth:
-            zview = -cam.to_view(verts)[:, 2:3]
-            depth = jnp.where(hit, interp(zview, faces)[..., 0], 0.0)
+            depth = attr["depth"][..., 0]
             if "control_depth" in outputs:
                 control = control_depth_map(depth, mask)
         if want_rgb:
             # vertex colours only where some object has no texture
-            albedo = None if len(textured) == len(scene.objects) else interp(colors, faces)
-            uv = interp(uvs, uv_faces) if textured else None
+            albedo = attr.get("colors")
+            uv = attr.get("uv")
             for k in textured:
                 tex = scene.objects[k].mesh.texture
                 tex = tex[..., :3] if tex.shape[2] >= 3 else jnp.repeat(tex, 3, axis=2)
@@ -226,8 +251,7 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
                 in_k = (tri >= f_off[k]) & (tri < f_off[k + 1])
                 albedo = sample if albedo is None else jnp.where(in_k[..., None], sample, albedo)
             if shading == "official":
-                p = interp(verts, faces)
-                l = cam.position - p
+                l = cam.position - attr["position"]
                 l = l / jnp.maximum(jnp.linalg.norm(l, axis=-1, keepdims=True), 1e-12)
                 ndl = jnp.maximum(jnp.sum(n * l, -1, keepdims=True), 0.0)
                 rgb_obj = albedo * jnp.minimum(1.0, AMBIENT + ndl)
@@ -236,15 +260,19 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
             bg = scene.background if scene.background is not None else jnp.zeros((h, w, 3), jnp.float32)
             rgb = jnp.where(hit[..., None], rgb_obj, bg)
             if aa:
-                rgb = _antialias_one(rgb, tri, fr.zw, pos, faces, topo)
+                rgb = _antialias_one(rgb, tri, zw.reshape(h, w), pos, faces, topo)
             rgb = jnp.clip(rgb, 0.0, 1.0)
         keep = lambda name, value: value if name in outputs else None
         return RenderResult(keep("rgb", rgb), keep("mask", mask), keep("depth", depth),
                             keep("normals", n), control)
 
-    if _is_batched(camera):
-        return jax.lax.map(view, camera)  # one view at a time: see _rasterize_jit
-    return view(camera)
+    # As in _rasterize_jit: the per-triangle tables of every view are computed before the loop
+    # over views, so the per-pixel passes inside it read materialised tables (XLA:CPU would
+    # otherwise fuse the setup into each gather and repeat it per gathered value).
+    cams = camera if _is_batched(camera) else jax.tree_util.tree_map(lambda a: a[None], camera)
+    pos, setups, planes = jax.vmap(tables)(cams)
+    out = jax.lax.map(view, (cams, pos, setups, planes))  # one view at a time: see _rasterize_jit
+    return out if _is_batched(camera) else jax.tree_util.tree_map(lambda a: a[0], out)
 
 
 def render(scene: Scene, camera: Optional[Camera] = None, *, shading: str = "albedo",
@@ -287,7 +315,7 @@ def render(scene: Scene, camera: Optional[Camera] = None, *, shading: str = "alb
         raise InputError(f"precomputed is for {precomputed.faces.shape[0]} faces, the scene has {n_faces}")
     for k, o in enumerate(scene.objects):
         v = o.mesh.vertices
-        if not isinstance(v, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(v))):
+        if not isinstance(v, jax.core.Tracer) and not np.isfinite(np.asarray(v)).all():
             raise InputError(f"scene object {k} ({o.name}) has NaN or inf vertices")
     outputs = tuple(o for o in RENDER_OUTPUTS if o in set(outputs))  # one compiled variant per set
     return _render_jit(scene, camera, precomputed.faces, precomputed.topology, shading,

@@ -190,3 +190,56 @@ def test_each_textured_object_samples_its_own_texture():
             own = a & hit & (np.abs(rgb - colour).sum(-1) < 1e-5)
             assert own.sum() > 0.5 * a.sum()
         assert np.all(np.isclose(rgb[hit][:, None], np.eye(3)[None], atol=1e-5).all(-1).any(-1))
+
+
+def test_render_attributes_equal_interpolate_over_rasterize():
+    """render's attribute planes give what rasterize + interpolate + texture give, values and
+    gradients, also for homogeneous triangles (a floor through the eye plane, the sphere cut by
+    the near plane)."""
+    from sculptjax.raster import interpolate, rasterize, texture
+
+    rng = np.random.default_rng(3)
+    m = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
+    floor_v = np.array([[-4, -4, -0.45], [4, -4, -0.45], [4, 4, -0.45], [-4, 4, -0.45]], np.float32)
+    verts = np.concatenate([m.vertices, floor_v]).astype(np.float32)
+    faces = np.concatenate([m.faces, len(m.vertices) + np.array([[0, 1, 2], [0, 2, 3]])]).astype(np.int32)
+    uv = rng.random((len(verts), 2)).astype(np.float32)
+    tex = rng.random((16, 16, 3)).astype(np.float32)
+    mesh = Mesh.create(verts, faces, uvs=uv, uv_faces=faces, texture=tex)
+    w = jnp.asarray(rng.random((RES, RES, 3)), jnp.float32)
+    from sculptjax.raster.clip import triangle_setup
+
+    cams = ((Camera.from_spherical(20.0, 30.0, 2.5, 40.0, width=RES), False),
+            (Camera.from_spherical(5.0, 200.0, 0.52, 90.0, width=RES, near=0.1), True))
+    both = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[c for c, _ in cams])
+    pre = render_precompute(Scene.create([mesh], cams[0][0]), both)  # one plan: compiled once
+    for cam, cut in cams:
+        homogeneous = triangle_setup(cam.to_clip(jnp.asarray(verts)), jnp.asarray(faces), RES, RES).homogeneous
+        assert bool(homogeneous.any())  # the floor reaches far off screen (or behind the eye)
+
+        def ours(t):
+            r = render(Scene((_placed(mesh, t),), cam, None), cam, antialias=False, precomputed=pre)
+            return r.rgb, r.depth, r.normals
+
+        def reference(t):
+            v = jnp.asarray(verts) + t
+            fr = rasterize(cam.to_clip(v), faces, RES, plan=pre.plan)
+            depth = interpolate(-cam.to_view(v)[:, 2:3], fr, faces)[..., 0]
+            rgb = texture(jnp.asarray(tex), interpolate(jnp.asarray(uv), fr, faces), filter="linear",
+                          wrap="repeat")
+            hit = (fr.tri_id >= 0)[..., None]
+            return jnp.clip(jnp.where(hit, rgb, 0.0), 0, 1), depth, fr.tri_id
+
+        t0 = jnp.asarray([0.02, -0.01, 0.03], jnp.float32)
+        # under jit as well: the host-side input checks must not touch traced values
+        (rgb, depth, normals), (rgb_ref, depth_ref, tri) = jax.jit(ours)(t0), reference(t0)
+        hit = np.asarray(tri) >= 0
+        assert hit.mean() > 0.3 and np.asarray(depth)[hit].min() >= float(cam.near)
+        in_front = -cam.to_view(jnp.asarray(m.vertices, jnp.float32))[:, 2]
+        assert bool((in_front < cam.near).any()) == cut  # the near plane cuts the sphere
+        np.testing.assert_allclose(np.asarray(depth), np.asarray(depth_ref), rtol=2e-5, atol=1e-7)
+        np.testing.assert_allclose(np.asarray(rgb), np.asarray(rgb_ref), atol=2e-4)
+        assert np.all(np.isfinite(np.asarray(normals)))
+        loss = lambda f: lambda t: jnp.sum(f(t)[0] * w) + jnp.sum(f(t)[1] * w[..., 0])
+        g, g_ref = jax.grad(loss(ours))(t0), jax.grad(loss(reference))(t0)
+        np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-3, atol=1e-3 * float(jnp.abs(g_ref).max()))

@@ -1,0 +1,70 @@
+"""Attribute planes: per-pixel attributes straight from the visible triangle's setup.
+
+Notation (one view): F triangles, C attribute channels, H x W pixels; ``TriangleSetup`` fields
+as in ``clip``. With the edge functions l_k = ea_k u + eb_k v + ec_k (u = X - ox, v = Y - oy) and
+the corner weights rw_k, perspective-correct interpolation of a per-corner attribute a_k is
+
+    a(X, Y) = sum_k a_k rw_k l_k / sum_k rw_k l_k = a_0 + (P u + Q v + R) / (Pd u + Qd v + Rd),
+
+a ratio of two planes whose coefficients (P = sum_k (a_k - a_0) rw_k ea_k, ...) depend on the
+triangle only (rational linear interpolation, Olano & Greer 1997; what GPU rasterizers do).
+Taking the attribute relative to its first corner keeps the rounding of thin (edge-on) triangles,
+whose edge terms are large and cancel, proportional to the attribute's variation over the
+triangle, not to its size (depth: 4e-5 -> 2e-6 relative at worst on a 100k-triangle mesh). It is
+the same value as ``interpolate(attr, rasterize(...), faces)`` up to float rounding, but per
+pixel it reads 5 + 4 C numbers of the visible triangle instead of 14 for the barycentrics plus,
+per attribute, its three corner indices and values. ``render`` uses it; ``rasterize`` + ``interpolate`` stay the
+public, nvdiffrast-shaped ops. Differentiable in the setup (hence the clip positions) and in the
+attributes.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+from sculptjax.raster.clip import TriangleSetup, pixel_ndc
+
+__all__ = ["attribute_planes", "eval_planes"]
+
+
+def attribute_planes(s: TriangleSetup, corners: Float[Array, "C 3 F"]) -> Float[Array, "R F1"]:
+    """Per-triangle plane coefficients of C attributes: (5 + 4 C, F + 1) rows
+    ox, oy, Pd, Qd, Rd, then a_0, P, Q, R of each channel (the dummy last triangle gets zeros).
+
+    corners: (C, 3, F) channel c of the attribute at corner k of every triangle (e.g.
+    ``attr.T[:, faces.T]``). Channel- and corner-major, like the transposed setup fields used
+    here, so that every quantity is a contiguous (F,) row: with (F, 3) columns this took ~3x longer.
+    """
+    a = jnp.pad(corners.astype(jnp.float32), ((0, 0), (0, 0), (0, 1)))  # (C, 3, F+1)
+    rw = s.rw.T
+    # rw_k times each edge term, (3, F+1); sums over the three corners are written out: as
+    # reductions over an axis of 3, XLA:CPU's kernel library took ~10 ms per row at F = 1e5
+    wa, wb, wc = (rw * e.T for e in (s.ea, s.eb, s.ec))
+    corner_sum = lambda q: q[0] + q[1] + q[2]
+    rows = [s.ox, s.oy, corner_sum(wa), corner_sum(wb), corner_sum(wc)]
+    for ac in a:
+        rel = ac - ac[0:1]
+        rows += [ac[0]] + [corner_sum(rel * wk) for wk in (wa, wb, wc)]
+    return jnp.stack(rows, 0)
+
+
+def eval_planes(planes: Float[Array, "R F1"], tri_id: Int[Array, "H W"]) -> Float[Array, "H W C"]:
+    """Attributes of the visible triangle at every pixel centre, 0 where ``tri_id`` is -1.
+
+    planes: ``attribute_planes`` rows; tri_id: (H, W) from the rasterizer's visibility pass.
+    One scalar gather per row and pixel (XLA:CPU fuses those into the arithmetic).
+    """
+    height, width = tri_id.shape
+    n_ch = (planes.shape[0] - 5) // 4
+    i, j = jnp.divmod(jnp.arange(height * width, dtype=jnp.int32), width)
+    X, Y = pixel_ndc(i, j, height, width)
+    tid = tri_id.reshape(-1)
+    t = jnp.maximum(tid, 0)
+    c = [row.at[t].get(mode="promise_in_bounds") for row in planes]
+    u, v = X - c[0], Y - c[1]
+    den = c[2] * u + c[3] * v + c[4]
+    inv = 1.0 / jnp.where(den == 0, 1.0, den)
+    out = jnp.stack([c[r] + (c[r + 1] * u + c[r + 2] * v + c[r + 3]) * inv
+                     for r in range(5, 5 + 4 * n_ch, 4)], 1)
+    return jnp.where((tid >= 0)[:, None], out, 0.0).reshape(height, width, n_ch)
