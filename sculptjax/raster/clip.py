@@ -39,12 +39,13 @@ class TriangleSetup(NamedTuple):
 
     Fields:
         ox, oy: (F+1,) NDC origin of the affine functions below.
-        ea, eb, ec: (F+1, 3) edge functions l_i = ea_i (X-ox) + eb_i (Y-oy) + ec_i, normalised so
-            that the triangle is where all three are >= 0.
+        ea, eb, ec: (3, F+1) edge functions l_i = ea_i (X-ox) + eb_i (Y-oy) + ec_i, normalised so
+            that the triangle is where all three are >= 0 (corner-major: each l_i is a
+            contiguous row, which the per-triangle arithmetic reads ~3x faster than columns).
         za, zb, zc: (F+1,) depth plane zw = za (X-ox) + zb (Y-oy) + zc.
         i0, j0: (F+1,) int32 first pixel row / column of the screen bounding box (clamped).
         size: (F+1,) int32 larger side of the bounding box in pixels (H*W+1 for the full screen).
-        rw: (F+1, 3) perspective weights of the corners: 1 / w_k in the screen-space form (where
+        rw: (3, F+1) perspective weights of the corners: 1 / w_k in the screen-space form (where
             l_k are screen-space barycentrics), 1 in the homogeneous form (where l = M^-1 (X, Y, 1)
             already is proportional to the perspective-correct barycentrics). Perspective-correct
             barycentrics are b_k = l_k rw_k / sum_i l_i rw_i.
@@ -54,16 +55,16 @@ class TriangleSetup(NamedTuple):
 
     ox: Float[Array, "F1"]
     oy: Float[Array, "F1"]
-    ea: Float[Array, "F1 3"]
-    eb: Float[Array, "F1 3"]
-    ec: Float[Array, "F1 3"]
+    ea: Float[Array, "3 F1"]
+    eb: Float[Array, "3 F1"]
+    ec: Float[Array, "3 F1"]
     za: Float[Array, "F1"]
     zb: Float[Array, "F1"]
     zc: Float[Array, "F1"]
     i0: Int[Array, "F1"]
     j0: Int[Array, "F1"]
     size: Int[Array, "F1"]
-    rw: Float[Array, "F1 3"]
+    rw: Float[Array, "3 F1"]
     valid: Bool[Array, "F1"]
     homogeneous: Bool[Array, "F1"]
 
@@ -159,14 +160,16 @@ def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: i
         valid = valid & front
 
     sel = lambda hv, sv: jnp.where(hom, hv, sv)
-    sel3 = lambda hv, sv: jnp.stack([sel(hv[i], sv[i]) for i in range(3)], axis=1)
+    sel3 = lambda hv, sv: jnp.stack([sel(hv[i], sv[i]) for i in range(3)], axis=0)
     one = jnp.ones_like(ws[0])
     fields = [Xs[0], Ys[0], sel3(ha, sa), sel3(hb, sb), sel3(hc, sc),
               sel(hza, sza), sel(hzb, szb), sel(hzc, szc), i0, j0, size,
               sel3([one] * 3, [1.0 / ws[k] for k in range(3)]), valid, hom]
-    fields = [jnp.where(valid.reshape(valid.shape + (1,) * (f.ndim - 1)), f, jnp.zeros_like(f))
-              if f.dtype != jnp.bool_ else f for f in fields]
-    pad = lambda f: jnp.concatenate([f, jnp.zeros((1,) + f.shape[1:], f.dtype)], axis=0)
+    fields = [jnp.where(valid, f, jnp.zeros_like(f)) if f.dtype != jnp.bool_ else f for f in fields]
+    # Appending the dummy also materialises every field: XLA:CPU would otherwise fuse (and so
+    # repeat) the whole setup arithmetic into each consumer of each field (an optimisation
+    # barrier does not stop it: the CPU pipeline removes barriers before fusion).
+    pad = lambda f: jnp.concatenate([f, jnp.zeros(f.shape[:-1] + (1,), f.dtype)], axis=-1)
     return TriangleSetup(*[pad(f) for f in fields])
 
 

@@ -31,16 +31,17 @@ __all__ = ["attribute_planes", "eval_planes"]
 def attribute_planes(s: TriangleSetup, corners: Float[Array, "C 3 F"]) -> Float[Array, "R F1"]:
     """Per-triangle plane coefficients of C attributes: (5 + 4 C, F + 1) rows
     ox, oy, Pd, Qd, Rd, then a_0, P, Q, R of each channel (the dummy last triangle gets zeros).
+    One stacked array: returned as separate rows, XLA:CPU fused their arithmetic into the
+    per-pixel gathers (the sums over corners then ran once per pixel, not once per triangle).
 
     corners: (C, 3, F) channel c of the attribute at corner k of every triangle (e.g.
-    ``attr.T[:, faces.T]``). Channel- and corner-major, like the transposed setup fields used
-    here, so that every quantity is a contiguous (F,) row: with (F, 3) columns this took ~3x longer.
+    ``attr.T[:, faces.T]``). Channel- and corner-major, like the setup's fields, so that every
+    quantity is a contiguous (F,) row: with (F, 3) columns this took ~3x longer.
     """
     a = jnp.pad(corners.astype(jnp.float32), ((0, 0), (0, 0), (0, 1)))  # (C, 3, F+1)
-    rw = s.rw.T
     # rw_k times each edge term, (3, F+1); sums over the three corners are written out: as
     # reductions over an axis of 3, XLA:CPU's kernel library took ~10 ms per row at F = 1e5
-    wa, wb, wc = (rw * e.T for e in (s.ea, s.eb, s.ec))
+    wa, wb, wc = (s.rw * e for e in (s.ea, s.eb, s.ec))
     corner_sum = lambda q: q[0] + q[1] + q[2]
     rows = [s.ox, s.oy, corner_sum(wa), corner_sum(wb), corner_sum(wc)]
     for ac in a:

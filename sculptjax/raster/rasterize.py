@@ -129,11 +129,12 @@ class _WindowTable(NamedTuple):
 def _window_table(s: TriangleSetup, height: int, width: int) -> _WindowTable:
     """The affine edge and depth functions of every triangle in pixel-offset form (one view)."""
     X0, Y0 = pixel_ndc(s.i0, s.j0, height, width)
-    u0, v0 = (X0 - s.ox)[:, None], (Y0 - s.oy)[:, None]
-    base = jnp.where(s.valid[:, None], s.ea * u0 + s.eb * v0 + s.ec, -jnp.inf)
-    z0 = s.za * u0[:, 0] + s.zb * v0[:, 0] + s.zc
-    f = jnp.concatenate([base, s.ea * (2.0 / width), s.eb * (-2.0 / height),
-                         jnp.stack([z0, s.za * (2.0 / width), s.zb * (-2.0 / height)], 1)], 1)
+    u0, v0 = X0 - s.ox, Y0 - s.oy
+    base = [jnp.where(s.valid, s.ea[k] * u0 + s.eb[k] * v0 + s.ec[k], -jnp.inf) for k in range(3)]
+    z0 = s.za * u0 + s.zb * v0 + s.zc
+    cols = (base + [s.ea[k] * (2.0 / width) for k in range(3)] + [s.eb[k] * (-2.0 / height) for k in range(3)]
+            + [z0, s.za * (2.0 / width), s.zb * (-2.0 / height)])
+    f = jnp.stack(cols, 1)  # rows: each level gathers a triangle's 12 values at once
     return _WindowTable(f, jnp.stack([s.i0, s.j0], 1))
 
 
@@ -165,11 +166,14 @@ def _level_chunk(cap: int, wnd: int) -> int:
     return max(1, min(cap, _CHUNK_SLOTS // (wnd * wnd)))
 
 
-# Windowed scatter: update k is the wnd x wnd block of the 2-D buffer at ij[k]. One index per
-# triangle instead of one per pixel: the window scatter-min of 7 M candidates took 15 ms
-# against 34 ms for the flat scatter with its per-pixel index (1024^2, 2-core CPU).
-_WIN_SCATTER = jax.lax.ScatterDimensionNumbers(update_window_dims=(1, 2), inserted_window_dims=(),
-                                               scatter_dims_to_operand_dims=(0, 1))
+# Row scatter: update r is one window row, ``wnd`` consecutive pixels of the flattened buffer at
+# a flat index, so a triangle takes ``wnd`` indices. XLA:CPU's scatter spends its time on index
+# arithmetic per updated element, and a 1-D update window keeps that to a pointer increment:
+# 1.05 vs 3.4 ns per slot for 12 x 12 windows, 1.06 vs 1.9 for 8 x 8, 1.9 vs 3.2 for 6 x 6, than
+# one 2-D wnd x wnd window per triangle (int32 or int64 keys alike; 2-core CPU). The flat
+# scatter with one index per pixel took ~5.8 ns.
+_ROW_SCATTER = jax.lax.ScatterDimensionNumbers(update_window_dims=(1,), inserted_window_dims=(),
+                                               scatter_dims_to_operand_dims=(0,))
 _IN_BOUNDS = jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS
 
 
@@ -242,6 +246,8 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
         steps = -(-jnp.minimum(slot[-1] + 1, cap) // chunk)
         levels.append((idx, steps, chunk, wnd))
 
+    pitch = width + pad  # row length of the key buffer, flattened
+
     def scatter_level(kbuf, idx, steps, chunk, wnd):
         """Scatter-min the keys of a level's triangles into ``kbuf``, ``chunk`` triangles a step.
 
@@ -252,16 +258,20 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
             i, kb = state
             ids = jax.lax.dynamic_slice(idx, (i * chunk,), (chunk,))
             keys = _depth_keys(_window_depths(table.f[ids], wnd), ids[:, None, None], F)
-            return i + 1, jax.lax.scatter_min(kb, table.ij[ids], keys, _WIN_SCATTER, mode=_IN_BOUNDS)
+            ij = table.ij[ids]
+            rows = (ij[:, 0:1] + jnp.arange(wnd, dtype=jnp.int32)[None]) * pitch + ij[:, 1:2]
+            kb = jax.lax.scatter_min(kb, rows.reshape(-1, 1), keys.reshape(-1, wnd), _ROW_SCATTER,
+                                     mode=_IN_BOUNDS)
+            return i + 1, kb
         return jax.lax.while_loop(lambda st: st[0] < steps, body, (jnp.zeros((), jnp.int32), kbuf))[1]
 
     # One scatter-min of 64-bit keys (depth bits above, F - id below) resolves depth and id
     # together; int64 needs x64 mode, which is switched on for this part of the trace only.
     with jax.enable_x64(True):
-        kbuf = jnp.full((height + pad, width + pad), _NO_KEY, jnp.int64)
+        kbuf = jnp.full(((height + pad) * pitch,), _NO_KEY, jnp.int64)
         for lv in levels:
             kbuf = scatter_level(kbuf, *lv)
-        idbuf, zbuf = _decode_keys(kbuf[:height, :width], F)
+        idbuf, zbuf = _decode_keys(kbuf.reshape(height + pad, pitch)[:height, :width], F)
     zbuf = zbuf.reshape(-1)
     idbuf = idbuf.reshape(-1)
 
@@ -292,7 +302,7 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
 def _bary_table(s: TriangleSetup) -> Float[Array, "14 F1"]:
     """Per triangle, what its barycentrics at a pixel need, one row per quantity:
     ox, oy, ea (3), eb (3), ec (3), rw (3)."""
-    return jnp.concatenate([s.ox[None], s.oy[None], s.ea.T, s.eb.T, s.ec.T, s.rw.T], axis=0)
+    return jnp.concatenate([s.ox[None], s.oy[None], s.ea, s.eb, s.ec, s.rw], axis=0)
 
 
 def _bary_at(c, X: Float[Array, "N"], Y: Float[Array, "N"]) -> Float[Array, "N 3"]:
