@@ -348,6 +348,10 @@ def _barycentrics(table: Float[Array, "14 F1"], tri_id, height: int, width: int,
 
 @partial(jax.jit, static_argnames=("height", "width", "plan", "cull_backfaces", "derivatives"))
 def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives):
+    # A single (V, 4) view gains and loses its views axis here, in the compiled program: the
+    # slicing dispatches on the host took ~3 ms per call.
+    single = pos.ndim == 2
+    pos = pos[None] if single else pos
     # The setup of every view is computed before the loop over views, so that inside it the
     # per-pixel gathers read materialised setup fields: XLA:CPU otherwise fuses the setup into
     # the gather and recomputes it for every gathered value (that gather took 290 ms at 1024^2
@@ -362,7 +366,8 @@ def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives)
 
     # views one after another (lax.map), not vmap: batching the scatters of the z-buffer made
     # XLA:CPU's rasterizer ~1.5x slower even for a single view
-    return jax.lax.map(one, setups)
+    frags = jax.lax.map(one, setups)
+    return jax.tree_util.tree_map(lambda a: a[0], frags) if single else frags
 
 
 def rasterize(pos_clip: Float[Array, "*B V 4"], faces: Int[Array, "F 3"], resolution, *,
@@ -385,9 +390,6 @@ def rasterize(pos_clip: Float[Array, "*B V 4"], faces: Int[Array, "F 3"], resolu
         top of the image; pixel (i, j) samples NDC ((2j+1)/W - 1, 1 - (2i+1)/H).
     """
     pos, faces_c, (h, w) = _check_inputs(pos_clip, faces, resolution)
-    single = pos.ndim == 2
-    if single:
-        pos = pos[None]
     if plan is None:
         if _is_concrete(pos_clip) and _is_concrete(faces):
             plan = raster_plan(pos, faces_c, (h, w), cull_backfaces=cull_backfaces)
@@ -395,7 +397,4 @@ def rasterize(pos_clip: Float[Array, "*B V 4"], faces: Int[Array, "F 3"], resolu
             plan = default_plan(int(faces_c.shape[0]), h, w)
     elif not isinstance(plan, RasterPlan) or len(plan.capacities) != len(WINDOWS):
         raise InputError(f"plan must be a RasterPlan with {len(WINDOWS)} capacities, got {plan!r}")
-    frags = _rasterize_jit(pos, jnp.asarray(faces_c), h, w, plan, bool(cull_backfaces), bool(derivatives))
-    if single:
-        frags = jax.tree_util.tree_map(lambda a: a[0], frags)
-    return frags
+    return _rasterize_jit(pos, jnp.asarray(faces_c), h, w, plan, bool(cull_backfaces), bool(derivatives))
