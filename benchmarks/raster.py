@@ -10,11 +10,16 @@ outputs=('rgb', 'mask', 'depth'))``, what pyrender returns) of a bumpy UV sphere
 texture-baking case). Each render size runs twice with the same work on both sides: both sides
 of every triangle (``rasterize``'s default; pyrender with SKIP_CULL_FACES; the ray casters), and
 back faces culled (pyrender's default for the single-sided material the official code renders;
-``cull_backfaces=True``); on a closed mesh both give the same image. Every renderer gets one
-warm-up call, then the renderers are timed in round-robin order (so that load on the machine
-hits all of them alike); the table shows medians in milliseconds and each peer's time divided by
-ours (> 1: we are faster). Peers that are not installed are reported and skipped. Finally it shows the compile counter of ``render`` while the
-camera and the vertex positions change (it must not grow).
+``cull_backfaces=True``); on a closed mesh both give the same image. Every renderer gets two
+warm-up calls, then the renderers are timed in round-robin order (so that load on the machine
+hits all of them alike), each timed call right after an untimed call of the same renderer
+(``benchmarks.timing.interleaved_median_times``, settle=1): the peers' worker threads keep
+spinning after they return (embree's, Mitsuba's, llvmpipe's), and on 2 cores whatever ran next
+was timed against them; ours measured 42 ms right after embree, 33 after Mitsuba, 25 after
+itself at 512^2, and pyrender 32.8 after us against 29.9 after itself. The table shows medians
+in milliseconds and each peer's time divided by ours (> 1: we are faster). Peers that are not
+installed are reported and skipped. Finally it shows the compile counter of ``render`` while
+the camera and the vertex positions change (it must not grow).
 """
 
 from __future__ import annotations
@@ -22,7 +27,6 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
-import time
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM-19.so")
@@ -35,6 +39,8 @@ import trimesh  # noqa: E402
 from sculptjax.core import Camera, Mesh, Scene  # noqa: E402
 from sculptjax.raster import rasterize, raster_plan, render, render_precompute, uv_clip_positions  # noqa: E402
 from sculptjax.raster.render import _render_jit  # noqa: E402
+
+from benchmarks.timing import interleaved_median_times  # noqa: E402
 
 
 # --------------------------------------------------------------------------- workload
@@ -51,12 +57,6 @@ def bumpy_sphere(count: int, tex_size: int = 1024, seed: int = 0):
     tex = np.stack([0.3 + 0.6 * checker, 0.5 * np.ones_like(checker), 0.9 - 0.6 * checker], -1)
     tex = np.clip(tex + 0.05 * rng.standard_normal(tex.shape), 0, 1).astype(np.float32)
     return v.astype(np.float32), m.faces.astype(np.int32), uv.astype(np.float32), tex
-
-
-def timed(fn):
-    t = time.perf_counter()
-    fn()
-    return (time.perf_counter() - t) * 1e3
 
 
 # --------------------------------------------------------------------------- renderers
@@ -245,11 +245,9 @@ def main(argv=None):
         for run in runners.values():  # warm-up (and compilation)
             run()
             run()
-        times = {k: [] for k in runners}
-        for _ in range(args.reps):
-            for k, run in runners.items():
-                times[k].append(timed(run))
-        med = {k: float(np.median(t)) for k, t in times.items()}
+        names = list(runners)
+        secs = interleaved_median_times([runners[k] for k in names], args.reps, settle=1)
+        med = {k: 1e3 * t for k, t in zip(names, secs)}
         for k in runners:
             rows.append((title, k, med[k], med[k] / med["sculptjax"]))
 
