@@ -211,7 +211,8 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
         pos = cam.to_clip(verts)
         setup = triangle_setup(pos, faces, h, w, cull_backfaces)
         at_corners = lambda attr, fcs: attr.T[:, fcs.T]  # (C, 3, F)
-        corner_values = {"depth": lambda: -cam.to_view(verts)[:, 2:3],
+        # camera-space depth is the clip w: the projection's last row is (0, 0, -1, 0)
+        corner_values = {"depth": lambda: pos[:, 3:4],
                          "normals": lambda: normals_v, "colors": lambda: colors, "uv": lambda: uvs,
                          "position": lambda: verts}
         if not channels:  # e.g. outputs=('mask',)
