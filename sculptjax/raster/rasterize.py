@@ -16,7 +16,7 @@ with static shapes):
 3. Triangles crossing the eye plane, or spilling out of the last level, run on the full-screen
    path (a ``while_loop`` over chunks), merged into the same z-buffer.
 4. Barycentrics are computed per pixel from the winning triangle's edge functions (the setup of
-   step 1, gathered as 14 scalars per pixel; differentiable with respect to ``pos_clip``;
+   step 1, gathered as 11 scalars per pixel; differentiable with respect to ``pos_clip``;
    visibility itself is not, as in nvdiffrast).
 
 Work is proportional to the sum over triangles of their window areas, never pixels x triangles.
@@ -299,32 +299,32 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
 
 
 # --------------------------------------------------------------------------- barycentrics
-def _bary_table(s: TriangleSetup) -> Float[Array, "14 F1"]:
-    """Per triangle, what its barycentrics at a pixel need, one row per quantity:
-    ox, oy, ea (3), eb (3), ec (3), rw (3)."""
-    return jnp.concatenate([s.ox[None], s.oy[None], s.ea, s.eb, s.ec, s.rw], axis=0)
+def _bary_table(s: TriangleSetup) -> Float[Array, "11 F1"]:
+    """Per triangle, what its barycentrics at a pixel need, one row per quantity: ox, oy, then
+    rw_k ea_k, rw_k eb_k, rw_k ec_k for each corner k (the weighted edge function's plane)."""
+    return jnp.concatenate([s.ox[None], s.oy[None], s.rw * s.ea, s.rw * s.eb, s.rw * s.ec], axis=0)
 
 
 def _bary_at(c, X: Float[Array, "N"], Y: Float[Array, "N"]) -> Float[Array, "N 3"]:
     """Perspective-correct barycentrics b_k = l_k rw_k / sum_i l_i rw_i at NDC points (X, Y).
 
-    c: the 14 quantities of ``_bary_table`` gathered per point, each (N,). l_k are the edge
+    c: the 11 quantities of ``_bary_table`` gathered per point, each (N,). l_k are the edge
     functions the visibility test used (screen-space barycentrics relative to the first corner,
     or the homogeneous l = M^-1 (X, Y, 1)), so b >= 0 on the pixels the triangle was found to
-    cover, up to rounding.
+    cover, up to rounding. l_k rw_k is affine in (X, Y), so the table holds its plane.
     """
     u, v = X - c[0], Y - c[1]
-    t = [(c[2 + k] * u + c[5 + k] * v + c[8 + k]) * c[11 + k] for k in range(3)]
+    t = [c[2 + k] * u + c[5 + k] * v + c[8 + k] for k in range(3)]
     den = t[0] + t[1] + t[2]
     den = jnp.where(den == 0, 1.0, den)
     return jnp.stack([tk / den for tk in t], axis=1)
 
 
-def _barycentrics(table: Float[Array, "14 F1"], tri_id, height: int, width: int, derivatives: bool):
+def _barycentrics(table: Float[Array, "11 F1"], tri_id, height: int, width: int, derivatives: bool):
     """(H, W, 3) barycentrics (and optionally (H, W, 3, 2) pixel derivatives) of one view.
 
     table: ``_bary_table`` of the view's triangle setup (differentiable in the clip positions).
-    Per pixel, 14 scalar gathers from the table's rows: XLA:CPU fuses those into the arithmetic,
+    Per pixel, 11 scalar gathers from the table's rows: XLA:CPU fuses those into the arithmetic,
     where one gather of a 14-value row per pixel was a separate, ~4x slower pass (the whole
     function 30.5 -> 7.7 ms at 1024^2). Gathering the triangle's setup, not its clip corners,
     saves re-deriving the edge functions per pixel (247 -> 222 ms for ``rasterize`` in 2026).
