@@ -12,10 +12,10 @@ Taking the attribute relative to its first corner keeps the rounding of thin (ed
 whose edge terms are large and cancel, proportional to the attribute's variation over the
 triangle, not to its size (depth: 4e-5 -> 2e-6 relative at worst on a 100k-triangle mesh). It is
 the same value as ``interpolate(attr, rasterize(...), faces)`` up to float rounding, but per
-pixel it reads 5 + 4 C numbers of the visible triangle instead of 14 for the barycentrics plus,
-per attribute, its three corner indices and values. ``render`` uses it; ``rasterize`` + ``interpolate`` stay the
-public, nvdiffrast-shaped ops. Differentiable in the setup (hence the clip positions) and in the
-attributes.
+pixel it reads 5 + 4 C numbers of the visible triangle instead of 11 for the barycentrics plus,
+per attribute, its three corner indices and values. ``render`` uses it; ``rasterize`` and
+``interpolate`` stay the public, nvdiffrast-shaped ops. Differentiable in the setup (hence the
+clip positions) and in the attributes.
 """
 
 from __future__ import annotations

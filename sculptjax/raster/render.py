@@ -296,7 +296,8 @@ def render(scene: Scene, camera: Optional[Camera] = None, *, shading: str = "alb
 
     Returns:
         RenderResult (see its docstring). Differentiable in vertices, transforms, textures,
-        colours, background and camera (through barycentrics, texture and antialias).
+        colours, background and camera (through the attribute planes of the visible triangles,
+        texture and antialias).
     """
     if shading not in SHADINGS:
         raise InputError(f"shading must be one of {SHADINGS}, got {shading!r}")
