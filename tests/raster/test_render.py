@@ -240,6 +240,11 @@ def test_render_attributes_equal_interpolate_over_rasterize():
         np.testing.assert_allclose(np.asarray(depth), np.asarray(depth_ref), rtol=2e-5, atol=1e-7)
         np.testing.assert_allclose(np.asarray(rgb), np.asarray(rgb_ref), atol=2e-4)
         assert np.all(np.isfinite(np.asarray(normals)))
-        loss = lambda f: lambda t: jnp.sum(f(t)[0] * w) + jnp.sum(f(t)[1] * w[..., 0])
+        def loss(f):
+            def weighted(t):
+                rgb_t, depth_t, _ = f(t)  # one render per evaluation
+                return jnp.sum(rgb_t * w) + jnp.sum(depth_t * w[..., 0])
+            return weighted
+
         g, g_ref = jax.grad(loss(ours))(t0), jax.grad(loss(reference))(t0)
         np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-3, atol=1e-3 * float(jnp.abs(g_ref).max()))
