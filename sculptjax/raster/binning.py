@@ -26,6 +26,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Int
 
 from sculptjax.raster.clip import triangle_setup
+from sculptjax.raster.compact import candidates
 
 __all__ = ["WINDOWS", "RasterPlan", "default_plan", "raster_plan", "triangle_levels", "level_counts"]
 
@@ -34,33 +35,39 @@ BIG = len(WINDOWS)  # level index of the full-screen path
 
 
 class RasterPlan(NamedTuple):
-    """Static per-level capacities (number of triangles) and the full-screen chunk size.
+    """Static per-level capacities (number of triangles), the full-screen chunk size and the
+    compaction capacity.
 
     ``capacities[k]`` triangles of bounding-box side <= ``WINDOWS[k]`` are rasterized on level k;
-    a capacity of 0 removes the level from the compiled program. Hashable: a static jit argument.
+    a capacity of 0 removes the level from the compiled program. ``compact`` > 0: only that many
+    triangles that can be visible are set up per pass (``compact.py``; more run in further
+    passes, never dropped); 0 sets up all of them. Hashable: a static jit argument.
     """
 
     capacities: Tuple[int, ...]
     big_chunk: int = 4
+    compact: int = 0
 
     def merge(self, other: "RasterPlan") -> "RasterPlan":
-        """Element-wise maximum: a plan that covers both."""
+        """Element-wise maximum: a plan that covers both (compaction only if both compact)."""
+        compact = max(self.compact, other.compact) if self.compact and other.compact else 0
         return RasterPlan(tuple(max(a, b) for a, b in zip(self.capacities, other.capacities)),
-                          max(self.big_chunk, other.big_chunk))
+                          max(self.big_chunk, other.big_chunk), compact)
 
     def cost(self) -> int:
         """Number of pixel-triangle evaluations of the windowed levels (not the full-screen path)."""
         return sum(c * w * w for c, w in zip(self.capacities, WINDOWS))
 
 
-def _round_capacity(n: float) -> int:
-    """Round up to m * 2^e with m in 4..7 (at most 25 % above n) so small changes keep the plan."""
+def _round_capacity(n: float, bits: int = 3) -> int:
+    """Round up to m * 2^e with m in 2^(bits-1)..2^bits - 1 (at most 2^(1-bits) above n, 25 % for
+    bits = 3) so small changes keep the plan."""
     if n <= 0:
         return 0
     n = int(math.ceil(n))
     if n <= 8:
         return 8
-    e = n.bit_length() - 3
+    e = max(n.bit_length() - bits, 0)
     m = -(-n // (1 << e))
     return m << e
 
@@ -73,7 +80,8 @@ def triangle_levels(size: Int[Array, "F"], valid: Bool[Array, "F"]) -> Int[Array
 
 @partial(jax.jit, static_argnames=("height", "width", "cull_backfaces"))
 def level_counts(pos, faces, height: int, width: int, cull_backfaces: bool = False):
-    """(B, len(WINDOWS) + 1) number of triangles per level for each view of pos (B, V, 4)."""
+    """(B, len(WINDOWS) + 1) number of triangles per level for each view of pos (B, V, 4); invalid
+    triangles are in none."""
 
     def one(p):
         s = triangle_setup(p, faces, height, width, cull_backfaces)
@@ -83,14 +91,32 @@ def level_counts(pos, faces, height: int, width: int, cull_backfaces: bool = Fal
     return jax.vmap(one)(pos)
 
 
+# Compaction pays when the candidates are at most this fraction of the triangles (measured in
+# docs/raster.md: the pre-pass costs about as much as setting up 10-15 % of them).
+COMPACT_MAX_FRACTION = 0.75
+
+
+@partial(jax.jit, static_argnames=("cull_backfaces",))
+def candidate_counts(pos, faces, cull_backfaces: bool = False):
+    """(B,) number of compaction candidates (``compact.candidates``) of each view of pos (B, V, 4)."""
+    return jax.vmap(lambda p: jnp.sum(candidates(p, faces, cull_backfaces), dtype=jnp.int32))(pos)
+
+
 def raster_plan(pos_clip, faces, resolution, *, cull_backfaces: bool = False,
-                headroom: float = 1.25, big_chunk: int = 4) -> RasterPlan:
+                headroom: float = 1.25, big_chunk: int = 4, compact: bool = True,
+                compact_headroom: float = 1.1) -> RasterPlan:
     """Measure the triangles of one or more views and return capacities that fit all of them.
 
     pos_clip: (V, 4) or (B, V, 4) clip positions (concrete arrays; this runs on the host);
     faces: (F, 3); resolution: int or (H, W). Capacities are ``headroom`` times the largest
     per-view count of each level, rounded up (see ``_round_capacity``), so that nearby cameras
-    and small vertex motions reuse the same plan, hence the same compiled rasterizer.
+    and small vertex motions reuse the same plan, hence the same compiled rasterizer. With
+    ``compact``, the compaction capacity is ``compact_headroom`` times the largest number of
+    candidates (``compact.candidates``), rounded up by at most 6 %, and used when it is at most
+    COMPACT_MAX_FRACTION of the triangles. It is tighter than the level capacities because, unlike
+    theirs, its size is work: every pass sets up that many triangles (a level's loop runs over
+    what it holds). Exceeding it costs a second pass, never a triangle; measure the plan over all
+    views of a sweep (a batched ``pos_clip``) to avoid that.
     """
     from sculptjax.raster.rasterize import _check_inputs  # validation lives with the public op
 
@@ -100,7 +126,10 @@ def raster_plan(pos_clip, faces, resolution, *, cull_backfaces: bool = False,
     counts = np.asarray(level_counts(pos, jnp.asarray(faces_np), h, w, cull_backfaces))
     peak = counts.max(axis=0)
     caps = tuple(_round_capacity(headroom * float(c)) for c in peak[:BIG])
-    return RasterPlan(caps, big_chunk)
+    n_cand = float(np.asarray(candidate_counts(pos, jnp.asarray(faces_np), cull_backfaces)).max())
+    cand = _round_capacity(compact_headroom * n_cand, bits=5)
+    use = compact and 0 < cand <= COMPACT_MAX_FRACTION * faces_np.shape[0]
+    return RasterPlan(caps, big_chunk, cand if use else 0)
 
 
 def default_plan(num_faces: int, height: int, width: int) -> RasterPlan:

@@ -22,7 +22,7 @@ all l_i >= 0 and sum(l) > 0 are exactly the pixels whose ray meets the triangle 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
@@ -77,11 +77,12 @@ def pixel_ndc(i, j, height: int, width: int):
 
 
 def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: int, width: int,
-                   cull_backfaces: bool = False) -> TriangleSetup:
+                   cull_backfaces: bool = False, live: Optional[Bool[Array, "F"]] = None) -> TriangleSetup:
     """Set up every triangle of one view for rasterization (see the module notes).
 
     Front faces are counter-clockwise in NDC (OpenGL); with ``cull_backfaces`` the others are
     dropped. A dummy invalid triangle is appended so that padded index lists can point at it.
+    ``live`` (F,) marks the rows that hold a triangle (False: padding of a compacted list).
     """
     # Work on per-corner (F,) arrays: purely elementwise code fuses into a few XLA kernels.
     corners = pos[faces]  # (F, 3, 4): one row gather per triangle
@@ -156,6 +157,8 @@ def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: i
     j0 = jnp.where(hom, 0, jmin)
 
     valid = finite & ~outside & ~degenerate & ~empty
+    if live is not None:
+        valid = valid & live
     if cull_backfaces:
         valid = valid & front
 

@@ -35,6 +35,7 @@ from jaxtyping import Array, Float, Int
 from sculptjax.errors import InputError
 from sculptjax.raster.binning import BIG, WINDOWS, RasterPlan, default_plan, raster_plan, triangle_levels
 from sculptjax.raster.clip import TriangleSetup, pixel_ndc, triangle_setup
+from sculptjax.raster.compact import compaction, pass_setup, pass_slots
 
 __all__ = ["Fragments", "rasterize", "MAX_RESOLUTION"]
 
@@ -217,16 +218,16 @@ def _full_screen(t: _WindowTable, ids, height: int, width: int):
     return jnp.where(cover, zw, jnp.inf)
 
 
-def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
-    """Triangle id and z/w per pixel of one view: ((H*W,) int32, (H*W,) float32, spilled)."""
-    F = s.ox.shape[0] - 1
+def _level_lists(s: TriangleSetup, plan: RasterPlan):
+    """Static-size index lists of the setup rows each level holds, and the full-screen list.
+
+    Returns (levels, big, spilled): levels [(idx, steps, chunk, wnd)] of the levels with a
+    capacity (indices padded with the dummy row, steps the dynamic trip count); big (idx, count,
+    chunk) of the full-screen path (homogeneous triangles and what spilled out of the last level).
+    """
+    Fs = s.ox.shape[0] - 1
     lvl = triangle_levels(s.size, s.valid)
-    table = _window_table(s, height, width)
-    # The buffers extend past the image by the largest window, so that every window (anchored
-    # at its triangle's first pixel, inside the image) lies in them; what lands in the margin is
-    # cut off below, so no per-pixel bounds test is needed.
-    pad = max([wnd for cap, wnd in zip(plan.capacities, WINDOWS) if cap] + [0])
-    spill = jnp.zeros((F + 1,), bool)
+    spill = jnp.zeros((Fs + 1,), bool)
     spilled = jnp.zeros((), jnp.int32)
     levels = []
     for k, (cap, wnd) in enumerate(zip(plan.capacities, WINDOWS)):
@@ -241,59 +242,102 @@ def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan):
         spilled = spilled + jnp.sum(sel & (lvl != k), dtype=jnp.int32)
         chunk = _level_chunk(cap, wnd)
         size = -(-cap // chunk) * chunk
-        idx = jnp.full((size,), F, jnp.int32).at[jnp.where(sel, slot, size)].set(
-            jnp.arange(F + 1, dtype=jnp.int32), mode="drop")
+        idx = jnp.full((size,), Fs, jnp.int32).at[jnp.where(sel, slot, size)].set(
+            jnp.arange(Fs + 1, dtype=jnp.int32), mode="drop")
         steps = -(-jnp.minimum(slot[-1] + 1, cap) // chunk)
         levels.append((idx, steps, chunk, wnd))
+    cand = (lvl == BIG) | spill
+    spilled = spilled + jnp.sum(cand & (lvl != BIG), dtype=jnp.int32)
+    chunk = max(int(plan.big_chunk), 1)
+    (big_idx,) = jnp.nonzero(cand, size=Fs + 1, fill_value=Fs)
+    big_idx = jnp.concatenate([big_idx, jnp.full((chunk,), Fs, big_idx.dtype)])
+    return levels, (big_idx, jnp.sum(cand, dtype=jnp.int32), chunk), spilled
 
-    pitch = width + pad  # row length of the key buffer, flattened
 
-    def scatter_level(kbuf, idx, steps, chunk, wnd):
-        """Scatter-min the keys of a level's triangles into ``kbuf``, ``chunk`` triangles a step.
-
-        The trip count is the number of chunks the level holds (padding indices point at the
-        dummy triangle).
-        """
-        def body(state):
+def _scatter_levels(kbuf, table: _WindowTable, levels, ids, F: int, pitch: int):
+    """Scatter-min the keys of every level's triangles into the flat key buffer (x64 mode), a
+    ``while_loop`` over chunks of ``chunk`` triangles per level (padding points at the dummy).
+    ids: (Fs+1,) int32 triangle id of every setup row for the keys, None for the row index."""
+    for idx, steps, chunk, wnd in levels:
+        def body(state, idx=idx, chunk=chunk, wnd=wnd):
             i, kb = state
-            ids = jax.lax.dynamic_slice(idx, (i * chunk,), (chunk,))
-            keys = _depth_keys(_window_depths(table.f[ids], wnd), ids[:, None, None], F)
-            ij = table.ij[ids]
+            rows_ = jax.lax.dynamic_slice(idx, (i * chunk,), (chunk,))
+            gid = rows_ if ids is None else ids[rows_]
+            keys = _depth_keys(_window_depths(table.f[rows_], wnd), gid[:, None, None], F)
+            ij = table.ij[rows_]
             rows = (ij[:, 0:1] + jnp.arange(wnd, dtype=jnp.int32)[None]) * pitch + ij[:, 1:2]
             kb = jax.lax.scatter_min(kb, rows.reshape(-1, 1), keys.reshape(-1, wnd), _ROW_SCATTER,
                                      mode=_IN_BOUNDS)
             return i + 1, kb
-        return jax.lax.while_loop(lambda st: st[0] < steps, body, (jnp.zeros((), jnp.int32), kbuf))[1]
+        kbuf = jax.lax.while_loop(lambda st, steps=steps: st[0] < steps, body,
+                                  (jnp.zeros((), jnp.int32), kbuf))[1]
+    return kbuf
 
-    # One scatter-min of 64-bit keys (depth bits above, F - id below) resolves depth and id
-    # together; int64 needs x64 mode, which is switched on for this part of the trace only.
-    with jax.enable_x64(True):
-        kbuf = jnp.full(((height + pad) * pitch,), _NO_KEY, jnp.int64)
-        for lv in levels:
-            kbuf = scatter_level(kbuf, *lv)
-        idbuf, zbuf = _decode_keys(kbuf.reshape(height + pad, pitch)[:height, :width], F)
-    zbuf = zbuf.reshape(-1)
-    idbuf = idbuf.reshape(-1)
 
-    # Full-screen path: homogeneous triangles and whatever spilled out of the last level.
-    cand = (lvl == BIG) | spill
-    spilled = spilled + jnp.sum(cand & (lvl != BIG), dtype=jnp.int32)
-    chunk = max(int(plan.big_chunk), 1)
-    (big_idx,) = jnp.nonzero(cand, size=F + 1, fill_value=F)
-    big_idx = jnp.concatenate([big_idx, jnp.full((chunk,), F, big_idx.dtype)])
-    n_big = jnp.sum(cand, dtype=jnp.int32)
+def _full_screen_merge(idbuf, zbuf, table: _WindowTable, big, ids, height: int, width: int):
+    """Merge the full-screen triangles ``big`` into the (H*W,) id and z/w buffers, in the keys'
+    order (nearer wins; equal z/w: the higher id)."""
+    big_idx, n_big, chunk = big
 
     def body(state):
         k, zb, ib = state
-        ids = jax.lax.dynamic_slice(big_idx, (k * chunk,), (chunk,))
-        z = _full_screen(table, ids, height, width)
+        rows_ = jax.lax.dynamic_slice(big_idx, (k * chunk,), (chunk,))
+        z = _full_screen(table, rows_, height, width)
         best = jnp.argmin(z, axis=0)
         zmin = jnp.min(z, axis=0)
-        upd = zmin < zb
-        return k + 1, jnp.where(upd, zmin, zb), jnp.where(upd, ids[best].astype(jnp.int32), ib)
+        gid = (rows_ if ids is None else ids[rows_])[best].astype(jnp.int32)
+        upd = (zmin < zb) | ((zmin == zb) & (zmin < jnp.inf) & (gid > ib))
+        return k + 1, jnp.where(upd, zmin, zb), jnp.where(upd, gid, ib)
 
     _, zbuf, idbuf = jax.lax.while_loop(lambda st: st[0] * chunk < n_big, body,
                                         (jnp.zeros((), jnp.int32), zbuf, idbuf))
+    return idbuf, zbuf
+
+
+def _visibility_pass(s: TriangleSetup, ids, F: int, height: int, width: int, plan: RasterPlan, prev=None):
+    """One setup's triangles into the z-buffer: ((H*W,) int32 ids, (H*W,) z/w, +inf where none,
+    spilled). prev: the (ids, z/w) buffers of earlier passes to merge with, or None."""
+    table = _window_table(s, height, width)
+    levels, big, spilled = _level_lists(s, plan)
+    # The buffers extend past the image by the largest window, so that every window (anchored
+    # at its triangle's first pixel, inside the image) lies in them; what lands in the margin is
+    # cut off below, so no per-pixel bounds test is needed.
+    pad = max([wnd for cap, wnd in zip(plan.capacities, WINDOWS) if cap] + [0])
+    pitch = width + pad  # row length of the key buffer, flattened
+    # One scatter-min of 64-bit keys (depth bits above, F - id below) resolves depth and id
+    # together; int64 needs x64 mode, which is switched on for this part of the trace only
+    # (only array code: helpers with Python scalars traced in x64 broke vmap of grad).
+    with jax.enable_x64(True):
+        kbuf = jnp.full((height + pad, pitch), _NO_KEY, jnp.int64)
+        if prev is not None:
+            kbuf = kbuf.at[:height, :width].set(_depth_keys(prev[1], prev[0], F).reshape(height, width))
+        kbuf = _scatter_levels(kbuf.reshape(-1), table, levels, ids, F, pitch)
+        idbuf, zbuf = _decode_keys(kbuf.reshape(height + pad, pitch)[:height, :width], F)
+    idbuf, zbuf = _full_screen_merge(idbuf.reshape(-1), zbuf.reshape(-1), table, big, ids, height, width)
+    return idbuf, zbuf, spilled
+
+
+def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan, ids=None, num_ids=None,
+                more_passes=None):
+    """Triangle id and z/w per pixel of one view: ((H*W,) int32, (H*W,) float32, spilled).
+
+    s: the view's triangle setup (Fs + 1 rows). ids: (Fs+1,) int32 triangle id of every row (the
+    original ids of a compacted list, ``compact``), None for the row index; num_ids: how many ids
+    there are (F). more_passes: None, or (n, fn) with fn(p) -> (setup, ids) of pass p = 1..n
+    (traced value n): further triangles merged into the same z-buffer (compaction overflow).
+    """
+    F = s.ox.shape[0] - 1 if ids is None else int(num_ids)
+    idbuf, zbuf, spilled = _visibility_pass(s, ids, F, height, width, plan)
+    if more_passes is not None:
+        n_more, pass_fn = more_passes
+
+        def body(state):
+            p, ib, zb, sp = state
+            s_p, ids_p = pass_fn(p)
+            ib, zb, sp_p = _visibility_pass(jax.lax.stop_gradient(s_p), ids_p, F, height, width, plan, (ib, zb))
+            return p + 1, ib, zb, sp + sp_p
+        _, idbuf, zbuf, spilled = jax.lax.while_loop(lambda st: st[0] <= n_more, body,
+                                                     (jnp.ones((), jnp.int32), idbuf, zbuf, spilled))
     zbuf = jnp.where(idbuf >= 0, zbuf, 0.0)
     return idbuf, zbuf, spilled
 
@@ -356,17 +400,35 @@ def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives)
     # per-pixel gathers read materialised setup fields: XLA:CPU otherwise fuses the setup into
     # the gather and recomputes it for every gathered value (that gather took 290 ms at 1024^2
     # in a profile, 12 ms now).
-    setups = jax.vmap(lambda p: triangle_setup(p, faces, height, width, cull_backfaces))(pos)
+    F, cap = faces.shape[0], plan.compact
+    full_setup = lambda p: triangle_setup(p, faces, height, width, cull_backfaces)
+    if 0 < cap < F:  # compaction (compact.py): pass 0 of the candidates is set up here
+        def tables(p):
+            comp = compaction(p, faces, cull_backfaces)
+            return (p, comp) + pass_setup(p, faces, comp, 0, cap, height, width, cull_backfaces)
+    else:
+        tables = lambda p: (p, None, full_setup(p), None)
 
-    def one(s):
-        tid, zw, spilled = _visibility(jax.lax.stop_gradient(s), height, width, plan)
+    def one(args):
+        p, comp, s, ids = args
+        more = None
+        if comp is not None:
+            more = ((comp.count - 1) // cap,
+                    lambda q: pass_setup(p, faces, comp, q, cap, height, width, cull_backfaces))
+        tid, zw, spilled = _visibility(jax.lax.stop_gradient(s), height, width, plan, ids, F, more)
         tid = tid.reshape(height, width)
-        bary, db = _barycentrics(_bary_table(s), tid, height, width, derivatives)
+        if comp is None:
+            bary, db = _barycentrics(_bary_table(s), tid, height, width, derivatives)
+        else:
+            spilled = spilled + jnp.maximum(comp.count - cap, 0)
+            slots, overflow = pass_slots(comp, tid, cap)
+            # a visible triangle outside pass 0: its barycentrics from the setup of all of them
+            bary, db = jax.lax.cond(
+                overflow, lambda: _barycentrics(_bary_table(full_setup(p)), tid, height, width, derivatives),
+                lambda: _barycentrics(_bary_table(s), slots, height, width, derivatives))
         return Fragments(tid, bary, zw.reshape(height, width), db, spilled)
 
-    # views one after another (lax.map), not vmap: batching the scatters of the z-buffer made
-    # XLA:CPU's rasterizer ~1.5x slower even for a single view
-    frags = jax.lax.map(one, setups)
+    frags = jax.lax.map(one, jax.vmap(tables)(pos))
     return jax.tree_util.tree_map(lambda a: a[0], frags) if single else frags
 
 

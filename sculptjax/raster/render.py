@@ -28,6 +28,7 @@ from sculptjax.raster.antialias import _one as _antialias_one
 from sculptjax.raster.antialias import antialias_topology
 from sculptjax.raster.binning import RasterPlan, raster_plan
 from sculptjax.raster.clip import triangle_setup
+from sculptjax.raster.compact import compaction, pass_setup, pass_slots
 from sculptjax.raster.planes import attribute_planes, eval_planes
 from sculptjax.raster.rasterize import MAX_RESOLUTION, _visibility
 from sculptjax.raster.texture import texture
@@ -186,6 +187,7 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
             colors.append(vc[:, :3] if vc.shape[1] >= 3 else jnp.repeat(vc[:, :1], 3, 1))
     colors = jnp.concatenate(colors, 0)
     textured = [k for k, o in enumerate(scene.objects) if want_rgb and o.mesh.texture is not None]
+    uvs = uv_faces = None
     if textured:
         uvs, uv_faces, t_off = [], [], 0
         for k, o in enumerate(scene.objects):
@@ -206,28 +208,53 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
         ("colors", 3, want_rgb and len(textured) < len(scene.objects)),  # vertex colours
         ("uv", 2, bool(textured)), ("position", 3, want_rgb and shading == "official")) if on]
 
-    def tables(cam: Camera):
-        """Per-triangle work of one view: clip positions, setup, attribute planes."""
-        pos = cam.to_clip(verts)
-        setup = triangle_setup(pos, faces, h, w, cull_backfaces)
-        at_corners = lambda attr, fcs: attr.T[:, fcs.T]  # (C, 3, F)
+    def corner_values(pos, fcs, uv_fcs):
+        """(C, 3, len(fcs)) every channel at the corners of the triangles ``fcs`` (uv: ``uv_fcs``)."""
+        at_corners = lambda attr, f_: attr.T[:, f_.T]
         # camera-space depth is the clip w: the projection's last row is (0, 0, -1, 0)
-        corner_values = {"depth": lambda: pos[:, 3:4],
-                         "normals": lambda: normals_v, "colors": lambda: colors, "uv": lambda: uvs,
-                         "position": lambda: verts}
+        values = {"depth": lambda: pos[:, 3:4], "normals": lambda: normals_v, "colors": lambda: colors,
+                  "uv": lambda: uvs, "position": lambda: verts}
+        return jnp.concatenate([at_corners(values[name](), uv_fcs if name == "uv" else fcs)
+                                for name, _ in channels], 0)
+
+    def full_planes(pos):
+        setup = triangle_setup(pos, faces, h, w, cull_backfaces)
+        return setup, (attribute_planes(setup, corner_values(pos, faces, uv_faces)) if channels else None)
+
+    F, cap = faces.shape[0], plan.compact
+    compact = 0 < cap < F
+
+    def tables(cam: Camera):
+        """Per-triangle work of one view: clip positions, compaction, setup, attribute planes."""
+        pos = cam.to_clip(verts)
+        if not compact:
+            return (pos, None, None) + full_planes(pos)
+        comp = compaction(pos, faces, cull_backfaces)
+        setup, ids = pass_setup(pos, faces, comp, 0, cap, h, w, cull_backfaces)
         if not channels:  # e.g. outputs=('mask',)
-            return pos, setup, None
-        corners = jnp.concatenate([at_corners(corner_values[name](), uv_faces if name == "uv" else faces)
-                                   for name, _ in channels], 0)
-        return pos, setup, attribute_planes(setup, corners)
+            return pos, comp, ids, setup, None
+        rows = jnp.minimum(ids[:-1], F - 1)
+        uv_rows = uv_faces[rows] if textured else None
+        return pos, comp, ids, setup, attribute_planes(setup, corner_values(pos, faces[rows], uv_rows))
 
     def view(args):
-        cam, pos, setup, planes = args
-        tri, zw, _ = _visibility(jax.lax.stop_gradient(setup), h, w, plan)
+        cam, pos, comp, ids, setup, planes = args
+        more = None
+        if compact:
+            more = ((comp.count - 1) // cap, lambda q: pass_setup(pos, faces, comp, q, cap, h, w, cull_backfaces))
+        tri, zw, _ = _visibility(jax.lax.stop_gradient(setup), h, w, plan, ids, F, more)
         tri = tri.reshape(h, w)
+        if planes is None:
+            values = None
+        elif not compact:
+            values = eval_planes(planes, tri)
+        else:
+            slots, overflow = pass_slots(comp, tri, cap)
+            # a visible triangle outside pass 0: its attributes from the planes of all of them
+            values = jax.lax.cond(overflow, lambda: eval_planes(full_planes(pos)[1], tri),
+                                  lambda: eval_planes(planes, slots))
         hit = tri >= 0
         mask = hit.astype(jnp.float32)
-        values = None if planes is None else eval_planes(planes, tri)
         attr, k = {}, 0
         for name, c in channels:
             attr[name] = values[..., k:k + c]
@@ -271,8 +298,7 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
     # over views, so the per-pixel passes inside it read materialised tables (XLA:CPU would
     # otherwise fuse the setup into each gather and repeat it per gathered value).
     cams = camera if _is_batched(camera) else jax.tree_util.tree_map(lambda a: a[None], camera)
-    pos, setups, planes = jax.vmap(tables)(cams)
-    out = jax.lax.map(view, (cams, pos, setups, planes))  # one view at a time: see _rasterize_jit
+    out = jax.lax.map(view, (cams,) + jax.vmap(tables)(cams))  # one view at a time: see _rasterize_jit
     return out if _is_batched(camera) else jax.tree_util.tree_map(lambda a: a[0], out)
 
 

@@ -1,0 +1,115 @@
+"""Compaction of the candidate triangles (plan.compact): same image as without it, overflow runs
+further passes and never drops a triangle, gradients agree, the candidate test is a superset."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+from sculptjax.core import Camera, Mesh, Scene, sample_spherical_cameras
+from sculptjax.raster import interpolate, raster_plan, rasterize, render, render_precompute
+from sculptjax.raster.clip import triangle_setup
+from sculptjax.raster.compact import candidates
+from sculptjax.raster.render import _render_jit
+
+RES = 64
+
+
+@pytest.fixture(scope="module")
+def bumpy():
+    m = trimesh.creation.icosphere(subdivisions=4)
+    v = m.vertices * (1.0 + 0.1 * np.sin(5 * m.vertices[:, :1]) * np.cos(3 * m.vertices[:, 1:2]))
+    return jnp.asarray(0.8 * v, jnp.float32), jnp.asarray(m.faces, jnp.int32)
+
+
+@pytest.fixture(scope="module")
+def views(bumpy):
+    v, _ = bumpy
+    cams, _ = sample_spherical_cameras(jax.random.PRNGKey(5), 3, distance_range=(1.6, 3.0),
+                                       fovy_range=(30.0, 50.0), width=RES)
+    return jax.vmap(lambda c: c.to_clip(v))(cams)
+
+
+def test_plan_compacts_only_where_it_pays(bumpy, views):
+    v, f = bumpy
+    culled = raster_plan(views, f, RES, cull_backfaces=True)
+    assert 0 < culled.compact < 0.75 * f.shape[0]
+    n = int(max(np.asarray(candidates(p, f, True)).sum() for p in views))
+    assert n <= culled.compact <= 1.2 * n
+    assert raster_plan(views, f, RES).compact == 0  # two-sided: nearly all are candidates
+    assert raster_plan(views, f, RES, cull_backfaces=True, compact=False).compact == 0
+
+
+def test_compacted_fragments_equal_uncompacted(bumpy, views):
+    v, f = bumpy
+    plan = raster_plan(views, f, RES, cull_backfaces=True)
+    tight = plan._replace(compact=int(0.3 * plan.compact))  # two or three passes per view
+    ref = rasterize(views, f, RES, plan=plan._replace(compact=0), cull_backfaces=True, derivatives=True)
+    for p in (plan, tight):
+        got = rasterize(views, f, RES, plan=p, cull_backfaces=True, derivatives=True)
+        np.testing.assert_array_equal(np.asarray(got.tri_id), np.asarray(ref.tri_id))
+        np.testing.assert_array_equal(np.asarray(got.zw), np.asarray(ref.zw))
+        np.testing.assert_allclose(np.asarray(got.bary), np.asarray(ref.bary), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(got.bary_db), np.asarray(ref.bary_db), rtol=1e-4,
+                                   atol=1e-6 * float(np.abs(np.asarray(ref.bary_db)).max()))
+    assert int(ref.spilled.max()) == 0
+    assert int(rasterize(views, f, RES, plan=tight, cull_backfaces=True).spilled.min()) > 0
+
+
+def test_compaction_overflow_keeps_gradients(bumpy, views):
+    v, f = bumpy
+    plan = raster_plan(views, f, RES, cull_backfaces=True)
+    attr = jnp.asarray(np.random.default_rng(0).random((v.shape[0], 2)), jnp.float32)
+
+    def loss(p, pl):
+        return jnp.sum(interpolate(attr, rasterize(p, f, RES, plan=pl, cull_backfaces=True), f) ** 2)
+
+    ref = jax.grad(loss)(views[0], plan._replace(compact=0))
+    for p in (plan, plan._replace(compact=int(0.3 * plan.compact))):
+        g = jax.grad(loss)(views[0], p)
+        np.testing.assert_allclose(np.asarray(g), np.asarray(ref), rtol=1e-4, atol=1e-5 * float(jnp.abs(ref).max()))
+
+
+def test_candidates_contain_every_triangle_the_setup_keeps():
+    # random triangles, some with vertices behind the eye, many nearly edge-on
+    rng = np.random.default_rng(2)
+    for trial in range(6):
+        F = 2000
+        xy = rng.uniform(-1.5, 1.5, (F, 1, 2)) + rng.normal(0, [0.3, 0.01, 1e-4][trial % 3], (F, 3, 2))
+        w = rng.uniform(0.2, 3.0, (F, 3, 1))
+        if trial % 2:
+            w[rng.random((F, 3)) < 0.1] *= -1
+        z = rng.uniform(-1.2, 1.2, (F, 3, 1))
+        pos = jnp.asarray(np.concatenate([xy * np.abs(w), z * np.abs(w), w], 2).reshape(3 * F, 4), jnp.float32)
+        faces = jnp.arange(3 * F, dtype=jnp.int32).reshape(F, 3)
+        for cull in (False, True):
+            valid = np.asarray(triangle_setup(pos, faces, 37, 53, cull).valid[:-1])
+            cand = np.asarray(candidates(pos, faces, cull))
+            assert not np.any(valid & ~cand), (trial, cull)
+            if cull:
+                assert cand.mean() < 0.8
+
+
+def test_compacted_render_equals_uncompacted_and_does_not_recompile(bumpy):
+    v, f = bumpy
+    tex = np.random.default_rng(1).random((32, 32, 3)).astype(np.float32)
+    uv = np.asarray(v[:, :2]) * 0.5 + 0.5
+    mesh = Mesh.create(np.asarray(v), np.asarray(f), uvs=uv, uv_faces=np.asarray(f), texture=tex)
+    cam = Camera.from_spherical(10.0, 30.0, 2.5, 40.0, width=RES)
+    scene = Scene.create([mesh], cam)
+    pre = render_precompute(scene, cull_backfaces=True)
+    assert pre.plan.compact > 0
+    off = pre._replace(plan=pre.plan._replace(compact=0))
+    tight = pre._replace(plan=pre.plan._replace(compact=int(0.3 * pre.plan.compact)))
+    kw = dict(shading="official", cull_backfaces=True)
+    ref = render(scene, precomputed=off, **kw)
+    for p in (pre, tight):
+        got = render(scene, precomputed=p, **kw)
+        for name in ("rgb", "mask", "depth", "normals", "control_depth"):
+            np.testing.assert_allclose(np.asarray(getattr(got, name)), np.asarray(getattr(ref, name)),
+                                       atol=1e-5, err_msg=name)
+    n0 = _render_jit._cache_size()
+    for az in (35.0, 50.0):  # other cameras: the same compiled program
+        render(scene, Camera.from_spherical(10.0, az, 2.6, 40.0, width=RES), precomputed=pre, **kw)
+    assert _render_jit._cache_size() == n0
