@@ -5,6 +5,8 @@ coordinates (what ``Camera.to_clip`` returns; UV-space baking passes (2u-1, 2v-1
 
 Algorithm (Laine et al. 2020 compute the same outputs with the GPU rasterizer; here it is pure JAX
 with static shapes):
+0. With a plan's ``compact`` capacity (back faces culled), only the candidate triangles are set
+   up, in passes of that many (``compact``); they keep their original ids.
 1. Triangle setup (``clip.triangle_setup``): culling, 2D-homogeneous near-plane handling, affine
    edge and depth functions, pixel bounding boxes.
 2. Binning by bounding-box size into levels of fixed capacity (``binning``); each triangle of level
