@@ -27,7 +27,7 @@ from typing import NamedTuple, Optional
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-__all__ = ["TriangleSetup", "triangle_setup", "pixel_ndc", "HOMOGENEOUS_LIMIT"]
+__all__ = ["TriangleSetup", "triangle_setup", "needs_homogeneous", "pixel_ndc", "HOMOGENEOUS_LIMIT"]
 
 # A triangle whose projected vertices leave [-HOMOGENEOUS_LIMIT, HOMOGENEOUS_LIMIT] in NDC (or has
 # a vertex with w <= 0) is set up in homogeneous form and rasterized on the full-screen path.
@@ -76,13 +76,27 @@ def pixel_ndc(i, j, height: int, width: int):
     return x, y
 
 
+def needs_homogeneous(pos: Float[Array, "V 4"]) -> Bool[Array, ""]:
+    """Whether some vertex is at or behind the eye or projects beyond HOMOGENEOUS_LIMIT / 2 (so
+    that some triangle may need the homogeneous form; with a margin against rounding). Per vertex,
+    not per triangle: a (V,) test instead of a pass over the corners."""
+    x, y, w = pos[:, 0], pos[:, 1], pos[:, 3]
+    lim = 0.5 * HOMOGENEOUS_LIMIT * w
+    return jnp.any(~(w > 0) | ~(jnp.abs(x) <= lim) | ~(jnp.abs(y) <= lim))
+
+
 def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: int, width: int,
-                   cull_backfaces: bool = False, live: Optional[Bool[Array, "F"]] = None) -> TriangleSetup:
+                   cull_backfaces: bool = False, live: Optional[Bool[Array, "F"]] = None,
+                   homogeneous: bool = True) -> TriangleSetup:
     """Set up every triangle of one view for rasterization (see the module notes).
 
     Front faces are counter-clockwise in NDC (OpenGL); with ``cull_backfaces`` the others are
     dropped. A dummy invalid triangle is appended so that padded index lists can point at it.
     ``live`` (F,) marks the rows that hold a triangle (False: padding of a compacted list).
+    ``homogeneous=False`` leaves the homogeneous form out (static): the same result when
+    ``needs_homogeneous(pos)`` is False, and wrong otherwise (callers branch on it with a
+    ``lax.cond``). The homogeneous form, computed for every triangle and used by the few that
+    cross the eye plane, cost ~8 % of ``render`` at 512^2.
     """
     # Work on per-corner (F,) arrays: purely elementwise code fuses into a few XLA kernels.
     corners = pos[faces]  # (F, 3, 4): one row gather per triangle
@@ -99,7 +113,7 @@ def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: i
     Y = [y[k] / ws[k] for k in range(3)]
     far_off = ~_all([(jnp.abs(X[k]) <= HOMOGENEOUS_LIMIT) & (jnp.abs(Y[k]) <= HOMOGENEOUS_LIMIT)
                      for k in range(3)])
-    hom = ~wpos | far_off
+    hom = (~wpos | far_off) if homogeneous else jnp.zeros_like(wpos)
     Xs = [jnp.where(hom, 0.0, X[k]) for k in range(3)]
     Ys = [jnp.where(hom, 0.0, Y[k]) for k in range(3)]
     Zs = [jnp.where(hom, 0.0, z[k] / ws[k]) for k in range(3)]
@@ -121,20 +135,22 @@ def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: i
 
     # --- homogeneous form: l = M^-1 (X, Y, 1), rows of M^-1 = cross(v_{i+1}, v_{i+2}) / det,
     # with v_k = (x_k, y_k, w_k).
-    cx = [y[nx[i]] * w[nn[i]] - w[nx[i]] * y[nn[i]] for i in range(3)]
-    cy = [w[nx[i]] * x[nn[i]] - x[nx[i]] * w[nn[i]] for i in range(3)]
-    cw = [x[nx[i]] * y[nn[i]] - y[nx[i]] * x[nn[i]] for i in range(3)]
-    det = x[0] * cx[0] + y[0] * cy[0] + w[0] * cw[0]
-    inv_det = 1.0 / jnp.where(det == 0, 1.0, det)
-    ha = [c * inv_det for c in cx]
-    hb = [c * inv_det for c in cy]
-    hc = [c * inv_det for c in cw]
-    hza = z[0] * ha[0] + z[1] * ha[1] + z[2] * ha[2]
-    hzb = z[0] * hb[0] + z[1] * hb[1] + z[2] * hb[2]
-    hzc = z[0] * hc[0] + z[1] * hc[1] + z[2] * hc[2]
-
-    front = jnp.where(hom, det > 0, area2 > 0)
-    degenerate = jnp.where(hom, det == 0, area2 == 0)
+    if homogeneous:
+        cx = [y[nx[i]] * w[nn[i]] - w[nx[i]] * y[nn[i]] for i in range(3)]
+        cy = [w[nx[i]] * x[nn[i]] - x[nx[i]] * w[nn[i]] for i in range(3)]
+        cw = [x[nx[i]] * y[nn[i]] - y[nx[i]] * x[nn[i]] for i in range(3)]
+        det = x[0] * cx[0] + y[0] * cy[0] + w[0] * cw[0]
+        inv_det = 1.0 / jnp.where(det == 0, 1.0, det)
+        ha = [c * inv_det for c in cx]
+        hb = [c * inv_det for c in cy]
+        hc = [c * inv_det for c in cw]
+        hza = z[0] * ha[0] + z[1] * ha[1] + z[2] * ha[2]
+        hzb = z[0] * hb[0] + z[1] * hb[1] + z[2] * hb[2]
+        hzc = z[0] * hc[0] + z[1] * hc[1] + z[2] * hc[2]
+        front = jnp.where(hom, det > 0, area2 > 0)
+        degenerate = jnp.where(hom, det == 0, area2 == 0)
+    else:
+        front, degenerate = area2 > 0, area2 == 0
 
     # --- bounding box of pixel centres (full screen for the homogeneous form).
     def clampf(t):
@@ -162,12 +178,17 @@ def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: i
     if cull_backfaces:
         valid = valid & front
 
-    sel = lambda hv, sv: jnp.where(hom, hv, sv)
-    sel3 = lambda hv, sv: jnp.stack([sel(hv[i], sv[i]) for i in range(3)], axis=0)
     one = jnp.ones_like(ws[0])
-    fields = [Xs[0], Ys[0], sel3(ha, sa), sel3(hb, sb), sel3(hc, sc),
-              sel(hza, sza), sel(hzb, szb), sel(hzc, szc), i0, j0, size,
-              sel3([one] * 3, [1.0 / ws[k] for k in range(3)]), valid, hom]
+    rw = [1.0 / ws[k] for k in range(3)]
+    if homogeneous:
+        sel = lambda hv, sv: jnp.where(hom, hv, sv)
+        sel3 = lambda hv, sv: jnp.stack([sel(hv[i], sv[i]) for i in range(3)], axis=0)
+        fields = [Xs[0], Ys[0], sel3(ha, sa), sel3(hb, sb), sel3(hc, sc),
+                  sel(hza, sza), sel(hzb, szb), sel(hzc, szc), i0, j0, size,
+                  sel3([one] * 3, rw), valid, hom]
+    else:
+        st = lambda v: jnp.stack(v, axis=0)
+        fields = [Xs[0], Ys[0], st(sa), st(sb), st(sc), sza, szb, szc, i0, j0, size, st(rw), valid, hom]
     fields = [jnp.where(valid, f, jnp.zeros_like(f)) if f.dtype != jnp.bool_ else f for f in fields]
     # Appending the dummy also materialises every field: XLA:CPU would otherwise fuse (and so
     # repeat) the whole setup arithmetic into each consumer of each field (an optimisation

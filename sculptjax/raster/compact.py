@@ -76,15 +76,18 @@ def compaction(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], cull_backface
 
 
 def pass_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], comp: Compaction, p, capacity: int,
-               height: int, width: int, cull_backfaces: bool) -> Tuple[TriangleSetup, Int[Array, "C1"]]:
+               height: int, width: int, cull_backfaces: bool,
+               homogeneous: bool = True) -> Tuple[TriangleSetup, Int[Array, "C1"]]:
     """Setup of the candidates of rank p C .. (p + 1) C - 1 in their order: (C + 1 rows, the last
-    the dummy), and the original id of every row, (C + 1,) int32 (F for padding and the dummy)."""
+    the dummy), and the original id of every row, (C + 1,) int32 (F for padding and the dummy).
+    ``homogeneous``: as in ``triangle_setup``."""
     F = faces.shape[0]
     slot = comp.rank - p * capacity
     here = comp.keep & (slot >= 0) & (slot < capacity)
     ids = jnp.full((capacity,), F, jnp.int32).at[jnp.where(here, slot, capacity)].set(
         jnp.arange(F, dtype=jnp.int32), mode="drop")
-    s = triangle_setup(pos, faces[jnp.minimum(ids, F - 1)], height, width, cull_backfaces, live=ids < F)
+    s = triangle_setup(pos, faces[jnp.minimum(ids, F - 1)], height, width, cull_backfaces, live=ids < F,
+                       homogeneous=homogeneous)
     return s, jnp.concatenate([ids, jnp.full((1,), F, jnp.int32)])
 
 

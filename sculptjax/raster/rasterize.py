@@ -36,7 +36,7 @@ from jaxtyping import Array, Float, Int
 
 from sculptjax.errors import InputError
 from sculptjax.raster.binning import BIG, WINDOWS, RasterPlan, default_plan, raster_plan, triangle_levels
-from sculptjax.raster.clip import TriangleSetup, pixel_ndc, triangle_setup
+from sculptjax.raster.clip import TriangleSetup, needs_homogeneous, pixel_ndc, triangle_setup
 from sculptjax.raster.compact import compaction, pass_setup, pass_slots
 
 __all__ = ["Fragments", "rasterize", "MAX_RESOLUTION"]
@@ -392,6 +392,15 @@ def _barycentrics(table: Float[Array, "11 F1"], tri_id, height: int, width: int,
     return bary, db
 
 
+def _per_view_tables(tables, pos: Float[Array, "B V 4"]):
+    """``tables(p, homogeneous)`` of every view (vmapped), without the homogeneous form unless
+    some view needs it (``needs_homogeneous``; a ``lax.cond`` on all views at once, since under
+    ``vmap`` a cond would run both branches)."""
+    flat = ~jnp.any(jax.vmap(needs_homogeneous)(pos))
+    return jax.lax.cond(flat, lambda: jax.vmap(partial(tables, hom=False))(pos),
+                        lambda: jax.vmap(partial(tables, hom=True))(pos))
+
+
 @partial(jax.jit, static_argnames=("height", "width", "plan", "cull_backfaces", "derivatives"))
 def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives):
     # A single (V, 4) view gains and loses its views axis here, in the compiled program: the
@@ -405,11 +414,12 @@ def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives)
     F, cap = faces.shape[0], plan.compact
     full_setup = lambda p: triangle_setup(p, faces, height, width, cull_backfaces)
     if 0 < cap < F:  # compaction (compact.py): pass 0 of the candidates is set up here
-        def tables(p):
+        def tables(p, hom):
             comp = compaction(p, faces, cull_backfaces)
-            return (p, comp) + pass_setup(p, faces, comp, 0, cap, height, width, cull_backfaces)
+            return (p, comp) + pass_setup(p, faces, comp, 0, cap, height, width, cull_backfaces, hom)
     else:
-        tables = lambda p: (p, None, full_setup(p), None)
+        tables = lambda p, hom: (p, None, triangle_setup(p, faces, height, width, cull_backfaces,
+                                                         homogeneous=hom), None)
 
     def one(args):
         p, comp, s, ids = args
@@ -430,7 +440,7 @@ def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives)
                 lambda: _barycentrics(_bary_table(s), slots, height, width, derivatives))
         return Fragments(tid, bary, zw.reshape(height, width), db, spilled)
 
-    frags = jax.lax.map(one, jax.vmap(tables)(pos))
+    frags = jax.lax.map(one, _per_view_tables(tables, pos))
     return jax.tree_util.tree_map(lambda a: a[0], frags) if single else frags
 
 

@@ -30,7 +30,7 @@ from sculptjax.raster.binning import RasterPlan, raster_plan
 from sculptjax.raster.clip import triangle_setup
 from sculptjax.raster.compact import compaction, pass_setup, pass_slots
 from sculptjax.raster.planes import attribute_planes, eval_planes
-from sculptjax.raster.rasterize import MAX_RESOLUTION, _visibility
+from sculptjax.raster.rasterize import MAX_RESOLUTION, _per_view_tables, _visibility
 from sculptjax.raster.texture import texture
 
 __all__ = ["RenderResult", "RenderPrecompute", "render", "render_precompute", "control_depth_map",
@@ -108,6 +108,20 @@ def _world_vertices(scene: Scene):
     return jnp.concatenate(verts, 0)
 
 
+def _clip_vertices(scene: Scene, cam: Camera):
+    """(V, 4) clip positions of every object's vertices: one (V_k, 4) x (4, 4) product per object
+    with the camera's projection and the object's transform composed (the world positions as an
+    extra (V_k, 3) x (3, 3) product took ~0.9 ms at V = 5e4, the clip product ~0.1 ms)."""
+    proj = cam.full_projection()
+    out = []
+    for o in scene.objects:
+        t = o.transform
+        affine = jnp.concatenate([t[:3], jnp.array([[0.0, 0.0, 0.0, 1.0]], t.dtype)], 0)
+        v = o.mesh.vertices
+        out.append(jnp.concatenate([v, jnp.ones_like(v[:, :1])], -1) @ (proj @ affine).T)
+    return jnp.concatenate(out, 0)
+
+
 def _vertex_normals(verts, faces):
     v0, v1, v2 = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
     fn = jnp.cross(v1 - v0, v2 - v0)  # area weighted
@@ -153,11 +167,10 @@ def render_precompute(scene: Scene, camera: Optional[Camera] = None, *, cull_bac
         faces.append(np.asarray(o.mesh.faces, np.int64) + offs)
         offs += int(o.mesh.vertices.shape[0])
     faces = np.concatenate(faces, 0).astype(np.int32)
-    verts = _world_vertices(scene)
     if _is_batched(camera):
-        pos = jax.vmap(lambda c: c.to_clip(verts))(camera)
+        pos = jax.vmap(lambda c: _clip_vertices(scene, c))(camera)
     else:
-        pos = camera.to_clip(verts)
+        pos = _clip_vertices(scene, camera)
     plan = raster_plan(pos, faces, (camera.height, camera.width), cull_backfaces=cull_backfaces,
                        headroom=headroom)
     return RenderPrecompute(jnp.asarray(faces), antialias_topology(faces), plan)
@@ -170,7 +183,7 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
     want_rgb = "rgb" in outputs
     want_normals = "normals" in outputs or (want_rgb and shading == "official")
     want_depth = "depth" in outputs or "control_depth" in outputs
-    verts = _world_vertices(scene)
+    verts = _world_vertices(scene) if want_normals or (want_rgb and shading == "official") else None
     normals_v = _vertex_normals(verts, faces) if want_normals else None
 
     # Static layout of the objects in the concatenated arrays.
@@ -217,20 +230,19 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
         return jnp.concatenate([at_corners(values[name](), uv_fcs if name == "uv" else fcs)
                                 for name, _ in channels], 0)
 
-    def full_planes(pos):
-        setup = triangle_setup(pos, faces, h, w, cull_backfaces)
+    def full_planes(pos, hom=True):
+        setup = triangle_setup(pos, faces, h, w, cull_backfaces, homogeneous=hom)
         return setup, (attribute_planes(setup, corner_values(pos, faces, uv_faces)) if channels else None)
 
     F, cap = faces.shape[0], plan.compact
     compact = 0 < cap < F
 
-    def tables(cam: Camera):
-        """Per-triangle work of one view: clip positions, compaction, setup, attribute planes."""
-        pos = cam.to_clip(verts)
+    def tables(pos, hom):
+        """Per-triangle work of one view: compaction, setup, attribute planes."""
         if not compact:
-            return (pos, None, None) + full_planes(pos)
+            return (pos, None, None) + full_planes(pos, hom)
         comp = compaction(pos, faces, cull_backfaces)
-        setup, ids = pass_setup(pos, faces, comp, 0, cap, h, w, cull_backfaces)
+        setup, ids = pass_setup(pos, faces, comp, 0, cap, h, w, cull_backfaces, hom)
         if not channels:  # e.g. outputs=('mask',)
             return pos, comp, ids, setup, None
         rows = jnp.minimum(ids[:-1], F - 1)
@@ -298,7 +310,8 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
     # over views, so the per-pixel passes inside it read materialised tables (XLA:CPU would
     # otherwise fuse the setup into each gather and repeat it per gathered value).
     cams = camera if _is_batched(camera) else jax.tree_util.tree_map(lambda a: a[None], camera)
-    out = jax.lax.map(view, (cams,) + jax.vmap(tables)(cams))  # one view at a time: see _rasterize_jit
+    pos = jax.vmap(lambda c: _clip_vertices(scene, c))(cams)
+    out = jax.lax.map(view, (cams,) + _per_view_tables(tables, pos))  # one view at a time: see _rasterize_jit
     return out if _is_batched(camera) else jax.tree_util.tree_map(lambda a: a[0], out)
 
 

@@ -202,3 +202,24 @@ def test_depth_keys_order_as_depth_then_highest_id_and_decode_exactly():
     np.testing.assert_array_equal(zw[by_key], zw[by_depth])
     same = np.diff(zw[by_key].view(np.int32)) == 0  # the same float, bit for bit
     assert np.all(ids[by_key][1:][same] <= ids[by_key][:-1][same])
+
+
+def test_setup_without_homogeneous_form_is_the_same_when_no_vertex_needs_it():
+    from sculptjax.raster.clip import needs_homogeneous, triangle_setup
+
+    rng = np.random.default_rng(4)
+    checked = needed = 0
+    for trial in range(1, 9):  # trial 5: vertices behind the eye
+        pos, faces, hw = _random_triangles(rng, trial)
+        p = np.asarray(pos)
+        need = bool(needs_homogeneous(jnp.asarray(pos)))
+        assert need == bool(np.any(p[:, 3] <= 0) or np.any(np.abs(p[:, :2]) > 32 * p[:, 3:4]))
+        needed += need
+        if need:
+            continue
+        full = triangle_setup(jnp.asarray(pos), jnp.asarray(faces), *hw)
+        flat = triangle_setup(jnp.asarray(pos), jnp.asarray(faces), *hw, homogeneous=False)
+        for name, a, b in zip(full._fields, full, flat):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+        checked += 1
+    assert checked >= 4 and needed >= 1
