@@ -25,6 +25,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from sculptjax.raster.clip import TriangleSetup, triangle_setup
+from sculptjax.raster.prefix import prefix_counts
 
 __all__ = ["Compaction", "candidates", "compaction", "pass_setup", "pass_slots", "FACING_MARGIN"]
 
@@ -71,7 +72,7 @@ def candidates(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], cull_backface
 def compaction(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], cull_backfaces: bool) -> Compaction:
     """The candidates of one view (``candidates``) and their ranks."""
     keep = candidates(pos, faces, cull_backfaces)
-    rank = jnp.cumsum(keep, dtype=jnp.int32) - 1
+    rank = prefix_counts(keep[None])[0] - 1
     return Compaction(keep, rank, rank[-1] + 1)
 
 

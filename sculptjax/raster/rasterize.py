@@ -32,12 +32,13 @@ from typing import NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Bool, Float, Int
 
 from sculptjax.errors import InputError
 from sculptjax.raster.binning import BIG, WINDOWS, RasterPlan, default_plan, raster_plan, triangle_levels
 from sculptjax.raster.clip import TriangleSetup, needs_homogeneous, pixel_ndc, triangle_setup
 from sculptjax.raster.compact import compaction, pass_setup, pass_slots
+from sculptjax.raster.prefix import prefix_counts
 
 __all__ = ["Fragments", "rasterize", "MAX_RESOLUTION"]
 
@@ -226,12 +227,63 @@ def _level_lists(s: TriangleSetup, plan: RasterPlan):
     Returns (levels, big, spilled): levels [(idx, steps, chunk, wnd)] of the levels with a
     capacity (indices padded with the dummy row, steps the dynamic trip count); big (idx, count,
     chunk) of the full-screen path (homogeneous triangles and what spilled out of the last level).
+    Where every level's triangles fit its capacity (the case a measured plan is made for), all
+    lists come from one set of prefix counts and one scatter; otherwise (a ``lax.cond``) from
+    the level-by-level spill chain of ``_level_lists_spilling``, which gives the same lists when
+    nothing spills.
     """
-    Fs = s.ox.shape[0] - 1
     lvl = triangle_levels(s.size, s.valid)
+    active = [k for k, cap in enumerate(plan.capacities) if cap]
+    big_chunk = max(int(plan.big_chunk), 1)
+    shape = [(_level_chunk(plan.capacities[k], WINDOWS[k]), WINDOWS[k]) for k in active]
+    fits, fast = _level_lists_direct(lvl, plan, active)
+    arrays = jax.lax.cond(fits, lambda: fast, lambda: _level_lists_spilling(lvl, plan, active))
+    idxs, steps, big_idx, n_big, spilled = arrays
+    levels = [(i, st, chunk, wnd) for i, st, (chunk, wnd) in zip(idxs, steps, shape)]
+    return levels, (big_idx, n_big, big_chunk), spilled
+
+
+def _level_lists_direct(lvl, plan: RasterPlan, active):
+    """The lists when nothing exceeds a capacity: (fits, arrays as ``_level_lists_spilling``)."""
+    Fs = lvl.shape[0] - 1
+    big_chunk = max(int(plan.big_chunk), 1)
+    # A level with capacity 0 passes its triangles on to the next level that has one.
+    target = np.array([next((a for a in active if a >= k), BIG) for k in range(BIG)] + [BIG, -1], np.int32)
+    tgt = jnp.asarray(target)[jnp.where(lvl < 0, BIG + 1, lvl)]
+    rows = active + [BIG]
+    masks = jnp.stack([tgt == k for k in rows])
+    pref = prefix_counts(masks)
+    counts = pref[:, -1]
+    sizes, steps = [], []
+    for i, k in enumerate(active):
+        cap = plan.capacities[k]
+        chunk = _level_chunk(cap, WINDOWS[k])
+        sizes.append(-(-cap // chunk) * chunk)
+        steps.append(-(-jnp.minimum(counts[i], cap) // chunk))
+    sizes.append(Fs + 1)
+    offs = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int32)
+    room = np.array([plan.capacities[k] for k in active] + [Fs + 1], np.int32)
+    slot = pref - 1
+    # every triangle is in at most one row; rows summed one by one (a reduction over the short
+    # axis is a slow kernel on XLA:CPU)
+    here = [jnp.where(masks[i] & (slot[i] < int(room[i])), slot[i] + int(offs[i]) + 1, 0) for i in range(len(rows))]
+    dest = sum(here[1:], here[0]) - 1
+    dest = jnp.where(dest < 0, int(offs[-1]), dest)
+    buf = jnp.full((int(offs[-1]),), Fs, jnp.int32).at[dest].set(jnp.arange(Fs + 1, dtype=jnp.int32), mode="drop")
+    idxs = [buf[int(offs[i]):int(offs[i + 1])] for i in range(len(active))]
+    big_idx = jnp.concatenate([buf[int(offs[-2]):], jnp.full((big_chunk,), Fs, jnp.int32)])
+    fits = jnp.all(counts[:-1] <= room[:-1])
+    spilled = jnp.sum((lvl >= 0) & (tgt != lvl), dtype=jnp.int32)
+    return fits, (idxs, steps, big_idx, counts[-1], spilled)
+
+
+def _level_lists_spilling(lvl, plan: RasterPlan, active):
+    """The lists level by level: what exceeds a level's capacity spills into the next level (a
+    larger window is just as exact) and from the last one to the full-screen path."""
+    Fs = lvl.shape[0] - 1
     spill = jnp.zeros((Fs + 1,), bool)
     spilled = jnp.zeros((), jnp.int32)
-    levels = []
+    idxs, steps = [], []
     for k, (cap, wnd) in enumerate(zip(plan.capacities, WINDOWS)):
         cand = (lvl == k) | spill
         if cap == 0:
@@ -244,16 +296,15 @@ def _level_lists(s: TriangleSetup, plan: RasterPlan):
         spilled = spilled + jnp.sum(sel & (lvl != k), dtype=jnp.int32)
         chunk = _level_chunk(cap, wnd)
         size = -(-cap // chunk) * chunk
-        idx = jnp.full((size,), Fs, jnp.int32).at[jnp.where(sel, slot, size)].set(
-            jnp.arange(Fs + 1, dtype=jnp.int32), mode="drop")
-        steps = -(-jnp.minimum(slot[-1] + 1, cap) // chunk)
-        levels.append((idx, steps, chunk, wnd))
+        idxs.append(jnp.full((size,), Fs, jnp.int32).at[jnp.where(sel, slot, size)].set(
+            jnp.arange(Fs + 1, dtype=jnp.int32), mode="drop"))
+        steps.append(-(-jnp.minimum(slot[-1] + 1, cap) // chunk))
     cand = (lvl == BIG) | spill
     spilled = spilled + jnp.sum(cand & (lvl != BIG), dtype=jnp.int32)
-    chunk = max(int(plan.big_chunk), 1)
+    big_chunk = max(int(plan.big_chunk), 1)
     (big_idx,) = jnp.nonzero(cand, size=Fs + 1, fill_value=Fs)
-    big_idx = jnp.concatenate([big_idx, jnp.full((chunk,), Fs, big_idx.dtype)])
-    return levels, (big_idx, jnp.sum(cand, dtype=jnp.int32), chunk), spilled
+    big_idx = jnp.concatenate([big_idx.astype(jnp.int32), jnp.full((big_chunk,), Fs, jnp.int32)])
+    return idxs, steps, big_idx, jnp.sum(cand, dtype=jnp.int32), spilled
 
 
 def _scatter_levels(kbuf, table: _WindowTable, levels, ids, F: int, pitch: int):

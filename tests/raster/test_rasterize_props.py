@@ -223,3 +223,12 @@ def test_setup_without_homogeneous_form_is_the_same_when_no_vertex_needs_it():
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
         checked += 1
     assert checked >= 4 and needed >= 1
+
+
+def test_prefix_counts_equal_cumsum():
+    from sculptjax.raster.prefix import BLOCK, prefix_counts
+
+    rng = np.random.default_rng(5)
+    for n in (1, BLOCK - 1, BLOCK, 3 * BLOCK + 5, 100_001):
+        m = rng.random((3, n)) < rng.uniform(0.05, 0.95)
+        np.testing.assert_array_equal(np.asarray(prefix_counts(jnp.asarray(m))), np.cumsum(m, 1))
