@@ -12,11 +12,13 @@ of every triangle (``rasterize``'s default; pyrender with SKIP_CULL_FACES; the r
 back faces culled (pyrender's default for the single-sided material the official code renders;
 ``cull_backfaces=True``); on a closed mesh both give the same image. Every renderer gets two
 warm-up calls, then the renderers are timed in round-robin order (so that load on the machine
-hits all of them alike), each timed call right after an untimed call of the same renderer
-(``benchmarks.timing.interleaved_median_times``, settle=1): the peers' worker threads keep
+hits all of them alike), each timed call right after SETTLE untimed calls of the same renderer
+(``benchmarks.timing.interleaved_median_times``): the peers' worker threads keep
 spinning after they return (embree's, Mitsuba's, llvmpipe's), and on 2 cores whatever ran next
 was timed against them; ours measured 42 ms right after embree, 33 after Mitsuba, 25 after
-itself at 512^2, and pyrender 32.8 after us against 29.9 after itself. The table shows medians
+itself at 512^2, and pyrender 32.8 after us against 29.9 after itself. One untimed call is not
+enough after embree (512^2, tenth session): ours 30.9 / 20.1 / 17.3 ms after 1 / 3 / 6 untimed
+calls of itself, pyrender 31.6 / 26.4 / 26.9; 3 brings both to what they measure in a loop. The table shows medians
 in milliseconds and each peer's time divided by ours (> 1: we are faster). Peers that are not
 installed are reported and skipped. Finally it shows the compile counter of ``render`` while
 the camera and the vertex positions change (it must not grow).
@@ -57,6 +59,10 @@ def bumpy_sphere(count: int, tex_size: int = 1024, seed: int = 0):
     tex = np.stack([0.3 + 0.6 * checker, 0.5 * np.ones_like(checker), 0.9 - 0.6 * checker], -1)
     tex = np.clip(tex + 0.05 * rng.standard_normal(tex.shape), 0, 1).astype(np.float32)
     return v.astype(np.float32), m.faces.astype(np.int32), uv.astype(np.float32), tex
+
+
+# untimed calls of a renderer before each timed one (see the module notes)
+SETTLE = 3
 
 
 # --------------------------------------------------------------------------- renderers
@@ -246,7 +252,7 @@ def main(argv=None):
             run()
             run()
         names = list(runners)
-        secs = interleaved_median_times([runners[k] for k in names], args.reps, settle=1)
+        secs = interleaved_median_times([runners[k] for k in names], args.reps, settle=SETTLE)
         med = {k: 1e3 * t for k, t in zip(names, secs)}
         for k in runners:
             rows.append((title, k, med[k], med[k] / med["sculptjax"]))
