@@ -7,8 +7,9 @@ dozen memory-bound passes over all F triangles, and with back faces culled most 
 for triangles that are then dropped: 60 % of a closed mesh. With C > 0, each view first computes
 a cheap test of which triangles can be visible (``candidates``: one fused pass over the corners),
 ranks the triangles that pass in their original order (one prefix sum) and sets up the first C
-of them, pass 0; the setup then drops whatever else it drops (degenerate, empty boxes). A triangle keeps its original id in the z-buffer keys, so the image, ties
-included, is the one the uncompacted rasterizer gives.
+of them, pass 0; the setup then drops whatever else it drops (degenerate, empty boxes). A
+triangle keeps its original id in the z-buffer keys, so the image, ties included, is the one the
+uncompacted rasterizer gives.
 
 Overflow (more than C candidates, e.g. a camera sweep far from the view the plan was measured
 for) never drops a triangle: the visibility runs further passes of C candidates (``pass_setup``
@@ -92,7 +93,8 @@ def pass_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], comp: Compact
     return s, jnp.concatenate([ids, jnp.full((1,), F, jnp.int32)])
 
 
-def pass_slots(comp: Compaction, tri_id: Int[Array, "*S"], capacity: int) -> Tuple[Int[Array, "*S"], Bool[Array, ""]]:
+def pass_slots(comp: Compaction, tri_id: Int[Array, "*S"],
+               capacity: int) -> Tuple[Int[Array, "*S"], Bool[Array, ""]]:
     """Row of pass 0's setup of every visible triangle id (-1 stays -1) and whether some visible
     triangle is not in pass 0 (then its attributes need the uncompacted setup; its row here is
     the dummy's, C)."""

@@ -23,7 +23,8 @@ def prefix_counts(masks: Bool[Array, "L N"]) -> Int[Array, "L N"]:
     n = -(-N // BLOCK) * BLOCK
     m = jnp.pad(masks, ((0, 0), (0, n - N))).astype(jnp.float32).reshape(L * (n // BLOCK), BLOCK)
     upper = jnp.triu(jnp.ones((BLOCK, BLOCK), jnp.float32))  # upper[i, j] = 1 where i <= j
-    within = jnp.matmul(m, upper, precision=jax.lax.Precision.HIGHEST).astype(jnp.int32).reshape(L, n // BLOCK, BLOCK)
+    within = jnp.matmul(m, upper, precision=jax.lax.Precision.HIGHEST).astype(jnp.int32)
+    within = within.reshape(L, n // BLOCK, BLOCK)
     totals = within[:, :, -1]
     before = jnp.cumsum(totals, axis=1, dtype=jnp.int32) - totals
     return (within + before[:, :, None]).reshape(L, n)[:, :N]

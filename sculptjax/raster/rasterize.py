@@ -248,7 +248,8 @@ def _level_lists_direct(lvl, plan: RasterPlan, active):
     Fs = lvl.shape[0] - 1
     big_chunk = max(int(plan.big_chunk), 1)
     # A level with capacity 0 passes its triangles on to the next level that has one.
-    target = np.array([next((a for a in active if a >= k), BIG) for k in range(BIG)] + [BIG, -1], np.int32)
+    target = np.array([next((a for a in active if a >= k), BIG) for k in range(BIG)] + [BIG, -1],
+                      np.int32)
     tgt = jnp.asarray(target)[jnp.where(lvl < 0, BIG + 1, lvl)]
     rows = active + [BIG]
     masks = jnp.stack([tgt == k for k in rows])
@@ -266,10 +267,12 @@ def _level_lists_direct(lvl, plan: RasterPlan, active):
     slot = pref - 1
     # every triangle is in at most one row; rows summed one by one (a reduction over the short
     # axis is a slow kernel on XLA:CPU)
-    here = [jnp.where(masks[i] & (slot[i] < int(room[i])), slot[i] + int(offs[i]) + 1, 0) for i in range(len(rows))]
+    here = [jnp.where(masks[i] & (slot[i] < int(room[i])), slot[i] + int(offs[i]) + 1, 0)
+            for i in range(len(rows))]
     dest = sum(here[1:], here[0]) - 1
     dest = jnp.where(dest < 0, int(offs[-1]), dest)
-    buf = jnp.full((int(offs[-1]),), Fs, jnp.int32).at[dest].set(jnp.arange(Fs + 1, dtype=jnp.int32), mode="drop")
+    buf = jnp.full((int(offs[-1]),), Fs, jnp.int32).at[dest].set(
+        jnp.arange(Fs + 1, dtype=jnp.int32), mode="drop")
     idxs = [buf[int(offs[i]):int(offs[i + 1])] for i in range(len(active))]
     big_idx = jnp.concatenate([buf[int(offs[-2]):], jnp.full((big_chunk,), Fs, jnp.int32)])
     fits = jnp.all(counts[:-1] <= room[:-1])
