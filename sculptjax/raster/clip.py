@@ -27,7 +27,7 @@ from typing import NamedTuple, Optional
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-__all__ = ["TriangleSetup", "triangle_setup", "needs_homogeneous", "pixel_ndc", "HOMOGENEOUS_LIMIT"]
+__all__ = ["TriangleSetup", "triangle_setup", "needs_homogeneous", "frustum_outside", "pixel_ndc", "HOMOGENEOUS_LIMIT"]
 
 # A triangle whose projected vertices leave [-HOMOGENEOUS_LIMIT, HOMOGENEOUS_LIMIT] in NDC (or has
 # a vertex with w <= 0) is set up in homogeneous form and rasterized on the full-screen path.
@@ -76,6 +76,15 @@ def pixel_ndc(i, j, height: int, width: int):
     return x, y
 
 
+def frustum_outside(x, y, z, w) -> Bool[Array, "F"]:
+    """Frustum culling: all three corners outside the same clip plane. x, y, z, w: the three
+    corners' clip coordinates, lists of three (F,) arrays."""
+    beyond = lambda t: _all([t(k) for k in range(3)])
+    return (beyond(lambda k: x[k] > w[k]) | beyond(lambda k: x[k] < -w[k])
+            | beyond(lambda k: y[k] > w[k]) | beyond(lambda k: y[k] < -w[k])
+            | beyond(lambda k: z[k] < -w[k]) | beyond(lambda k: z[k] > w[k]))
+
+
 def needs_homogeneous(pos: Float[Array, "V 4"]) -> Bool[Array, ""]:
     """Whether some vertex is at or behind the eye or projects beyond HOMOGENEOUS_LIMIT / 2 (so
     that some triangle may need the homogeneous form; with a margin against rounding). Per vertex,
@@ -102,10 +111,7 @@ def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: i
     corners = pos[faces]  # (F, 3, 4): one row gather per triangle
     x, y, z, w = ([corners[:, k, c] for k in range(3)] for c in range(4))
     finite = _all([jnp.isfinite(c) for c in x + y + z + w])
-    # Frustum culling: all three vertices outside the same clip plane.
-    outside = (_all([x[k] > w[k] for k in range(3)]) | _all([x[k] < -w[k] for k in range(3)])
-               | _all([y[k] > w[k] for k in range(3)]) | _all([y[k] < -w[k] for k in range(3)])
-               | _all([z[k] < -w[k] for k in range(3)]) | _all([z[k] > w[k] for k in range(3)]))
+    outside = frustum_outside(x, y, z, w)
 
     wpos = _all([w[k] > 0 for k in range(3)])
     ws = [jnp.where(w[k] > 0, w[k], 1.0) for k in range(3)]

@@ -25,7 +25,7 @@ from typing import NamedTuple, Tuple
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from sculptjax.raster.clip import TriangleSetup, triangle_setup
+from sculptjax.raster.clip import TriangleSetup, frustum_outside, triangle_setup
 from sculptjax.raster.prefix import prefix_counts
 
 __all__ = ["Compaction", "candidates", "compaction", "pass_setup", "pass_slots", "FACING_MARGIN"]
@@ -57,11 +57,7 @@ def candidates(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], cull_backface
     """
     c = pos[faces]  # (F, 3, 4)
     x, y, z, w = ([c[:, k, i] for k in range(3)] for i in range(4))
-    every = lambda t: t[0] & t[1] & t[2]
-    outside = (every([x[k] > w[k] for k in range(3)]) | every([x[k] < -w[k] for k in range(3)])
-               | every([y[k] > w[k] for k in range(3)]) | every([y[k] < -w[k] for k in range(3)])
-               | every([z[k] < -w[k] for k in range(3)]) | every([z[k] > w[k] for k in range(3)]))
-    keep = ~outside
+    keep = ~frustum_outside(x, y, z, w)
     if cull_backfaces:
         t = [x[0] * (y[1] * w[2] - w[1] * y[2]), y[0] * (w[1] * x[2] - x[1] * w[2]),
              w[0] * (x[1] * y[2] - y[1] * x[2])]

@@ -32,7 +32,7 @@ from typing import NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Float, Int
 
 from sculptjax.errors import InputError
 from sculptjax.raster.binning import BIG, WINDOWS, RasterPlan, default_plan, raster_plan, triangle_levels
@@ -57,7 +57,8 @@ class Fragments(NamedTuple):
         bary_db: (B, H, W, 3, 2) derivatives of ``bary`` with respect to the pixel coordinates
             (d/dx along columns, d/dy down the rows), or None unless ``derivatives=True``.
         spilled: (B,) int32 number of triangles that did not fit their level's capacity in the
-            plan and ran on a bigger window or the full-screen path (correct, only slower).
+            plan and ran on a bigger window or the full-screen path, plus the compaction
+            candidates beyond ``plan.compact`` that ran in further passes (correct, only slower).
     """
 
     tri_id: Int[Array, "*B H W"]

@@ -14,7 +14,7 @@ inverse depth min-max normalised over the object pixels (nearest 1, farthest 0),
 from __future__ import annotations
 
 from functools import partial
-from typing import NamedTuple, Optional, Sequence, Tuple
+from typing import NamedTuple, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
