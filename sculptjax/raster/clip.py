@@ -24,10 +24,12 @@ from __future__ import annotations
 
 from typing import NamedTuple, Optional
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-__all__ = ["TriangleSetup", "triangle_setup", "needs_homogeneous", "frustum_outside", "pixel_ndc", "HOMOGENEOUS_LIMIT"]
+__all__ = ["TriangleSetup", "triangle_setup", "needs_homogeneous", "frustum_outside", "pixel_ndc",
+           "pixel_grid", "pixel_grid_ndc", "HOMOGENEOUS_LIMIT"]
 
 # A triangle whose projected vertices leave [-HOMOGENEOUS_LIMIT, HOMOGENEOUS_LIMIT] in NDC (or has
 # a vertex with w <= 0) is set up in homogeneous form and rasterized on the full-screen path.
@@ -74,6 +76,21 @@ def pixel_ndc(i, j, height: int, width: int):
     x = (2.0 * j.astype(jnp.float32) + 1.0) / width - 1.0
     y = 1.0 - (2.0 * i.astype(jnp.float32) + 1.0) / height
     return x, y
+
+
+def pixel_grid(height: int, width: int):
+    """Row and column of every pixel, flattened row-major: two (H*W,) int32 arrays.
+
+    From 2-D iotas: ``divmod`` of a flat iota was two separate 1M-pixel passes (~0.7 ms at
+    1024^2, with the sign corrections of floor division) where XLA fuses these into consumers."""
+    i = jax.lax.broadcasted_iota(jnp.int32, (height, width), 0).reshape(-1)
+    j = jax.lax.broadcasted_iota(jnp.int32, (height, width), 1).reshape(-1)
+    return i, j
+
+
+def pixel_grid_ndc(height: int, width: int):
+    """NDC (X, Y) of every pixel centre, flattened row-major: two (H*W,) arrays."""
+    return pixel_ndc(*pixel_grid(height, width), height, width)
 
 
 def frustum_outside(x, y, z, w) -> Bool[Array, "F"]:

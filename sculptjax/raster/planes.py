@@ -8,6 +8,11 @@ the corner weights rw_k, perspective-correct interpolation of a per-corner attri
 
 a ratio of two planes whose coefficients (P = sum_k (a_k - a_0) rw_k ea_k, ...) depend on the
 triangle only (rational linear interpolation, Olano & Greer 1997; what GPU rasterizers do).
+The denominator is the interpolated 1 / w, so its inverse is the clip w at the pixel, the
+camera-space depth of a perspective camera: no attribute planes are needed for depth. In the
+screen-space form (sum_k l_k = 1) it is written as rw_0 + sum_k (rw_k - rw_0) l_k, for the same
+reason as the attributes below; the homogeneous form (rw_k = 1, sum_k l_k = 1 / w) keeps the
+sum itself.
 Taking the attribute relative to its first corner keeps the rounding of thin (edge-on) triangles,
 whose edge terms are large and cancel, proportional to the attribute's variation over the
 triangle, not to its size (depth: 4e-5 -> 2e-6 relative at worst on a 100k-triangle mesh). It is
@@ -20,17 +25,20 @@ clip positions) and in the attributes.
 
 from __future__ import annotations
 
+from typing import Optional, Tuple
+
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from sculptjax.raster.clip import TriangleSetup, pixel_ndc
+from sculptjax.raster.clip import TriangleSetup, pixel_grid_ndc
 
 __all__ = ["attribute_planes", "eval_planes"]
 
 
-def attribute_planes(s: TriangleSetup, corners: Float[Array, "C 3 F"]) -> Float[Array, "R F1"]:
+def attribute_planes(s: TriangleSetup, corners: Optional[Float[Array, "C 3 F"]]) -> Float[Array, "R F1"]:
     """Per-triangle plane coefficients of C attributes: (5 + 4 C, F + 1) rows
-    ox, oy, Pd, Qd, Rd, then a_0, P, Q, R of each channel (the dummy last triangle gets zeros).
+    ox, oy, Pd, Qd, Rd (the 1 / w plane), then a_0, P, Q, R of each channel (the dummy last
+    triangle gets zeros); corners None gives the first five rows only (depth alone).
     One stacked array: returned as separate rows, XLA:CPU fused their arithmetic into the
     per-pixel gathers (the sums over corners then ran once per pixel, not once per triangle).
 
@@ -38,34 +46,45 @@ def attribute_planes(s: TriangleSetup, corners: Float[Array, "C 3 F"]) -> Float[
     ``attr.T[:, faces.T]``). Channel- and corner-major, like the setup's fields, so that every
     quantity is a contiguous (F,) row: with (F, 3) columns this took ~3x longer.
     """
-    a = jnp.pad(corners.astype(jnp.float32), ((0, 0), (0, 0), (0, 1)))  # (C, 3, F+1)
     # rw_k times each edge term, (3, F+1); sums over the three corners are written out: as
     # reductions over an axis of 3, XLA:CPU's kernel library took ~10 ms per row at F = 1e5
     wa, wb, wc = (s.rw * e for e in (s.ea, s.eb, s.ec))
     corner_sum = lambda q: q[0] + q[1] + q[2]
-    rows = [s.ox, s.oy, corner_sum(wa), corner_sum(wb), corner_sum(wc)]
+    drw = s.rw - s.rw[0:1]
+    den = [jnp.where(s.homogeneous, corner_sum(wk), corner_sum(drw * e))
+           for wk, e in ((wa, s.ea), (wb, s.eb), (wc, s.ec))]
+    den[2] = den[2] + jnp.where(s.homogeneous, 0.0, s.rw[0])
+    rows = [s.ox, s.oy] + den
+    if corners is None:
+        return jnp.stack(rows, 0)
+    a = jnp.pad(corners.astype(jnp.float32), ((0, 0), (0, 0), (0, 1)))  # (C, 3, F+1)
     for ac in a:
         rel = ac - ac[0:1]
         rows += [ac[0]] + [corner_sum(rel * wk) for wk in (wa, wb, wc)]
     return jnp.stack(rows, 0)
 
 
-def eval_planes(planes: Float[Array, "R F1"], tri_id: Int[Array, "H W"]) -> Float[Array, "H W C"]:
-    """Attributes of the visible triangle at every pixel centre, 0 where ``tri_id`` is -1.
+def eval_planes(planes: Float[Array, "R F1"], tri_id: Int[Array, "H W"]
+                ) -> Tuple[Float[Array, "H W C"], Float[Array, "H W"]]:
+    """Attributes and clip w (camera depth) of the visible triangle at every pixel centre, both
+    0 where ``tri_id`` is -1.
 
     planes: ``attribute_planes`` rows; tri_id: (H, W) from the rasterizer's visibility pass.
     One scalar gather per row and pixel (XLA:CPU fuses those into the arithmetic).
     """
     height, width = tri_id.shape
     n_ch = (planes.shape[0] - 5) // 4
-    i, j = jnp.divmod(jnp.arange(height * width, dtype=jnp.int32), width)
-    X, Y = pixel_ndc(i, j, height, width)
+    X, Y = pixel_grid_ndc(height, width)
     tid = tri_id.reshape(-1)
     t = jnp.maximum(tid, 0)
     c = [row.at[t].get(mode="promise_in_bounds") for row in planes]
     u, v = X - c[0], Y - c[1]
     den = c[2] * u + c[3] * v + c[4]
     inv = 1.0 / jnp.where(den == 0, 1.0, den)
+    hit = tid >= 0
+    depth = jnp.where(hit, inv, 0.0).reshape(height, width)
+    if not n_ch:
+        return jnp.zeros((height, width, 0), jnp.float32), depth
     out = jnp.stack([c[r] + (c[r + 1] * u + c[r + 2] * v + c[r + 3]) * inv
                      for r in range(5, 5 + 4 * n_ch, 4)], 1)
-    return jnp.where((tid >= 0)[:, None], out, 0.0).reshape(height, width, n_ch)
+    return jnp.where(hit[:, None], out, 0.0).reshape(height, width, n_ch), depth

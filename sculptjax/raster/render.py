@@ -215,9 +215,10 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
 
     # The per-pixel attributes, each with its channel count; every one comes from a single
     # pass over plane coefficients of the visible triangle (``planes``), not from barycentrics
-    # plus a gather of corner values per attribute.
+    # plus a gather of corner values per attribute. Depth needs none: it is the inverse of the
+    # planes' 1 / w denominator.
     channels = [(name, size) for name, size, on in (
-        ("depth", 1, want_depth), ("normals", 3, want_normals),
+        ("normals", 3, want_normals),
         ("colors", 3, want_rgb and len(textured) < len(scene.objects)),  # vertex colours
         ("uv", 2, bool(textured)), ("position", 3, want_rgb and shading == "official")) if on]
 
@@ -225,15 +226,18 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
         """(C, 3, len(fcs)) every channel at the corners of the triangles ``fcs`` (uv: ``uv_fcs``)."""
         at_corners = lambda attr, f_: attr.T[:, f_.T]
         # camera-space depth is the clip w: the projection's last row is (0, 0, -1, 0)
-        values = {"depth": lambda: pos[:, 3:4], "normals": lambda: normals_v, "colors": lambda: colors,
-                  "uv": lambda: uvs, "position": lambda: verts}
+        values = {"normals": lambda: normals_v, "colors": lambda: colors, "uv": lambda: uvs,
+                  "position": lambda: verts}
+        if not channels:
+            return None
         return jnp.concatenate([at_corners(values[name](), uv_fcs if name == "uv" else fcs)
                                 for name, _ in channels], 0)
 
     def full_planes(pos, hom=True):
         setup = triangle_setup(pos, faces, h, w, cull_backfaces, homogeneous=hom)
-        return setup, (attribute_planes(setup, corner_values(pos, faces, uv_faces)) if channels else None)
+        return setup, (attribute_planes(setup, corner_values(pos, faces, uv_faces)) if need_planes else None)
 
+    need_planes = bool(channels) or want_depth
     F, cap = faces.shape[0], plan.compact
     compact = 0 < cap < F
 
@@ -243,7 +247,7 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
             return (pos, None, None) + full_planes(pos, hom)
         comp = compaction(pos, faces, cull_backfaces)
         setup, ids = pass_setup(pos, faces, comp, 0, cap, h, w, cull_backfaces, hom)
-        if not channels:  # e.g. outputs=('mask',)
+        if not need_planes:  # e.g. outputs=('mask',)
             return pos, comp, ids, setup, None
         rows = jnp.minimum(ids[:-1], F - 1)
         uv_rows = uv_faces[rows] if textured else None
@@ -257,14 +261,14 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
         tri, zw, _ = _visibility(jax.lax.stop_gradient(setup), h, w, plan, ids, F, more)
         tri = tri.reshape(h, w)
         if planes is None:
-            values = None
+            values = plane_depth = None
         elif not compact:
-            values = eval_planes(planes, tri)
+            values, plane_depth = eval_planes(planes, tri)
         else:
             slots, overflow = pass_slots(comp, tri, cap)
             # a visible triangle outside pass 0: its attributes from the planes of all of them
-            values = jax.lax.cond(overflow, lambda: eval_planes(full_planes(pos)[1], tri),
-                                  lambda: eval_planes(planes, slots))
+            values, plane_depth = jax.lax.cond(overflow, lambda: eval_planes(full_planes(pos)[1], tri),
+                                               lambda: eval_planes(planes, slots))
         hit = tri >= 0
         mask = hit.astype(jnp.float32)
         attr, k = {}, 0
@@ -277,7 +281,7 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
             n = n / jnp.maximum(jnp.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
             n = jnp.where(hit[..., None], n, 0.0)
         if want_depth:
-            depth = attr["depth"][..., 0]
+            depth = plane_depth
             if "control_depth" in outputs:
                 control = control_depth_map(depth, mask)
         if want_rgb:
