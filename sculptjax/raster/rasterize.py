@@ -36,7 +36,8 @@ from jaxtyping import Array, Float, Int
 
 from sculptjax.errors import InputError
 from sculptjax.raster.binning import BIG, WINDOWS, RasterPlan, default_plan, raster_plan, triangle_levels
-from sculptjax.raster.clip import TriangleSetup, needs_homogeneous, pixel_ndc, triangle_setup
+from sculptjax.raster.clip import (TriangleSetup, needs_homogeneous, pixel_grid, pixel_grid_ndc, pixel_ndc,
+                                   triangle_setup)
 from sculptjax.raster.compact import compaction, pass_setup, pass_slots
 from sculptjax.raster.prefix import prefix_counts
 
@@ -211,7 +212,7 @@ def _full_screen(t: _WindowTable, ids, height: int, width: int):
     offsets from each triangle's first pixel, so a triangle covers the same pixels on either
     path and its image does not depend on the plan.
     """
-    i, j = jnp.divmod(jnp.arange(height * width, dtype=jnp.int32), width)
+    i, j = pixel_grid(height, width)
     f, ij = t.f[ids], t.ij[ids]
     dy = (i[None] - ij[:, 0:1]).astype(jnp.float32)
     dx = (j[None] - ij[:, 1:2]).astype(jnp.float32)
@@ -331,24 +332,29 @@ def _scatter_levels(kbuf, table: _WindowTable, levels, ids, F: int, pitch: int):
     return kbuf
 
 
-def _full_screen_merge(idbuf, zbuf, table: _WindowTable, big, ids, height: int, width: int):
-    """Merge the full-screen triangles ``big`` into the (H*W,) id and z/w buffers, in the keys'
-    order (nearer wins; equal z/w: the higher id)."""
+def _full_screen_keys(kbuf, table: _WindowTable, big, ids, F: int, height: int, width: int):
+    """Scatter-min the keys of the full-screen triangles ``big`` into the (H + pad, pitch) key
+    buffer (x64 mode), a ``while_loop`` over chunks: per chunk, the smallest key of its triangles
+    on every image pixel. The same order as the window levels (nearer wins; equal z/w: the
+    higher id). The loop carries the key buffer the levels already wrote, so when it makes no
+    trip nothing more is materialised; merged as decoded id and z/w buffers after the levels,
+    its (H*W,) loop state cost ~15 % of ``render`` at 1024^2 with no full-screen triangle."""
     big_idx, n_big, chunk = big
 
     def body(state):
-        k, zb, ib = state
+        k, kb = state
         rows_ = jax.lax.dynamic_slice(big_idx, (k * chunk,), (chunk,))
-        z = _full_screen(table, rows_, height, width)
-        best = jnp.argmin(z, axis=0)
-        zmin = jnp.min(z, axis=0)
-        gid = (rows_ if ids is None else ids[rows_])[best].astype(jnp.int32)
-        upd = (zmin < zb) | ((zmin == zb) & (zmin < jnp.inf) & (gid > ib))
-        return k + 1, jnp.where(upd, zmin, zb), jnp.where(upd, gid, ib)
+        gid = rows_ if ids is None else ids[rows_]
+        keys = _depth_keys(_full_screen(table, rows_, height, width), gid[:, None], F)
+        # rows one by one: a reduction over the short chunk axis is a slow kernel on XLA:CPU
+        kmin = keys[0]
+        for c in range(1, chunk):
+            kmin = jnp.minimum(kmin, keys[c])
+        img = jnp.minimum(kb[:height, :width], kmin.reshape(height, width))
+        zero = jnp.zeros((), jnp.int32)  # a Python 0 would be int64 here, and break vmap of grad
+        return k + 1, jax.lax.dynamic_update_slice(kb, img, (zero, zero))
 
-    _, zbuf, idbuf = jax.lax.while_loop(lambda st: st[0] * chunk < n_big, body,
-                                        (jnp.zeros((), jnp.int32), zbuf, idbuf))
-    return idbuf, zbuf
+    return jax.lax.while_loop(lambda st: st[0] * chunk < n_big, body, (jnp.zeros((), jnp.int32), kbuf))[1]
 
 
 def _visibility_pass(s: TriangleSetup, ids, F: int, height: int, width: int, plan: RasterPlan, prev=None):
@@ -369,9 +375,9 @@ def _visibility_pass(s: TriangleSetup, ids, F: int, height: int, width: int, pla
         if prev is not None:
             kbuf = kbuf.at[:height, :width].set(_depth_keys(prev[1], prev[0], F).reshape(height, width))
         kbuf = _scatter_levels(kbuf.reshape(-1), table, levels, ids, F, pitch)
-        idbuf, zbuf = _decode_keys(kbuf.reshape(height + pad, pitch)[:height, :width], F)
-    idbuf, zbuf = _full_screen_merge(idbuf.reshape(-1), zbuf.reshape(-1), table, big, ids, height, width)
-    return idbuf, zbuf, spilled
+        kbuf = _full_screen_keys(kbuf.reshape(height + pad, pitch), table, big, ids, F, height, width)
+        idbuf, zbuf = _decode_keys(kbuf[:height, :width], F)
+    return idbuf.reshape(-1), zbuf.reshape(-1), spilled
 
 
 def _visibility(s: TriangleSetup, height: int, width: int, plan: RasterPlan, ids=None, num_ids=None,
@@ -430,8 +436,7 @@ def _barycentrics(table: Float[Array, "11 F1"], tri_id, height: int, width: int,
     function 30.5 -> 7.7 ms at 1024^2). Gathering the triangle's setup, not its clip corners,
     saves re-deriving the edge functions per pixel (247 -> 222 ms for ``rasterize`` in 2026).
     """
-    i, j = jnp.divmod(jnp.arange(height * width, dtype=jnp.int32), width)
-    X, Y = pixel_ndc(i, j, height, width)
+    X, Y = pixel_grid_ndc(height, width)
     tid = tri_id.reshape(-1)
     hit = (tid >= 0)[:, None]
     t = jnp.maximum(tid, 0)  # < F + 1 always
