@@ -436,7 +436,13 @@ def _barycentrics(table: Float[Array, "11 F1"], tri_id, height: int, width: int,
     function 30.5 -> 7.7 ms at 1024^2). Gathering the triangle's setup, not its clip corners,
     saves re-deriving the edge functions per pixel (247 -> 222 ms for ``rasterize`` in 2026).
     """
-    X, Y = pixel_grid_ndc(height, width)
+    if derivatives:
+        # three passes read the pixel coordinates: from a materialised divmod they are computed
+        # once (`rasterize` UV 1024^2 with derivatives 0.93x the time of 2-D iotas)
+        i, j = jnp.divmod(jnp.arange(height * width, dtype=jnp.int32), width)
+        X, Y = pixel_ndc(i, j, height, width)
+    else:  # one pass: iotas fused into it (0.93-0.97x the time of the divmod)
+        X, Y = pixel_grid_ndc(height, width)
     tid = tri_id.reshape(-1)
     hit = (tid >= 0)[:, None]
     t = jnp.maximum(tid, 0)  # < F + 1 always
