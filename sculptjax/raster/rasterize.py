@@ -338,7 +338,7 @@ def _full_screen_keys(kbuf, table: _WindowTable, big, ids, F: int, height: int, 
     on every image pixel. The same order as the window levels (nearer wins; equal z/w: the
     higher id). The loop carries the key buffer the levels already wrote, so when it makes no
     trip nothing more is materialised; merged as decoded id and z/w buffers after the levels,
-    its (H*W,) loop state cost ~15 % of ``render`` at 1024^2 with no full-screen triangle."""
+    its (H*W,) loop state was paid on every call (docs/raster.md, design item 4)."""
     big_idx, n_big, chunk = big
 
     def body(state):
@@ -423,8 +423,10 @@ def _bary_at(c, X: Float[Array, "N"], Y: Float[Array, "N"]) -> Float[Array, "N 3
     u, v = X - c[0], Y - c[1]
     t = [c[2 + k] * u + c[5 + k] * v + c[8 + k] for k in range(3)]
     den = t[0] + t[1] + t[2]
-    den = jnp.where(den == 0, 1.0, den)
-    return jnp.stack([tk / den for tk in t], axis=1)
+    # one reciprocal per point: XLA:CPU then computes it in a pass of its own, where the
+    # quotients made every output element recompute all three planes
+    inv = 1.0 / jnp.where(den == 0, 1.0, den)
+    return jnp.stack([tk * inv for tk in t], axis=1)
 
 
 def _barycentrics(table: Float[Array, "11 F1"], tri_id, height: int, width: int, derivatives: bool):
