@@ -225,7 +225,6 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
     def corner_values(pos, fcs, uv_fcs):
         """(C, 3, len(fcs)) every channel at the corners of the triangles ``fcs`` (uv: ``uv_fcs``)."""
         at_corners = lambda attr, f_: attr.T[:, f_.T]
-        # camera-space depth is the clip w: the projection's last row is (0, 0, -1, 0)
         values = {"normals": lambda: normals_v, "colors": lambda: colors, "uv": lambda: uvs,
                   "position": lambda: verts}
         if not channels:
@@ -233,11 +232,12 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
         return jnp.concatenate([at_corners(values[name](), uv_fcs if name == "uv" else fcs)
                                 for name, _ in channels], 0)
 
+    need_planes = bool(channels) or want_depth  # the planes' first rows give the depth
+
     def full_planes(pos, hom=True):
         setup = triangle_setup(pos, faces, h, w, cull_backfaces, homogeneous=hom)
         return setup, (attribute_planes(setup, corner_values(pos, faces, uv_faces)) if need_planes else None)
 
-    need_planes = bool(channels) or want_depth
     F, cap = faces.shape[0], plan.compact
     compact = 0 < cap < F
 
