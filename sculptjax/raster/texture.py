@@ -74,6 +74,8 @@ def texture_mipmaps(image: Float[Array, "Ht Wt C"], max_levels: Optional[int] = 
 
 def _wrap(idx, n, wrap):
     if wrap == "repeat":
+        if isinstance(n, int) and n & (n - 1) == 0:
+            return idx & (n - 1)  # the same as mod for a power of two, without its sign fix-ups
         return jnp.mod(idx, n)
     return jnp.clip(idx, 0, n - 1)
 

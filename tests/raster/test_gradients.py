@@ -100,6 +100,17 @@ def test_texture_values(rng):
     uv = jnp.asarray(rng.random((10, 2)), jnp.float32)
     np.testing.assert_allclose(np.asarray(texture(img, uv + 1.0, wrap="repeat")),
                                np.asarray(texture(img, uv, wrap="repeat")), atol=1e-5)
+    # a power-of-two side wraps by a bit mask: against numpy's mod, negative indices included
+    img8 = rng.random((8, 16, 3)).astype(np.float32)
+    uv8 = np.concatenate([rng.random((20, 2)) * 3 - 1.5, [[0.01, 0.99], [0.999, 0.001]]]).astype(np.float32)
+    px, py = uv8[:, 0] * 16 - 0.5, (1 - uv8[:, 1]) * 8 - 0.5
+    x0, y0 = np.floor(px).astype(int), np.floor(py).astype(int)
+    fx, fy = (px - x0)[:, None], (py - y0)[:, None]
+    t = lambda y, x: img8[np.mod(y, 8), np.mod(x, 16)]
+    ref = ((t(y0, x0) * (1 - fx) + t(y0, x0 + 1) * fx) * (1 - fy)
+           + (t(y0 + 1, x0) * (1 - fx) + t(y0 + 1, x0 + 1) * fx) * fy)
+    np.testing.assert_allclose(np.asarray(texture(jnp.asarray(img8), jnp.asarray(uv8), wrap="repeat")), ref,
+                               atol=1e-5)
     far = texture(img, jnp.array([[-3.0, 0.5 - 0.5 / 4 * 0]], jnp.float32), wrap="clamp")
     assert np.allclose(np.asarray(far)[0], np.asarray(texture(img, jnp.array([[0.0, 0.5]]), wrap="clamp"))[0])
     # Mipmaps: lod 0 is bilinear; a footprint of 4 texels reads level 2 (box-filtered 4x4 blocks).
