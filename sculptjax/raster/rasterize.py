@@ -480,14 +480,13 @@ def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives)
     # the gather and recomputes it for every gathered value (that gather took 290 ms at 1024^2
     # in a profile, 12 ms now).
     F, cap = faces.shape[0], plan.compact
-    full_setup = lambda p: triangle_setup(p, faces, height, width, cull_backfaces)
+    full_setup = lambda p, hom=True: triangle_setup(p, faces, height, width, cull_backfaces, homogeneous=hom)
     if 0 < cap < F:  # compaction (compact.py): pass 0 of the candidates is set up here
         def tables(p, hom):
             comp = compaction(p, faces, cull_backfaces)
             return (p, comp) + pass_setup(p, faces, comp, 0, cap, height, width, cull_backfaces, hom)
     else:
-        tables = lambda p, hom: (p, None, triangle_setup(p, faces, height, width, cull_backfaces,
-                                                         homogeneous=hom), None)
+        tables = lambda p, hom: (p, None, full_setup(p, hom), None)
 
     def one(args):
         p, comp, s, ids = args
@@ -508,6 +507,8 @@ def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives)
                 lambda: _barycentrics(_bary_table(s), slots, height, width, derivatives))
         return Fragments(tid, bary, zw.reshape(height, width), db, spilled)
 
+    # views one after another (lax.map), not vmap: batching the scatters of the z-buffer made
+    # XLA:CPU's rasterizer ~1.5x slower even for a single view
     frags = jax.lax.map(one, _per_view_tables(tables, pos))
     return jax.tree_util.tree_map(lambda a: a[0], frags) if single else frags
 
