@@ -25,6 +25,8 @@ def clip_i_score(a, b, model=None, *, background: str = "white", batch_size: int
     """
     la, lb, single = pair_lists(a, b)
     m = resolve(model, "clip", background)
-    e = embed_batch(m, prepare(la + lb, m.spec), batch_size)
-    s = cosine_similarity(e[: len(la)], e[len(la):])
+    # Each side in its own batches, so that swapping a and b swaps the embeddings bit for bit.
+    ea = embed_batch(m, prepare(la, m.spec), batch_size)
+    eb = embed_batch(m, prepare(lb, m.spec), batch_size)
+    s = cosine_similarity(ea, eb)
     return float(s[0]) if single else s

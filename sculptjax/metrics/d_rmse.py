@@ -81,8 +81,10 @@ def d_rmse(coarse, enhanced, model=None, *, scaling: str = "raw", background: st
         raise ConfigError(f"depth scaling {scaling!r} is not one of {', '.join(SCALINGS)}")
     lc, le, single = pair_lists(coarse, enhanced, ("coarse", "enhanced"))
     m = resolve(model, "midas", background)
-    d = depth_batch(m, prepare(lc + le, m.spec), batch_size)
-    dc, de = d[: len(lc)], d[len(lc):]
+    # Each side in its own batches: swapping the arguments swaps the depth stacks bit for bit, so
+    # D-RMSE is symmetric by construction (a shared batch would put each image at another position).
+    dc = depth_batch(m, prepare(lc, m.spec), batch_size)
+    de = depth_batch(m, prepare(le, m.spec), batch_size)
     r = np.asarray(depth_rmse(jnp.asarray(dc), jnp.asarray(de), scaling), np.float64)
     out: Union[float, np.ndarray] = float(r[0]) if single else r
     return (out, dc, de) if return_depths else out

@@ -84,17 +84,19 @@ def evaluate(pairs: Sequence, *, dino=None, clip=None, midas=None, depth_scaling
     rgb = {k: [to_rgb(getattr(e, k), background) for e in ex] for k in ("input", "coarse", "enhanced")}
     rows = [dict(input=_name(e.input), coarse=_name(e.coarse), enhanced=_name(e.enhanced),
                  category=e.category, method=e.method) for e in ex]
-    n = len(ex)
     for kind, key in (("dino", "dino"), ("clip", "clip_i")):
         if key not in metrics:
             continue
         m = resolve(dino if kind == "dino" else clip, kind, background, allow_pickle)
-        emb = embed_batch(m, prepare(rgb["input"] + rgb["enhanced"], m.spec), batch_size)
-        for r, v in zip(rows, cosine_similarity(emb[:n], emb[n:])):
+        # Each side in its own batches, as in dino_score / clip_i_score (same values bit for bit).
+        ea = embed_batch(m, prepare(rgb["input"], m.spec), batch_size)
+        eb = embed_batch(m, prepare(rgb["enhanced"], m.spec), batch_size)
+        for r, v in zip(rows, cosine_similarity(ea, eb)):
             r[key] = float(v)
     if "d_rmse" in metrics:
         m = resolve(midas, "midas", background, allow_pickle)
-        d = depth_batch(m, prepare(rgb["coarse"] + rgb["enhanced"], m.spec), batch_size)
-        for r, v in zip(rows, np.asarray(depth_rmse(d[:n], d[n:], depth_scaling))):
+        dc = depth_batch(m, prepare(rgb["coarse"], m.spec), batch_size)
+        de = depth_batch(m, prepare(rgb["enhanced"], m.spec), batch_size)
+        for r, v in zip(rows, np.asarray(depth_rmse(dc, de, depth_scaling))):
             r["d_rmse"] = float(v)
     return rows

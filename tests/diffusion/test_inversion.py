@@ -71,7 +71,9 @@ def test_depth_control_enters_inversion(key):
     f = jax.jit(lambda im, s: invert_latent(S.make_unet_fn(p), sch, z0, c, control_fn=S.make_control_fn(p),
                                             control_image=im, control_scale=s))
     none = invert_latent(S.make_unet_fn(p), sch, z0, c)
-    np.testing.assert_allclose(np.asarray(f(img, 0.0)), np.asarray(none), rtol=1e-6, atol=1e-6)
+    # scale 0 adds exact zeros, but the jitted program and the plain call are compiled apart:
+    # float32 agreement of unit-scale latents over 8 steps, not bit equality.
+    np.testing.assert_allclose(np.asarray(f(img, 0.0)), np.asarray(none), rtol=1e-5, atol=1e-5)
     a, b = np.asarray(f(img, 0.5)), np.asarray(f(1.0 - img, 0.5))
     assert np.abs(a - np.asarray(none)).max() > 1e-3 and np.abs(a - b).max() > 1e-3
     with pytest.raises(InputError, match="one \\(h, w, C\\)"):

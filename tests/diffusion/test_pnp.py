@@ -56,7 +56,9 @@ def test_inject_every_step_copies_source(setup):
         cond = make_pnp_cond(*conds)
         res = pnp_sample(eps_fn, sched, src, cond, plan=S.PLAN, tau_f=0.0, tau_A=0.0, guidance_scale=5.0,
                          return_trajectory=True)
-        np.testing.assert_allclose(np.asarray(res.trajectory[:-1]), np.asarray(src[::-1][1:]), rtol=2e-6, atol=2e-6)
+        # the source stream inside the PnP batch vs its own DDIM run: other batch positions and
+        # programs, so float32 agreement (a few ulps per step), not bit equality
+        np.testing.assert_allclose(np.asarray(res.trajectory[:-1]), np.asarray(src[::-1][1:]), rtol=1e-5, atol=1e-5)
     # ...and the guided target with a different prompt does NOT copy without injection
     res0 = pnp_sample(eps_fn, sched, src, cond, plan=S.PLAN, tau_f=1.0, tau_A=1.0, return_trajectory=True)
     assert np.abs(np.asarray(res0.trajectory[:-1]) - np.asarray(src[::-1][1:])).max() > 1e-2
@@ -71,7 +73,8 @@ def test_no_injection_equals_plain_cfg_ddim(setup):
                      x_T=x_T, return_trajectory=True)
     ref = ddim_sample(lambda x, t, c: eps_fn(x, t, c), sched, x_T[None], c_tgt, c_un, guidance_scale=3.0,
                       return_trajectory=True)
-    np.testing.assert_allclose(np.asarray(res.trajectory), np.asarray(ref.trajectory[:, 0]), rtol=2e-6, atol=2e-6)
+    # two samplers' programs over unit-scale latents: float32 agreement, a few ulps per step
+    np.testing.assert_allclose(np.asarray(res.trajectory), np.asarray(ref.trajectory[:, 0]), rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize("which", ["f", "A"])

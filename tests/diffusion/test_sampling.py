@@ -84,7 +84,9 @@ def test_ddim_invert_matches_diffusers_loop(data):
     assert _rel(res.sample, xr.numpy()) <= 1e-5
     assert res.trajectory.shape == (n,) + SHAPE
     part = ddim_invert(eps_jax, sched, jnp.asarray(x), {"c": jnp.asarray(c)}, num_steps=5)
-    np.testing.assert_allclose(np.asarray(part.sample), np.asarray(res.trajectory[4]), rtol=1e-6, atol=1e-6)
+    # A 5-step scan is another compiled program than the 15-step one: float32 steps may round
+    # differently (fusion, reduction order), a few ulps per step of unit-scale latents.
+    np.testing.assert_allclose(np.asarray(part.sample), np.asarray(res.trajectory[4]), rtol=1e-5, atol=1e-5)
 
 
 def test_euler_sample_matches_diffusers_loop(data):

@@ -29,17 +29,28 @@ def test_identity_symmetry_batching(tiny_models, rng, kind):
     a, b = _images(rng, 3), _images(rng, 3)
     same = f(a, a, model)
     if kind == "midas":
-        np.testing.assert_allclose(same, 0.0, atol=1e-6)
+        np.testing.assert_array_equal(same, 0.0)  # both sides are the same batches: equal bits
     else:
         np.testing.assert_allclose(same, 1.0, atol=1e-6)
-    ab, ba = f(a, b, model), f(b, a, model)
-    np.testing.assert_allclose(ab, ba, rtol=1e-6, atol=1e-7)
+    # Exact by construction: each side runs in its own batches, so swapping the arguments swaps
+    # the embeddings / depth maps bit for bit, and the cosine / RMSE is symmetric in them.
+    np.testing.assert_array_equal(f(a, b, model), f(b, a, model))
+    ab = f(a, b, model)
     single = np.array([f(x, y, model) for x, y in zip(a, b)])
     assert isinstance(f(a[0], b[0], model), float)
-    np.testing.assert_allclose(ab, single, rtol=1e-5, atol=1e-6)
     if kind == "midas":
+        # A batch of 1 is another compiled program, whose float32 depths differ from the batched
+        # ones by a few ulps of the depth scale (the processor's FMA and reduction paths). RMSE is
+        # 1-Lipschitz in each map (|rmse(x, y) - rmse(x', y')| <= rms(x - x') + rms(y - y')), so
+        # the bound is absolute, in units of the depth magnitude: 2 maps * 1e-5 relative each.
+        _, dc, de = f0(a, b, model, batch_size=2, return_depths=True)
+        scale = max(np.abs(dc).max(), np.abs(de).max())
+        np.testing.assert_allclose(ab, single, rtol=0, atol=2e-5 * scale)
         assert np.all(ab > 0)
     else:
+        # Cosines of float32 embeddings from another batch shape: 1e-5 absolute is ~100 ulps of
+        # float32 at 1, the accumulated rounding of a few hundred-term dot products.
+        np.testing.assert_allclose(ab, single, rtol=0, atol=1e-5)
         assert np.all(ab < 1 - 1e-4)  # different images are told apart
 
 
@@ -51,9 +62,11 @@ def test_folder_paths_and_files(tiny_folders, tiny_models, rng, tmp_path):
         Image.fromarray(im).save(tmp_path / f"{i}.png")
         files.append(str(tmp_path / f"{i}.png"))
     from_arrays = dino_score(a, b, tiny_models["dino"])
+    # Same pixels and weights through the same program: equal to float32 rounding of the loader.
     np.testing.assert_allclose(dino_score(files, b, paths["dino"]), from_arrays, rtol=1e-6)
+    # A batch of one is another compiled program: cosines agree to float32 accumulation (see above).
     np.testing.assert_allclose(dino_score(np.stack([a[0]]), np.stack([b[0]]), tiny_models["dino"]),
-                               from_arrays[:1], rtol=1e-6)
+                               from_arrays[:1], rtol=0, atol=1e-5)
 
 
 def test_bad_input(tiny_folders, tiny_models, rng):

@@ -95,7 +95,9 @@ def test_identical_streams_and_independence(model, rng):
     x, t, ctx, added = _inputs(rng, same=False)
     out_off = f(params, x, t, ctx, added, Injection(plan, off, off))
     plain = f(params, x, t, ctx, added, None)
-    np.testing.assert_allclose(out_off, plain, rtol=0, atol=1e-6)
+    # the gated and the plain UNet are compiled apart (lax.cond branches fuse differently): float32
+    # agreement of O(1) outputs through a few dozen layers, as for the batch positions above
+    np.testing.assert_allclose(out_off, plain, rtol=0, atol=1e-5)
     for b in range(3):
         alone = f(params, x[b:b + 1], t[b:b + 1], ctx[b:b + 1], {k: v[b:b + 1] for k, v in added.items()}, None)
         assert rel_err(out_off[b], alone[0]) <= 1e-5

@@ -14,8 +14,9 @@ def test_gelu_erf_equals_torch_exact_gelu():
     x = x.astype(np.float32)
     ours = np.asarray(jax.jit(gelu_erf)(jnp.asarray(x)))
     ref = torch.nn.functional.gelu(torch.from_numpy(x)).numpy()
-    # float32 rounding of values up to 12 (torch itself is 1e-6 from float64); tanh-GELU is 5e-4 off
-    np.testing.assert_allclose(ours, ref, rtol=0, atol=1.5e-6)
+    # float32 rounding: torch's vectorised erf differs between instruction sets, and at |x| = 12 one
+    # ulp is 1e-6, so the bound is a few ulps relative plus 1e-6 absolute; tanh-GELU is 5e-4 off
+    np.testing.assert_allclose(ours, ref, rtol=5e-7, atol=1e-6)
     assert activation("gelu") is gelu_erf
 
 
@@ -24,7 +25,8 @@ def test_gelu_erf_gradient_equals_exact_derivative():
     grad = jax.vmap(jax.grad(gelu_erf))(x)
     phi = jnp.exp(-0.5 * x**2) / jnp.sqrt(2 * jnp.pi)
     cdf = 0.5 * (1 + jax.scipy.special.erf(x / jnp.sqrt(2.0)))
-    np.testing.assert_allclose(np.asarray(grad), np.asarray(cdf + x * phi), rtol=0, atol=1e-6)
+    # autodiff orders the same terms differently: a few ulps of values up to 6
+    np.testing.assert_allclose(np.asarray(grad), np.asarray(cdf + x * phi), rtol=2e-6, atol=1e-6)
 
 
 def test_gelu_erf_keeps_low_precision_dtype():

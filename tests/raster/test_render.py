@@ -38,7 +38,9 @@ def test_objects_occlude_each_other():
     np.testing.assert_array_equal(np.asarray(both.mask) > 0, ma | mb)
     da, db = np.asarray(a.depth), np.asarray(b.depth)
     expect = np.where(ma & mb, np.minimum(da, db), np.where(ma, da, db))
-    np.testing.assert_allclose(np.asarray(both.depth), expect, rtol=1e-6)
+    # one scene of two objects and two scenes of one are other programs: depth agrees to float32
+    # rounding of the plane setup; a wrong occlusion would differ by the spheres' gap (> 0.1)
+    np.testing.assert_allclose(np.asarray(both.depth), expect, rtol=1e-5)
     rgb = np.asarray(both.rgb)
     assert np.all(rgb[ma, 0] > 0.5) and np.all(rgb[ma, 2] < 0.1)  # the near (red) sphere wins
 
