@@ -39,8 +39,8 @@ def _command_modules():
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # argparse's own usage errors: one line, exit 2
-        self.print_usage(sys.stderr)
-        self.exit(2, f"sculptjax: error: {message}\n")
+        msg = " ".join(str(message).split())
+        self.exit(2, f"{self.prog}: error: {msg} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -3,6 +3,8 @@ coarse render with depth."""
 
 from __future__ import annotations
 
+from sculptjax.cli_options import finite_float, positive_int
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
@@ -18,8 +20,8 @@ def add_parser(sub) -> None:
     p.add_argument("spec", metavar="EDIT.yaml", help="edit spec")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--skeleton", default=None, help="skeleton JSON (names, parents, rest_transforms) for pose edits")
-    p.add_argument("--size", type=int, default=512, help="render side in pixels (default 512)")
-    p.add_argument("--background", type=float, nargs=3, default=None, metavar=("R", "G", "B"),
+    p.add_argument("--size", type=positive_int(1, 8192), default=512, help="render side in pixels (default 512)")
+    p.add_argument("--background", type=finite_float(0, 1), nargs=3, default=None, metavar=("R", "G", "B"),
                    help="background colour in [0, 1] (default black)")
     p.set_defaults(func=run)
 
@@ -43,39 +45,27 @@ def write_edit_outputs(result, out_dir, camera, background=None, *, stem: str = 
 
 
 def run(args) -> int:
-    import json
-    from pathlib import Path
-
     import numpy as np
 
     from sculptjax.core import Skeleton
     from sculptjax.deform import apply_edits, load_edit_spec, spec_camera
-    from sculptjax.errors import InputError
-    from sculptjax.io.atomic import atomic_path, ensure_writable_dir
+    from sculptjax.io.atomic import atomic_output_set, atomic_path, check_output_dir, relocate_paths
     from sculptjax.io.meshes import load_mesh
 
-    if not 1 <= args.size <= 8192:
-        raise InputError(f"--size must be in 1..8192, got {args.size}")
     spec = load_edit_spec(args.spec)
     mesh = load_mesh(args.mesh)
-    skeleton = None
-    if args.skeleton is not None:
-        sp = Path(args.skeleton)
-        if not sp.is_file():
-            raise InputError(f"skeleton file {sp} does not exist")
-        try:
-            skeleton = Skeleton.from_dict(json.loads(sp.read_text()))
-        except json.JSONDecodeError as e:
-            raise InputError(f"skeleton file {sp} is not valid JSON: {e}") from None
-    out = ensure_writable_dir(args.out)
+    skeleton = Skeleton.load(args.skeleton) if args.skeleton is not None else None
+    out = check_output_dir(args.out)
     cam = spec_camera(spec, args.size)
     result = apply_edits(spec, mesh, skeleton=skeleton, camera=cam)
     bg = None
     if args.background is not None:
-        bg = np.broadcast_to(np.clip(np.asarray(args.background, np.float32), 0, 1), (args.size, args.size, 3)).copy()
-    files, res = write_edit_outputs(result, out, cam, bg)
-    with atomic_path(out / "edit_log.txt") as tmp:
-        tmp.write_text("\n".join(result.log) + "\n")
+        bg = np.broadcast_to(np.asarray(args.background, np.float32), (args.size, args.size, 3)).copy()
+    with atomic_output_set(out) as stage:
+        files, res = write_edit_outputs(result, stage, cam, bg)
+        with atomic_path(stage / "edit_log.txt") as tmp:
+            tmp.write_text("\n".join(result.log) + "\n")
+    files = relocate_paths(files, stage, out)
     print(f"applied {len(spec.ops)} edits ({len(result.objects)} objects) -> {out}")
     for line in result.log:
         print(f"  {line}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from sculptjax.cli_options import finite_float
 from sculptjax.diffusion.enhance_models import SDXL_FOLDERS, find_enhance_weights
 
 
@@ -29,7 +30,7 @@ def add_parser(sub) -> None:
     p.add_argument("--weights", default=None, help="folder holding the model folders named above")
     p.add_argument("--lora", default=None, help="DreamBooth LoRA safetensors (diffusers format)")
     p.add_argument("--train-lora", action="store_true", help="train the DreamBooth LoRA on --input first")
-    p.add_argument("--azimuth", type=float, default=None, help="mesh azimuth of the edit (view suffix rule)")
+    p.add_argument("--azimuth", type=finite_float(), default=None, help="mesh azimuth of the edit (view suffix rule)")
     p.add_argument("--ablation", default="ours", help="baseline / ablation name (default: ours)")
     p.add_argument("--config", default=None, help="YAML file of EnhanceConfig")
     p.add_argument("--out", required=True, help="output folder")
@@ -58,7 +59,7 @@ def run(args) -> int:
     from sculptjax.config import config_to_dict, load_config
     from sculptjax.diffusion.enhance import ABLATIONS, EnhanceConfig
     from sculptjax.errors import ConfigError
-    from sculptjax.io.atomic import atomic_path, ensure_writable_dir
+    from sculptjax.io.atomic import atomic_output_set, atomic_path, check_output_dir
 
     if args.ablation not in ABLATIONS:
         raise ConfigError(f"--ablation {args.ablation!r} is not one of {sorted(ABLATIONS)}")
@@ -67,6 +68,8 @@ def run(args) -> int:
         extra["azimuth"] = args.azimuth
     extra = {k: list(v) if isinstance(v, tuple) else v for k, v in extra.items()}
     cfg = load_config(EnhanceConfig, args.config, args.overrides, extra=extra)
+    if cfg.mode == "dreambooth" and not (args.lora or args.train_lora):
+        raise ConfigError("--ablation dreambooth needs a LoRA: pass --lora FILE or --train-lora")
     photo, _ = _load(args.input, "--input")
     coarse, _ = _load(args.coarse, "--coarse")
     depth, _ = _load(args.depth, "--depth")
@@ -78,7 +81,7 @@ def run(args) -> int:
         pmask = (palpha if palpha is not None else prgb[..., 0]).astype(np.float32)
     background = _load(args.background, "--background")[0] if args.background else None
     found = find_enhance_weights(args.weights, cfg)
-    out = ensure_writable_dir(args.out)
+    out = check_output_dir(args.out)
 
     from sculptjax.diffusion.dreambooth import DreamBoothConfig, load_dreambooth_lora, save_dreambooth_lora
     from sculptjax.diffusion.enhance_models import load_enhance_weights, train_photo_lora
@@ -87,23 +90,23 @@ def run(args) -> int:
 
     t0 = time.perf_counter()
     base, controlnet, refiner = load_enhance_weights(found)
-    lora = None
-    if args.lora:
-        lora = load_dreambooth_lora(args.lora, base.unet.params)
-    elif args.train_lora:
-        lora = train_photo_lora(base, photo, cfg, DreamBoothConfig(seed=cfg.seed))
-        save_dreambooth_lora(Path(out) / "lora" / "pytorch_lora_weights.safetensors", lora)
-    if cfg.mode == "dreambooth" and lora is None:
-        raise ConfigError("--ablation dreambooth needs a LoRA: pass --lora FILE or --train-lora")
-    res = enhance_photo(base, photo=photo, coarse=coarse, control_depth=depth, mask=mask, cfg=cfg,
-                        controlnet=controlnet, refiner=refiner, lora=lora, photo_mask=pmask, background=background)
-    save_image(Path(out) / "enhanced.png", res.image)
-    save_image(Path(out) / "background.png", res.background)
-    report = {"prompt": res.prompt, "negative_prompt": res.negative_prompt, "ablation": args.ablation,
-              "seconds": round(time.perf_counter() - t0, 2), "config": config_to_dict(cfg),
-              "weights": {k: str(v) for k, v in found.items()}, "lora": args.lora or bool(args.train_lora)}
-    with atomic_path(Path(out) / "enhance.json") as tmp:
-        tmp.write_text(json.dumps(report, indent=1))
+    with atomic_output_set(out) as stage:
+        lora = None
+        if args.lora:
+            lora = load_dreambooth_lora(args.lora, base.unet.params)
+        elif args.train_lora:
+            lora = train_photo_lora(base, photo, cfg, DreamBoothConfig(seed=cfg.seed))
+            save_dreambooth_lora(stage / "lora" / "pytorch_lora_weights.safetensors", lora)
+        res = enhance_photo(base, photo=photo, coarse=coarse, control_depth=depth, mask=mask, cfg=cfg,
+                            controlnet=controlnet, refiner=refiner, lora=lora, photo_mask=pmask,
+                            background=background)
+        save_image(stage / "enhanced.png", res.image)
+        save_image(stage / "background.png", res.background)
+        report = {"prompt": res.prompt, "negative_prompt": res.negative_prompt, "ablation": args.ablation,
+                  "seconds": round(time.perf_counter() - t0, 2), "config": config_to_dict(cfg),
+                  "weights": {k: str(v) for k, v in found.items()}, "lora": args.lora or bool(args.train_lora)}
+        with atomic_path(stage / "enhance.json") as tmp:
+            tmp.write_text(json.dumps(report, indent=1))
     print(f"enhance: wrote {Path(out) / 'enhanced.png'} ({res.prompt!r})")
     return 0
 

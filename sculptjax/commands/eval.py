@@ -29,12 +29,14 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from sculptjax.errors import InputError
+    from sculptjax.io.atomic import check_output_dir
     from sculptjax.metrics import evaluate, load_manifest, summary_markdown, write_tables
 
     if args.batch_size < 1:
         raise InputError(f"--batch-size must be at least 1, got {args.batch_size}")
     metrics = tuple(m.strip() for m in args.metrics.split(",") if m.strip())
     examples = load_manifest(args.manifest)
+    check_output_dir(args.out)
     rows = evaluate(examples, dino=args.dino, clip=args.clip, midas=args.midas, depth_scaling=args.depth_scaling,
                     background=args.background, metrics=metrics, batch_size=args.batch_size,
                     allow_pickle=args.allow_pickle)

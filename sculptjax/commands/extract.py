@@ -34,30 +34,33 @@ def run(args) -> int:
     from rich.console import Console
 
     from sculptjax.config import config_to_dict, load_config
-    from sculptjax.extract.export import export_mesh
+    from sculptjax.extract.export import check_export_options, export_mesh
     from sculptjax.extract.pipeline import ExtractOptions, extract_textured_mesh
     from sculptjax.extract.sources import load_field
-    from sculptjax.io.atomic import atomic_path, ensure_writable_dir
+    from sculptjax.io.atomic import atomic_output_set, atomic_path, check_output_dir, relocate_paths
 
     console = Console(stderr=True)
     opts = load_config(ExtractOptions, args.config, list(args.overrides) + list(args.set_overrides))
     formats = tuple(f.strip() for f in args.formats.split(",") if f.strip())
-    out = ensure_writable_dir(args.out)
+    check_export_options(args.name, formats)
+    out = check_output_dir(args.out)
     t0 = time.perf_counter()
     field, kind = load_field(args.source, opts)
     t_load = time.perf_counter() - t0
     res = extract_textured_mesh(field, opts, progress=not args.no_progress)
     t0 = time.perf_counter()
-    paths = export_mesh(res.mesh, out, name=args.name, formats=formats)
-    timings = {"load": t_load, **res.timings, "export": time.perf_counter() - t0}
-    report = {"source": str(args.source), "loader": kind, "level": res.isosurface.level,
-              "density_range": list(res.isosurface.density_range),
-              "bbox": np.asarray(res.isosurface.bbox).tolist(), "vertices": res.mesh.num_vertices,
-              "faces": res.mesh.num_faces, "texture": list(np.asarray(res.mesh.texture).shape),
-              "files": paths, "seconds": {k: round(v, 3) for k, v in timings.items()},
-              "options": config_to_dict(opts)}
-    with atomic_path(Path(out) / "extract.json") as tmp:
-        tmp.write_text(json.dumps(report, indent=1))
+    with atomic_output_set(out) as stage:
+        paths = export_mesh(res.mesh, stage, name=args.name, formats=formats)
+        timings = {"load": t_load, **res.timings, "export": time.perf_counter() - t0}
+        paths = relocate_paths(paths, stage, out)
+        report = {"source": str(args.source), "loader": kind, "level": res.isosurface.level,
+                  "density_range": list(res.isosurface.density_range),
+                  "bbox": np.asarray(res.isosurface.bbox).tolist(), "vertices": res.mesh.num_vertices,
+                  "faces": res.mesh.num_faces, "texture": list(np.asarray(res.mesh.texture).shape),
+                  "files": paths, "seconds": {k: round(v, 3) for k, v in timings.items()},
+                  "options": config_to_dict(opts)}
+        with atomic_path(Path(stage) / "extract.json") as tmp:
+            tmp.write_text(json.dumps(report, indent=1))
     console.print(f"[bold]extract[/bold] ({kind}): {res.mesh.num_faces} faces, level {res.isosurface.level:.4g}")
     for k, v in timings.items():
         console.print(f"  {k:<28s}{v:8.2f} s")

@@ -59,7 +59,7 @@ def run(args) -> int:
     from rich.console import Console
 
     from sculptjax.config import config_to_yaml, load_config
-    from sculptjax.io.atomic import atomic_path, ensure_writable_dir
+    from sculptjax.io.atomic import atomic_path, check_output_dir, ensure_writable_dir
     from sculptjax.nerf.config import ReconstructConfig
     from sculptjax.nerf.train import train_guided
     from sculptjax.nerf.zero123 import load_zero123_guidance
@@ -67,11 +67,12 @@ def run(args) -> int:
     console = Console(stderr=True)
     cfg = load_config(ReconstructConfig, args.config, list(args.overrides) + list(args.set_overrides)).validate()
     rgb, mask = load_input(args.image, args.mask)
-    out = ensure_writable_dir(args.out)
+    check_output_dir(args.out)
     r = cfg.reference
     guidance = load_zero123_guidance(cfg.guidance.model, rgb, mask, elevation=r.elevation, azimuth=r.azimuth,
                                      distance=r.distance, guidance_scale=cfg.guidance.guidance_scale,
                                      sds=cfg.guidance.sds_config())
+    out = ensure_writable_dir(args.out)
     with atomic_path(out / "config.yaml") as tmp:
         tmp.write_text(config_to_yaml(cfg))
     state, history = train_guided(cfg, rgb, mask, guidance, out_dir=out, resume=args.resume)

@@ -85,9 +85,45 @@ class Skeleton:
                 "rest_transforms": np.asarray(self.rest_transforms).tolist()}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Skeleton":
+    def from_dict(cls, d, source: str = "skeleton") -> "Skeleton":
+        """From ``{names: [str], parents: [int], rest_transforms: [[4x4]]}``; ``source`` names the
+        file in every InputError (wrong types, a missing key, inconsistent lengths)."""
+        if not isinstance(d, dict):
+            raise InputError(f"{source}: a skeleton must be a JSON object with names, parents and "
+                             f"rest_transforms, got a {type(d).__name__}")
+        missing = [k for k in ("names", "parents", "rest_transforms") if k not in d]
+        if missing:
+            raise InputError(f"{source}: lacks the key {missing[0]!r} (need names, parents, rest_transforms)")
+        names, parents, rt = d["names"], d["parents"], d["rest_transforms"]
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise InputError(f"{source}: names must be a list of strings, got {names!r}"[:300])
+        if not isinstance(parents, list) or not all(isinstance(p, int) and not isinstance(p, bool)
+                                                    for p in parents):
+            raise InputError(f"{source}: parents must be a list of integers (-1 for a root), got {parents!r}"[:300])
+        if not isinstance(rt, list) or not all(_is_matrix4(m) for m in rt):
+            raise InputError(f"{source}: rest_transforms must be a list of 4x4 lists of numbers")
         try:
-            return cls.create(d["names"], d["parents"], rest_transforms=d["rest_transforms"])
-        except KeyError as e:
-            raise InputError(f"skeleton file lacks the key {e.args[0]!r} "
-                             "(need names, parents, rest_transforms)") from None
+            return cls.create(names, parents, rest_transforms=rt)
+        except InputError as e:
+            raise InputError(f"{source}: {e}") from None
+
+    @classmethod
+    def load(cls, path) -> "Skeleton":
+        """Read a skeleton JSON file (see ``from_dict``); every error names the file."""
+        import json
+        from pathlib import Path
+
+        p = Path(path)
+        if not p.is_file():
+            raise InputError(f"skeleton file {p} does not exist")
+        try:
+            d = json.loads(p.read_text())
+        except (ValueError, UnicodeDecodeError) as e:
+            raise InputError(f"skeleton file {p} is not valid JSON: {e}") from None
+        return cls.from_dict(d, source=f"skeleton file {p}")
+
+
+def _is_matrix4(m) -> bool:
+    num = lambda x: isinstance(x, (int, float)) and not isinstance(x, bool)  # noqa: E731
+    return isinstance(m, list) and len(m) == 4 and all(
+        isinstance(r, list) and len(r) == 4 and all(num(x) for x in r) for r in m)

@@ -155,15 +155,54 @@ def _check_kind(kind: str, value, op: EditOp, key: str):
             raise op.error("transform.scale must be a positive number", key)
 
 
+def _check_mapping_keys(node, source: str) -> None:
+    """Every mapping key of the YAML tree is a string, and no mapping repeats a key."""
+    stack = [node]
+    while stack:
+        n = stack.pop()
+        if isinstance(n, yaml.MappingNode):
+            seen: Dict[str, int] = {}
+            for kn, vn in n.value:
+                line = kn.start_mark.line + 1
+                if not (isinstance(kn, yaml.ScalarNode) and kn.tag == "tag:yaml.org,2002:str"):
+                    raise ConfigError(f"{source}:{line}: key {getattr(kn, 'value', kn)!r} must be a name "
+                                      "(a string), e.g. edits, camera, op")
+                if kn.value in seen:
+                    raise ConfigError(f"{source}:{line}: key {kn.value!r} appears twice in one mapping "
+                                      f"(first at line {seen[kn.value]}); keep one")
+                seen[kn.value] = line
+                stack.append(vn)
+        elif isinstance(n, yaml.SequenceNode):
+            stack.extend(n.value)
+
+
+def _parse_camera(cam_node, cam, source: str) -> Dict[str, float]:
+    allowed = {"elevation", "azimuth", "distance", "fovy"}
+    line = cam_node.start_mark.line + 1
+    if not isinstance(cam, dict) or set(cam) - allowed or not all(_is_num(v) and math.isfinite(v) for v in cam.values()):
+        raise ConfigError(f"{source}:{line}: camera must map {sorted(allowed)} to finite numbers")
+    key_lines = {kn.value: kn.start_mark.line + 1 for kn, _ in cam_node.value}
+    if "distance" in cam and not cam["distance"] > 0:
+        raise ConfigError(f"{source}:{key_lines['distance']}: camera distance must be positive, got {cam['distance']}")
+    if "fovy" in cam and not 0 < cam["fovy"] < 180:
+        raise ConfigError(f"{source}:{key_lines['fovy']}: camera fovy must be in (0, 180) degrees, got {cam['fovy']}")
+    return {k: float(v) for k, v in cam.items()}
+
+
 def parse_edit_spec(text: str, source: str = "<edit spec>", base_dir=None) -> EditSpec:
     """Parse YAML text into an EditSpec; every error names ``source:line``."""
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
+        if root is not None:
+            _check_mapping_keys(root, source)
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         line = mark.line + 1 if mark is not None else "?"
         raise ConfigError(f"{source}:{line}: invalid YAML: {getattr(e, 'problem', e)}") from None
+    if root is None:
+        raise ConfigError(f"{source}:1: the edit spec is empty; list operations under edits:, "
+                          "e.g. edits: [{op: rotate, degrees: 42}]")
     camera: Dict[str, float] = {}
     ops_node, ops_data = root, data
     if isinstance(data, dict):
@@ -178,17 +217,11 @@ def parse_edit_spec(text: str, source: str = "<edit spec>", base_dir=None) -> Ed
         ops_data = data["edits"]
         if "camera" in data:
             cam_node = next(vn for kn, vn in root.value if kn.value == "camera")
-            cam = data["camera"]
-            allowed = {"elevation", "azimuth", "distance", "fovy"}
-            if not isinstance(cam, dict) or set(cam) - allowed or not all(_is_num(v) and math.isfinite(v) for v in cam.values()):
-                raise ConfigError(f"{source}:{cam_node.start_mark.line + 1}: camera must map {sorted(allowed)} "
-                                  "to finite numbers")
-            camera = {k: float(v) for k, v in cam.items()}
-    if ops_data is None:
-        ops_data, ops_node = [], None
-    if not isinstance(ops_data, list):
-        line = ops_node.start_mark.line + 1 if ops_node is not None else 1
-        raise ConfigError(f"{source}:{line}: edits must be a list of operations like {{op: rotate, degrees: 42}}")
+            camera = _parse_camera(cam_node, data["camera"], source)
+    if not isinstance(ops_data, list) or not ops_data:
+        line = ops_node.start_mark.line + 1
+        raise ConfigError(f"{source}:{line}: edits must be a non-empty list of operations like "
+                          "{op: rotate, degrees: 42}")
     ops = []
     for item, node in zip(ops_data, ops_node.value if ops_node is not None else []):
         line = node.start_mark.line + 1

@@ -28,7 +28,7 @@ from sculptjax.pipeline.config import METHODS, PipelineConfig
 from sculptjax.pipeline.enhance_stage import enhance_params, enhance_weights, stage_enhance
 from sculptjax.pipeline.stages import StageResult, file_digest, run_stage
 
-__all__ = ["STAGES", "SculptResult", "sculpt", "sculpt_run", "load_pipeline_config"]
+__all__ = ["STAGES", "SculptResult", "check_sculpt_inputs", "sculpt", "sculpt_run", "load_pipeline_config"]
 
 STAGES = ("mask", "recenter", "reconstruct", "edit", "inpaint", "render", "enhance", "evaluate")
 
@@ -157,9 +157,7 @@ def _stage_edit(edit, skeleton, mesh_path):
         from sculptjax.io.meshes import load_mesh, save_mesh
 
         spec = load_edit_spec(edit)
-        sk = None
-        if skeleton is not None:
-            sk = Skeleton.from_dict(json.loads(Path(skeleton).read_text()))
+        sk = Skeleton.load(skeleton) if skeleton is not None else None
         res = apply_edits(spec, load_mesh(mesh_path), skeleton=sk)
         with atomic_path(d / "edit_log.txt") as tmp:
             tmp.write_text("\n".join(res.log) + "\n")
@@ -233,6 +231,32 @@ def _check_metric_weights(cfg):
 
 
 # ----------------------------------------------------------------------------------- driver
+def check_sculpt_inputs(image, edit, *, mask=None, mesh=None, skeleton=None, background=None,
+                        category: str = "") -> None:
+    """Read every input of a run once, before any stage: a bad file fails the run at once."""
+    from sculptjax.core import Skeleton
+    from sculptjax.deform import load_edit_spec
+    from sculptjax.io.meshes import load_mesh
+    from sculptjax.metrics.tables import CATEGORIES, normalize_category
+
+    for what, p in (("image", image), ("edit spec", edit), ("mask", mask), ("mesh", mesh),
+                    ("skeleton", skeleton), ("background", background)):
+        if p is not None and not Path(p).is_file():
+            raise InputError(f"{what} file {p} does not exist")
+    if category and normalize_category(category) not in CATEGORIES:
+        raise ConfigError(f"category {category!r} is not one of {list(CATEGORIES)}")
+    load_image(image)
+    if mask is not None:
+        load_mask(mask)
+    if background is not None:
+        load_image(background)
+    load_edit_spec(edit)
+    if skeleton is not None:
+        Skeleton.load(skeleton)
+    if mesh is not None:
+        load_mesh(mesh)
+
+
 def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=None, mesh=None,
            skeleton=None, background=None, category: str = "", console: Console | None = None,
            enhanced: Optional[np.ndarray] = None) -> SculptResult:
@@ -244,11 +268,9 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
     Raises MissingWeightsError when a stage's weights are missing (after writing what was done).
     """
     console = console or Console(stderr=True)
+    check_sculpt_inputs(image, edit, mask=mask, mesh=mesh, skeleton=skeleton, background=background,
+                        category=category)
     run_dir = ensure_writable_dir(run_dir)
-    for what, p in (("image", image), ("edit spec", edit), ("mask", mask), ("mesh", mesh),
-                    ("skeleton", skeleton), ("background", background)):
-        if p is not None and not Path(p).is_file():
-            raise InputError(f"{what} file {p} does not exist")
     case = {"class": class_name, "category": category}
     out = SculptResult(Path(run_dir))
     from sculptjax.config import config_to_dict

@@ -127,4 +127,4 @@ def test_edit_command_writes_mesh_render_and_depth(tmp_path):
     assert depth.shape == (64, 64) and depth.max() > 3.0 and depth[0, 0] == 0.0
     back = load_mesh(out / "edited.obj")
     assert back.num_faces == _bar().num_faces + 12
-    assert spec_camera(parse_edit_spec("camera: {elevation: 10}\nedits: []\n"), 64).height == 64
+    assert spec_camera(parse_edit_spec("camera: {elevation: 10}\nedits: [{op: scale, factor: 1}]\n"), 64).height == 64
