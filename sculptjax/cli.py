@@ -10,6 +10,7 @@ import argparse
 import importlib
 import pkgutil
 import sys
+import warnings
 
 from sculptjax import __version__
 from sculptjax.errors import SculptError
@@ -59,8 +60,13 @@ def main(argv=None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 2
+    def one_line_warning(message, category, filename, lineno, file=None, line=None):
+        print(f"sculptjax {args.command}: warning: {' '.join(str(message).split())}", file=sys.stderr)
+
     try:
-        rc = args.func(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = one_line_warning
+            rc = args.func(args)
     except SculptError as e:
         msg = " ".join(str(e).split())
         print(f"sculptjax {args.command}: error: {msg}", file=sys.stderr)

@@ -81,9 +81,30 @@ def load_config(schema: Type[T], yaml_path=None, overrides: Iterable[str] = (), 
         except OmegaConfBaseException as e:
             raise _explain(e, "command-line override") from None
     try:
-        return OmegaConf.to_object(cfg)
+        obj = OmegaConf.to_object(cfg)
     except OmegaConfBaseException as e:
         raise _explain(e, "config") from None
+    _check_finite(obj, "")
+    return obj
+
+
+def _check_finite(obj: Any, prefix: str) -> None:
+    """ConfigError naming the first float field (at any depth) that is NaN or inf."""
+    import math
+
+    if dataclasses.is_dataclass(obj):
+        items = [(f.name, getattr(obj, f.name)) for f in dataclasses.fields(obj)]
+    elif isinstance(obj, dict):
+        items = list(obj.items())
+    elif isinstance(obj, (list, tuple)):
+        items = list(enumerate(obj))
+    else:
+        return
+    for k, v in items:
+        key = f"{prefix}{k}" if isinstance(k, str) else f"{prefix.rstrip('.')}[{k}]"
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(f"config key {key!r} must be a finite number, got {v}")
+        _check_finite(v, f"{key}.")
 
 
 def config_to_dict(cfg: Any) -> dict:

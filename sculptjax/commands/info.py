@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import importlib.metadata as md
-import os
-from pathlib import Path
 
 # Model folders the stages look for, by role: (repo id, what needs it).
 KNOWN_MODELS = {
@@ -34,7 +32,7 @@ def run(args) -> int:
 
     from sculptjax import __version__
     from sculptjax.errors import MissingWeightsError
-    from sculptjax.io.weights import resolve_model_dir
+    from sculptjax.io.weights import hf_cache_dir, resolve_model_dir
 
     print(f"sculptjax {__version__}")
     print("packages:")
@@ -44,7 +42,7 @@ def run(args) -> int:
         except md.PackageNotFoundError:
             print(f"  {name:14s} (not installed)")
     print(f"devices: {', '.join(str(d) for d in jax.devices())} (backend {jax.default_backend()})")
-    cache = os.environ.get("HF_HUB_CACHE") or str(Path(os.environ.get("HF_HOME", "~/.cache/huggingface")).expanduser() / "hub")
+    cache = hf_cache_dir()
     print(f"model folders (local Hugging Face cache {cache}; never downloaded):")
     for role, (repo, used_by) in KNOWN_MODELS.items():
         try:

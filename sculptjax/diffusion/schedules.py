@@ -18,14 +18,14 @@ for Euler), so they are bit-identical.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 from typing import Any, Mapping, Optional
 
 import numpy as np
 
-from sculptjax.errors import ConfigError, InputError
+from sculptjax.errors import ConfigError
+from sculptjax.io.config_json import read_config_json
 
 __all__ = [
     "ScheduleConfig",
@@ -123,13 +123,7 @@ def load_schedule_config(path) -> ScheduleConfig:
     p = Path(path)
     if p.is_dir():
         p = p / "scheduler_config.json"
-    if not p.is_file():
-        raise InputError(f"scheduler config {p} does not exist")
-    try:
-        d = json.loads(p.read_text())
-    except ValueError as e:
-        raise ConfigError(f"{p} is not valid JSON: {e}") from None
-    return ScheduleConfig.from_dict(d, source=str(p))
+    return ScheduleConfig.from_dict(read_config_json(p, "scheduler config"), source=str(p))
 
 
 def _betas_for_alpha_bar(n: int, max_beta: float = 0.999) -> np.ndarray:

@@ -45,9 +45,13 @@ def load_image(path) -> Tuple[np.ndarray, Optional[np.ndarray]]:
         with Image.open(p) as im:
             im.load()
             return _pil_to_float(im, p)
+    except InputError:
+        raise
     except UnidentifiedImageError:
         raise InputError(f"{p} is not a readable image (PNG, JPEG or EXR expected)") from None
-    except OSError as e:
+    except Image.DecompressionBombError as e:
+        raise InputError(f"image {p} is too large to read safely: {e}") from None
+    except (OSError, SyntaxError, ValueError, EOFError) as e:  # PIL's errors for corrupt files
         raise InputError(f"cannot read image {p}: {e}") from None
 
 

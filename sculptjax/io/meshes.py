@@ -9,6 +9,7 @@ UVs follow trimesh/OBJ (v = 0 at the bottom of the texture image).
 from __future__ import annotations
 
 import io
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -90,7 +91,33 @@ def load_mesh(path) -> Mesh:
         loaded = geoms[0] if len(geoms) == 1 else trimesh.util.concatenate(geoms)
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise InputError(f"{p} contains no triangles")
-    return trimesh_to_mesh(loaded, source=str(p))
+    if p.suffix.lower() == ".obj":
+        _warn_missing_materials(p)
+    mesh = trimesh_to_mesh(loaded, source=str(p))
+    v = np.asarray(mesh.vertices, np.float64)[np.asarray(mesh.faces)]
+    if not np.any(np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=-1) > 0):
+        raise InputError(f"{p}: every triangle has zero area (coincident or collinear vertices): "
+                         "there is no surface to render or edit")
+    return mesh
+
+
+def _warn_missing_materials(p: Path) -> None:
+    """Warn for each ``mtllib`` of an OBJ that does not exist (the mesh then loads untextured)."""
+    try:
+        fh = open(p, errors="replace")
+    except OSError:
+        return
+    with fh:
+        names = []
+        for line in fh:  # material libraries come before the faces
+            if line.startswith("f "):
+                break
+            if line.startswith("mtllib"):
+                names.append(line[len("mtllib"):].strip())
+    for name in names:
+        if name and not (p.parent / name).is_file():
+            warnings.warn(f"{p}: material library {name!r} (mtllib) is missing; the mesh loads "
+                          "without its texture", UserWarning, stacklevel=3)
 
 
 def mesh_to_trimesh(mesh: Mesh, name: str = "material", with_uvs: bool = True) -> trimesh.Trimesh:

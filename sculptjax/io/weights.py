@@ -18,7 +18,11 @@ import numpy as np
 
 from sculptjax.errors import MissingWeightsError, WeightsError
 
-__all__ = ["load_safetensors", "save_safetensors", "load_weights", "resolve_model_dir"]
+__all__ = ["load_safetensors", "save_safetensors", "load_weights", "resolve_model_dir", "hf_cache_dir",
+           "check_finite_weights"]
+
+# Set to 1 to load weights that hold NaN or inf (they are refused by default).
+ALLOW_NONFINITE_ENV = "SCULPTJAX_ALLOW_NONFINITE_WEIGHTS"
 
 _DTYPES = {
     "F64": np.float64, "F32": np.float32, "F16": np.float16, "BF16": ml_dtypes.bfloat16,
@@ -27,37 +31,71 @@ _DTYPES = {
 _PICKLE_SUFFIXES = (".bin", ".ckpt", ".pt", ".pth", ".pkl")
 
 
-def load_safetensors(path) -> Dict[str, np.ndarray]:
-    """Read every tensor of a .safetensors file into a dict of numpy arrays (names as stored)."""
+def load_safetensors(path, allow_nonfinite: bool | None = None) -> Dict[str, np.ndarray]:
+    """Read every tensor of a .safetensors file into a dict of numpy arrays (names as stored).
+
+    A header whose offsets run past the end of the file (a truncated download) or disagree with a
+    tensor's shape raises WeightsError naming the tensor; so does a float tensor holding NaN or
+    inf, unless ``allow_nonfinite`` (default: the ``SCULPTJAX_ALLOW_NONFINITE_WEIGHTS`` variable).
+    """
     path = Path(path)
     if path.suffix in _PICKLE_SUFFIXES:
         raise WeightsError(f"{path} is a pickle checkpoint; use load_weights(..., allow_pickle=True) "
                            "if you trust it, or convert it to safetensors")
     if not path.is_file():
         raise MissingWeightsError(f"weight file {path} does not exist")
-    with open(path, "rb") as fh:
-        head = fh.read(8)
-        if len(head) != 8:
-            raise WeightsError(f"{path} is too short to be a safetensors file")
-        (n,) = struct.unpack("<Q", head)
-        if n > os.path.getsize(path):
-            raise WeightsError(f"{path} has a corrupt safetensors header (length {n})")
-        try:
-            header = json.loads(fh.read(n))
-        except ValueError:
-            raise WeightsError(f"{path} has a safetensors header that is not JSON") from None
-        data = fh.read()
-    out = {}
-    for name, info in header.items():
-        if name == "__metadata__":
-            continue
-        dt = _DTYPES.get(info["dtype"])
-        if dt is None:
-            raise WeightsError(f"{path}: tensor {name!r} has unsupported dtype {info['dtype']}")
-        a, b = info["data_offsets"]
-        arr = np.frombuffer(data[a:b], dtype=dt).reshape(info["shape"])
-        out[name] = arr.copy()
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+            if len(head) != 8:
+                raise WeightsError(f"{path} is too short to be a safetensors file")
+            (n,) = struct.unpack("<Q", head)
+            if n > os.path.getsize(path) - 8:
+                raise WeightsError(f"{path} has a corrupt safetensors header (length {n})")
+            try:
+                header = json.loads(fh.read(n))
+            except ValueError:
+                raise WeightsError(f"{path} has a safetensors header that is not JSON") from None
+            data = fh.read()
+    except OSError as e:
+        raise WeightsError(f"cannot read weight file {path}: {e.strerror or e}") from None
+    if not isinstance(header, dict):
+        raise WeightsError(f"{path} has a safetensors header that is not a JSON object")
+    out = {name: _tensor_of(path, name, info, data) for name, info in header.items() if name != "__metadata__"}
+    check_finite_weights(out, str(path), allow_nonfinite)
     return out
+
+
+def _tensor_of(path: Path, name: str, info, data: bytes) -> np.ndarray:
+    try:
+        dt = _DTYPES.get(info["dtype"])
+        shape = [int(d) for d in info["shape"]]
+        a, b = (int(x) for x in info["data_offsets"])
+    except (KeyError, TypeError, ValueError):
+        raise WeightsError(f"{path}: tensor {name!r} has a malformed header entry {info!r}"[:300]) from None
+    if dt is None:
+        raise WeightsError(f"{path}: tensor {name!r} has unsupported dtype {info['dtype']}")
+    if b > len(data):
+        raise WeightsError(f"{path} is truncated: tensor {name!r} ends at byte {b} of the data but the file "
+                           f"holds {len(data)}; download it again")
+    if not 0 <= a <= b or b - a != int(np.prod(shape)) * np.dtype(dt).itemsize:
+        raise WeightsError(f"{path}: tensor {name!r} spans bytes {a}..{b}, which does not fit its shape "
+                           f"{shape} of {info['dtype']}: the file is corrupt")
+    return np.frombuffer(data[a:b], dtype=dt).reshape(shape).copy()
+
+
+def check_finite_weights(tensors: Dict[str, np.ndarray], where: str, allow_nonfinite: bool | None = None) -> None:
+    """WeightsError naming the first float tensor that holds NaN or inf (unless allowed)."""
+    if allow_nonfinite is None:
+        allow_nonfinite = os.environ.get(ALLOW_NONFINITE_ENV, "") not in ("", "0")
+    if allow_nonfinite:
+        return
+    for name, arr in tensors.items():
+        a = np.asarray(arr)
+        if a.dtype.kind == "f" or a.dtype == ml_dtypes.bfloat16:
+            if not np.isfinite(a).all():
+                raise WeightsError(f"{where}: tensor {name!r} holds NaN or inf; the weights are broken. "
+                                   f"Set {ALLOW_NONFINITE_ENV}=1 to load them anyway")
 
 
 def save_safetensors(path, tensors: Dict[str, np.ndarray], metadata: Dict[str, str] | None = None) -> None:
@@ -71,8 +109,10 @@ def save_safetensors(path, tensors: Dict[str, np.ndarray], metadata: Dict[str, s
         save_file(arrays, str(tmp), metadata=metadata)
 
 
-def load_weights(path, allow_pickle: bool = False) -> Dict[str, np.ndarray]:
-    """Load safetensors, or (only with ``allow_pickle=True``) a torch pickle checkpoint."""
+def load_weights(path, allow_pickle: bool = False, allow_nonfinite: bool | None = None) -> Dict[str, np.ndarray]:
+    """Load safetensors, or (only with ``allow_pickle=True``) a torch pickle checkpoint.
+
+    ``allow_nonfinite``: as for ``load_safetensors``."""
     path = Path(path)
     if path.suffix in _PICKLE_SUFFIXES:
         if not allow_pickle:
@@ -84,8 +124,19 @@ def load_weights(path, allow_pickle: bool = False) -> Dict[str, np.ndarray]:
 
         sd = torch.load(path, map_location="cpu", weights_only=True)
         sd = sd.get("state_dict", sd)
-        return {k: v.float().numpy() if v.dtype == torch.bfloat16 else v.numpy() for k, v in sd.items()}
-    return load_safetensors(path)
+        out = {k: v.float().numpy() if v.dtype == torch.bfloat16 else v.numpy() for k, v in sd.items()}
+        check_finite_weights(out, str(path), allow_nonfinite)
+        return out
+    return load_safetensors(path, allow_nonfinite)
+
+
+def hf_cache_dir() -> Path:
+    """The local Hugging Face hub cache: ``$HF_HUB_CACHE``, else ``$HF_HOME/hub``, else
+    ``~/.cache/huggingface/hub`` (the folder is never created or filled by sculptjax)."""
+    hub = os.environ.get("HF_HUB_CACHE")
+    if hub:
+        return Path(hub).expanduser()
+    return Path(os.environ.get("HF_HOME", "~/.cache/huggingface")).expanduser() / "hub"
 
 
 def resolve_model_dir(path_or_repo_id: str, subfolder: str | None = None) -> Path:
@@ -100,8 +151,7 @@ def resolve_model_dir(path_or_repo_id: str, subfolder: str | None = None) -> Pat
             raise MissingWeightsError(f"{p} has no subfolder {subfolder!r}")
         return out
     if "/" in str(path_or_repo_id) and not str(path_or_repo_id).startswith((".", "/")):
-        cache = Path(os.environ.get("HF_HUB_CACHE") or Path(os.environ.get("HF_HOME", "~/.cache/huggingface")).expanduser() / "hub")
-        repo = cache.expanduser() / ("models--" + str(path_or_repo_id).replace("/", "--"))
+        repo = hf_cache_dir() / ("models--" + str(path_or_repo_id).replace("/", "--"))
         snaps = repo / "snapshots"
         if snaps.is_dir():
             ref = repo / "refs" / "main"

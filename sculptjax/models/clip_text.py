@@ -22,7 +22,6 @@ for CLIPTextModel) both load.
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import NamedTuple, Optional, Tuple
 
@@ -32,6 +31,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Int
 
 from sculptjax.errors import ConfigError, MissingWeightsError
+from sculptjax.io.config_json import read_config_json
 from sculptjax.models.layers import activation
 
 __all__ = ["CLIPTextConfig", "CLIPTextEncoder", "CLIPTextOutput", "load_text_encoder", "read_clip_text_config",
@@ -227,11 +227,8 @@ def read_clip_text_config(folder, with_projection: Optional[bool] = None) -> CLI
     p = Path(folder) / "config.json"
     if not p.is_file():
         raise MissingWeightsError(f"{folder} has no config.json: not a transformers CLIP text encoder folder")
-    try:
-        d = json.loads(p.read_text())
-    except ValueError as e:
-        raise ConfigError(f"{p} is not valid JSON: {e}") from None
-    return CLIPTextConfig.from_dict(d, source=str(p), with_projection=with_projection)
+    return CLIPTextConfig.from_dict(read_config_json(p, "CLIP text config"), source=str(p),
+                                    with_projection=with_projection)
 
 
 def _key_map(k: str) -> Optional[str]:

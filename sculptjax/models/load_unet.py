@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from sculptjax.errors import MissingWeightsError, WeightsError
+from sculptjax.io.config_json import read_config_json
 from sculptjax.io.weights import load_weights, resolve_model_dir
 from sculptjax.models.convert import torch_to_flax
 from sculptjax.models.unet import UNet2DCondition
@@ -93,8 +94,8 @@ def load_controlnet(path, dtype=jnp.float32, *, variant: Optional[str] = None, a
 
     folder = find_component_dir(path, "controlnet")
     cfg_path = folder / "config.json"
-    d = json.loads(cfg_path.read_text())
-    cfg = UNetConfig.from_dict(d, source=str(cfg_path), controlnet=True)
+    cfg = UNetConfig.from_dict(read_config_json(cfg_path, "ControlNet config"), source=str(cfg_path),
+                               controlnet=True)
     module = ControlNet(cfg, dtype=dtype)
     args, kwargs = module.example_inputs((1, 8, 8))
     template = _template(module, args, kwargs)

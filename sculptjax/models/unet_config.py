@@ -14,11 +14,11 @@ Resolution rules (diffusers):
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any, Dict, Optional, Tuple
 
 from sculptjax.errors import ConfigError
+from sculptjax.io.config_json import check_config_types, read_config_json
 from sculptjax.models.unet_blocks import BlockSpec
 
 __all__ = ["UNetConfig"]
@@ -34,6 +34,24 @@ _UNSUPPORTED = {
     "time_embedding_type": "positional", "time_cond_proj_dim": None, "attention_type": "default",
     "class_embeddings_concat": False, "cross_attention_norm": None, "time_embedding_act_fn": None,
     "timestep_post_act": None, "time_embedding_dim": None,
+}
+
+
+# The type of every config.json field the UNet reads (sculptjax.io.config_json kinds).
+_KINDS = {
+    "in_channels": "int", "out_channels": "int", "down_block_types": "strs", "up_block_types": "strs",
+    "mid_block_type": "str|null", "block_out_channels": "ints", "layers_per_block": "int|ints",
+    "transformer_layers_per_block": "int|intss", "reverse_transformer_layers_per_block": "intss|null",
+    "attention_head_dim": "int|ints|null", "num_attention_heads": "int|ints|null",
+    "cross_attention_dim": "int|ints", "only_cross_attention": "bool|bools",
+    "mid_block_only_cross_attention": "bool|null", "norm_num_groups": "int|null", "norm_eps": "num",
+    "act_fn": "str", "use_linear_projection": "bool|null", "resnet_time_scale_shift": "str",
+    "resnet_skip_time_act": "bool|null", "resnet_out_scale_factor": "num", "downsample_padding": "int",
+    "mid_block_scale_factor": "num", "flip_sin_to_cos": "bool|null", "freq_shift": "num",
+    "conv_in_kernel": "int", "conv_out_kernel": "int", "addition_embed_type": "str|null",
+    "addition_time_embed_dim": "int|null", "projection_class_embeddings_input_dim": "int|null",
+    "conditioning_channels": "int", "conditioning_embedding_out_channels": "ints",
+    "global_pool_conditions": "bool|null", "controlnet_conditioning_channel_order": "str",
 }
 
 
@@ -80,16 +98,13 @@ class UNetConfig:
     @classmethod
     def from_file(cls, path) -> "UNetConfig":
         path = Path(path)
-        if not path.is_file():
-            raise ConfigError(f"{path} does not exist: a diffusers model folder needs a config.json")
-        try:
-            d = json.loads(path.read_text())
-        except ValueError as e:
-            raise ConfigError(f"{path} is not valid JSON: {e}") from None
-        return cls.from_dict(d, source=str(path))
+        return cls.from_dict(read_config_json(path, "diffusers config"), source=str(path))
 
     @classmethod
     def from_dict(cls, d: Dict[str, Any], source: str = "<config>", controlnet: bool = False) -> "UNetConfig":
+        if not isinstance(d, dict):
+            raise ConfigError(f"{source}: a diffusers config must be a JSON object, got a {type(d).__name__}")
+        check_config_types(d, _KINDS, source)
         for k, default in _UNSUPPORTED.items():
             if d.get(k, default) != default:
                 raise ConfigError(f"{source}: {k}={d[k]!r} is not supported by sculptjax's UNet "

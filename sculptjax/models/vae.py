@@ -14,7 +14,6 @@ The flax module tree mirrors diffusers' torch names (``encoder.down_blocks.0.res
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import NamedTuple, Optional, Tuple
 
@@ -24,6 +23,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError, InputError
+from sculptjax.io.config_json import check_config_types, read_config_json
 from sculptjax.models.attention import scaled_dot_product_attention
 from sculptjax.models.layers import Downsample2D, GroupNorm, Upsample2D, activation, conv2d
 from sculptjax.models.resnet import ResnetBlock2D
@@ -34,6 +34,16 @@ __all__ = ["VAEConfig", "AutoencoderKL", "DiagonalGaussian", "vae_encode", "vae_
 # diffusers renamed the VAE attention parameters (query/key/value/proj_attn -> to_q/...); old files
 # (e.g. many SD 1.x checkpoints) still carry the old names, which diffusers maps on load too.
 _LEGACY_ATTN = {".query.": ".to_q.", ".key.": ".to_k.", ".value.": ".to_v.", ".proj_attn.": ".to_out.0."}
+
+
+# The type of every config.json field VAEConfig reads (sculptjax.io.config_json kinds).
+_VAE_KINDS = {
+    "in_channels": "int", "out_channels": "int", "down_block_types": "strs", "up_block_types": "strs",
+    "block_out_channels": "ints", "layers_per_block": "int", "act_fn": "str", "latent_channels": "int",
+    "norm_num_groups": "int", "sample_size": "int|ints", "scaling_factor": "num", "shift_factor": "num|null",
+    "latents_mean": "nums|null", "latents_std": "nums|null", "force_upcast": "bool",
+    "use_quant_conv": "bool", "use_post_quant_conv": "bool", "mid_block_add_attention": "bool",
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +72,7 @@ class VAEConfig:
     @classmethod
     def from_dict(cls, d, source: str = "VAE config") -> "VAEConfig":
         """From a ``config.json`` dict; an unknown block type or a wrong type raises ConfigError."""
+        check_config_types(d, _VAE_KINDS, source)
         if d.get("_class_name", "AutoencoderKL") != "AutoencoderKL":
             raise ConfigError(f"{source}: _class_name is {d['_class_name']!r}, expected 'AutoencoderKL'")
         fields = {f.name for f in dataclasses.fields(cls)}
@@ -371,13 +382,7 @@ def vae_tiled_decode(module: AutoencoderKL, params, z: Float[Array, "B h w c"], 
 def read_vae_config(folder) -> VAEConfig:
     """VAEConfig from ``folder/config.json``."""
     p = Path(folder) / "config.json"
-    if not p.is_file():
-        raise ConfigError(f"VAE folder {folder} has no config.json")
-    try:
-        d = json.loads(p.read_text())
-    except ValueError as e:
-        raise ConfigError(f"{p} is not valid JSON: {e}") from None
-    return VAEConfig.from_dict(d, source=str(p))
+    return VAEConfig.from_dict(read_config_json(p, "VAE config"), source=str(p))
 
 
 def _legacy_key(k: str) -> str:

@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sculptjax.errors import MissingWeightsError, WeightsError
+from sculptjax.io.config_json import read_config_json
 from sculptjax.io.weights import load_safetensors, load_weights, resolve_model_dir
 from sculptjax.models.convert import torch_to_flax
 
@@ -49,10 +50,7 @@ def load_hf_folder(path, repo_id: str, model_types: Sequence[str], class_name: s
     cfg_path = folder / "config.json"
     if not cfg_path.is_file():
         raise MissingWeightsError(f"{folder} has no config.json\n{expected_layout(repo_id, class_name)}")
-    try:
-        cfg = json.loads(cfg_path.read_text())
-    except ValueError as e:
-        raise WeightsError(f"{cfg_path} is not valid JSON: {e}") from None
+    cfg = read_config_json(cfg_path, f"{class_name} config")
     mt = cfg.get("model_type")
     if mt not in model_types:
         raise WeightsError(f"{folder} holds a {mt!r} model (config.json model_type) but a {class_name} "

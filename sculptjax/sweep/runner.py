@@ -20,7 +20,7 @@ from rich.console import Console
 
 from sculptjax.errors import ConfigError, InputError, SculptError
 from sculptjax.io.atomic import atomic_path, ensure_writable_dir
-from sculptjax.sweep.spec import Run, SweepSpec, expand_runs
+from sculptjax.sweep.spec import Run, SweepSpec, expand_runs, override_sets
 
 __all__ = ["run_sweep", "execute_run", "execute_batch", "group_runs", "DEFAULT_RUN_FN", "load_run_fn",
            "read_result"]
@@ -113,21 +113,21 @@ def group_runs(runs: List[Run], max_size: int) -> List[List[Run]]:
     return [g[i:i + max_size] for g in groups.values() for i in range(0, len(g), max_size)]
 
 
-def _validate_configs(runs: List[Run]) -> None:
-    """Build every run's pipeline config before any run starts: an unknown key or a bad value
-    fails the sweep at once, naming the key and the run."""
+def _validate_configs(spec: SweepSpec) -> None:
+    """Build every run's pipeline config before any run starts (and before any case is written):
+    an unknown key or a bad value fails the sweep at once, naming the key and the run."""
     from sculptjax.pipeline.sculpt import load_pipeline_config
 
     seen = set()
-    for r in runs:
-        key = (r.base, r.overrides)
-        if key in seen:
+    for method, ov, _ in override_sets(spec):
+        overrides = tuple(spec.overrides) + ov
+        if overrides in seen:
             continue
-        seen.add(key)
+        seen.add(overrides)
         try:
-            load_pipeline_config(r.base, r.overrides)
+            load_pipeline_config(spec.base, overrides)
         except ConfigError as e:
-            raise ConfigError(f"sweep run {r.method!r} (overrides {list(r.overrides)}): {e}") from None
+            raise ConfigError(f"sweep run {method!r} (overrides {list(overrides)}): {e}") from None
 
 
 def _cases_of(spec: SweepSpec, run_root: Path) -> List[dict]:
@@ -154,11 +154,11 @@ def run_sweep(spec: SweepSpec, *, resume: bool = False, executor: str | None = N
     marker = root / "sweep.json"
     if marker.is_file() and not resume:
         raise InputError(f"{root} already holds a sweep; pass --resume to continue it, or choose another run root")
-    root = ensure_writable_dir(root)
-    cases = _cases_of(spec, root)
-    runs = expand_runs(spec, cases)
     if run_fn == DEFAULT_RUN_FN:
-        _validate_configs(runs)
+        _validate_configs(spec)
+    cases = None if spec.cases == "builtin" else _cases_of(spec, root)  # a bad manifest fails first
+    root = ensure_writable_dir(root)
+    runs = expand_runs(spec, cases if cases is not None else _cases_of(spec, root))
     with atomic_path(marker) as tmp:
         tmp.write_text(json.dumps({"name": spec.name, "runs": [r.run_id for r in runs]}, indent=1))
     todo = [r for r in runs if (read_result(root / r.run_id) or {}).get("run_id") != r.run_id]

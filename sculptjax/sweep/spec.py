@@ -28,7 +28,7 @@ import yaml
 
 from sculptjax.errors import ConfigError, InputError
 
-__all__ = ["SweepSpec", "Run", "load_sweep", "expand_runs"]
+__all__ = ["SweepSpec", "Run", "load_sweep", "expand_runs", "override_sets"]
 
 _KEYS = {"name", "base", "cases", "grid", "runs", "executor", "run_root", "resources", "overrides", "group_size"}
 
@@ -92,20 +92,36 @@ def load_sweep(path, extra_overrides=()) -> SweepSpec:
         if not bp.is_file():
             raise InputError(f"sweep file {p}: base config {bp} does not exist")
         base = str(bp.resolve())
-    cases = str(d.get("cases", "builtin"))
+    cases = d.get("cases", "builtin")
+    if not isinstance(cases, str) or not cases:
+        raise ConfigError(f"sweep file {p}: 'cases' must be 'builtin' or the path of a case manifest, "
+                          f"got {cases!r}")
     if cases != "builtin":
         cp = Path(cases)
-        cases = str((cp if cp.is_absolute() else p.parent / cp).resolve())
+        cp = cp if cp.is_absolute() else p.parent / cp
+        if not cp.is_file():
+            raise InputError(f"sweep file {p}: case manifest {cp} does not exist")
+        cases = str(cp.resolve())
     ex = d.get("executor", "local")
     if ex not in ("local", "ray"):
         raise ConfigError(f"sweep file {p}: executor must be 'local' or 'ray', got {ex!r}")
+    overrides = d.get("overrides") or []
+    if not isinstance(overrides, list) or not all(isinstance(o, str) for o in overrides):
+        raise ConfigError(f"sweep file {p}: 'overrides' must be a list of key=value strings, got {overrides!r}")
+    for k, r in enumerate(runs):
+        if not isinstance(r, dict) or set(r) - {"method", "overrides"}:
+            raise ConfigError(f"sweep file {p}: run {k} must be a mapping with 'method' and 'overrides', got {r!r}")
+        ov = r.get("overrides") or []
+        if not isinstance(ov, list) or not all(isinstance(o, str) for o in ov):
+            raise ConfigError(f"sweep file {p}: run {k}: 'overrides' must be a list of key=value strings, "
+                              f"got {ov!r}")
     group_size = d.get("group_size", 8)
     if not isinstance(group_size, int) or isinstance(group_size, bool) or group_size < 1:
         raise ConfigError(f"sweep file {p}: group_size must be an integer >= 1, got {group_size!r}")
     return SweepSpec(name=str(d.get("name", p.stem)), base=base, cases=cases, grid=grid, runs=runs,
                      group_size=group_size,
                      executor=ex, run_root=str(d.get("run_root", f"runs/{p.stem}")),
-                     overrides=list(d.get("overrides") or []) + list(extra_overrides),
+                     overrides=list(overrides) + list(extra_overrides),
                      resources=dict(d.get("resources") or {"num_cpus": 1, "num_gpus": 0}))
 
 
@@ -113,7 +129,8 @@ def _fmt(v) -> str:
     return yaml.safe_dump(v, default_flow_style=True).strip().removesuffix("...").strip()
 
 
-def _override_sets(spec: SweepSpec) -> List[Tuple[str, Tuple[str, ...], Dict[str, str]]]:
+def override_sets(spec: SweepSpec) -> List[Tuple[str, Tuple[str, ...], Dict[str, str]]]:
+    """(method label, overrides, swept knobs) of every run of ``spec`` (its list, then its grid)."""
     sets = []
     for k, r in enumerate(spec.runs):
         if not isinstance(r, dict) or set(r) - {"method", "overrides"}:
@@ -138,7 +155,7 @@ def expand_runs(spec: SweepSpec, cases: List[dict]) -> List[Run]:
     base_text = Path(spec.base).read_text() if spec.base else ""
     runs = []
     for case in cases:
-        for method, ov, knobs in _override_sets(spec):
+        for method, ov, knobs in override_sets(spec):
             overrides = tuple(spec.overrides) + ov
             digest = config_hash(case, base_text, overrides)
             runs.append(Run(f"{case['name']}__{digest[:10]}", case, method, overrides, spec.base, knobs))
