@@ -34,7 +34,6 @@ def run(args) -> int:
 
     cfg = load_pipeline_config(args.config, args.overrides)
     console = Console(stderr=True)
-    console.print(f"sculpt -> {args.out}")
     res = sculpt(args.image, class_name=args.class_name, edit=args.edit, cfg=cfg, run_dir=args.out,
                  mask=args.mask, mesh=args.mesh, skeleton=args.skeleton, background=args.background,
                  category=args.category, console=console)

@@ -188,6 +188,8 @@ def atomic_output_set(out) -> Iterator[Path]:
     try:
         yield stage
         _commit(stage, out)
+    except InputError as e:  # name the file as the user will find it, not its staging name
+        raise InputError(str(e).replace(str(stage), str(out))) from None
     except SculptError:
         raise
     except OSError as e:

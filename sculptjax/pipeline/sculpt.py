@@ -271,6 +271,7 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
     check_sculpt_inputs(image, edit, mask=mask, mesh=mesh, skeleton=skeleton, background=background,
                         category=category)
     run_dir = ensure_writable_dir(run_dir)
+    console.print(f"sculpt -> {run_dir}")
     case = {"class": class_name, "category": category}
     out = SculptResult(Path(run_dir))
     from sculptjax.config import config_to_dict
