@@ -17,7 +17,6 @@ SDXL conditioning (Podell et al. 2023, sec. 2.1-2.2), as diffusers' StableDiffus
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, Dict, NamedTuple, Optional, Sequence, Tuple, Union
 
@@ -25,6 +24,7 @@ import jax
 import jax.numpy as jnp
 
 from sculptjax.errors import ConfigError, InputError, MissingWeightsError
+from sculptjax.io.config_json import read_config_json
 
 __all__ = ["Component", "Pipeline", "load_pipeline", "SDXLPromptEmbeds", "encode_prompt_sdxl", "encode_prompt",
            "sdxl_time_ids", "sdxl_refiner_time_ids", "sdxl_conditioning", "unet_eps_fn"]
@@ -83,10 +83,7 @@ def load_pipeline(path_or_repo_id, dtype=jnp.float32, *, variant: Optional[str] 
     if not mi.is_file():
         raise MissingWeightsError(f"{folder} has no model_index.json: not a diffusers pipeline folder (load "
                                   "single components with load_unet / load_vae / load_text_encoder)")
-    try:
-        index = json.loads(mi.read_text())
-    except ValueError as e:
-        raise ConfigError(f"{mi} is not valid JSON: {e}") from None
+    index = read_config_json(mi, "pipeline index")
     if not _present(index, "unet", folder):
         raise ConfigError(f"{mi} names no unet; sculptjax pipelines need one")
     kw = dict(dtype=dtype, variant=variant, allow_pickle=allow_pickle)
@@ -109,10 +106,7 @@ def load_pipeline(path_or_repo_id, dtype=jnp.float32, *, variant: Optional[str] 
     sched = None
     sc = folder / "scheduler" / "scheduler_config.json"
     if sc.is_file():
-        try:
-            sched = json.loads(sc.read_text())
-        except ValueError as e:
-            raise ConfigError(f"{sc} is not valid JSON: {e}") from None
+        sched = read_config_json(sc, "scheduler config")
     return Pipeline(unet, vae, te, te2, tok, tok2, cn, sched, index, folder)
 
 

@@ -18,7 +18,6 @@ Weights: a diffusers-format Zero-1-to-3 folder with ``unet/``, ``vae/``, ``image
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +28,7 @@ from flax import struct
 from jaxtyping import Array, Float, Int
 
 from sculptjax.errors import WeightsError
+from sculptjax.io.config_json import read_config_json
 from sculptjax.nerf.sds import (SDSConfig, ViewBatch, ddpm_alphas_cumprod, resize_for_guidance,
                                 sample_timesteps, sds_loss, sds_weight)
 
@@ -128,7 +128,7 @@ def check_zero123_folder(path) -> Path:
     ucfg = root / "unet" / "config.json"
     if not ucfg.is_file():
         raise WeightsError(f"{root}/unet has no config.json")
-    cin = json.loads(ucfg.read_text()).get("in_channels")
+    cin = read_config_json(ucfg, "Zero-1-to-3 UNet config").get("in_channels")
     if cin != 8:
         raise WeightsError(f"{root}/unet has in_channels={cin}; a Zero-1-to-3 UNet takes 8 (noisy latent + "
                            "input-view latent). This looks like a text-to-image model, not Zero-1-to-3")
@@ -183,7 +183,7 @@ def _alphas(root: Path) -> Float[Array, "T"]:
     """abar_t from the folder's scheduler config (scaled_linear 0.00085..0.012 when absent)."""
     cfg_path = root / "scheduler" / "scheduler_config.json"
     if cfg_path.is_file():
-        c = json.loads(cfg_path.read_text())
+        c = read_config_json(cfg_path, "scheduler config")
         if c.get("beta_schedule", "scaled_linear") == "scaled_linear":
             return ddpm_alphas_cumprod(c.get("num_train_timesteps", 1000), c.get("beta_start", 0.00085),
                                        c.get("beta_end", 0.012))

@@ -212,3 +212,13 @@ def test_a_killed_render_leaves_no_set_and_the_next_run_cleans_up(mesh_file, tmp
     assert set(_names(out)) == _SET | {"notes.txt"}
     assert _temporaries(tmp_path) == []
     assert _names(tmp_path) == ["marker", "out"]
+
+
+def test_render_with_a_folder_in_the_way_is_one_line_and_moves_nothing(mesh_file, tmp_path, capsys, fast_render):
+    out = tmp_path / "out"
+    (out / "depth.exr").mkdir(parents=True)
+    rc, err = _render(mesh_file, out, capsys)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert str(out / "depth.exr") in lines[0]
+    assert _names(out) == ["depth.exr"] and _names(tmp_path) == ["out"]
