@@ -52,7 +52,7 @@ def test_write_tables_is_all_or_nothing(tmp_path, monkeypatch):
         return real(self, *a, **k)
 
     monkeypatch.setattr(Path, "write_text", flaky)
-    with pytest.raises(OSError):
+    with pytest.raises(InputError, match="disk full"):  # the OSError, named with its file
         write_tables(ROWS, tmp_path / "bad")
     assert list((tmp_path / "bad").iterdir()) == []
 
