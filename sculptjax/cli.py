@@ -10,6 +10,7 @@ import argparse
 import importlib
 import pkgutil
 import sys
+import warnings
 
 from sculptjax import __version__
 from sculptjax.errors import SculptError
@@ -39,8 +40,8 @@ def _command_modules():
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # argparse's own usage errors: one line, exit 2
-        self.print_usage(sys.stderr)
-        self.exit(2, f"sculptjax: error: {message}\n")
+        msg = " ".join(str(message).split())
+        self.exit(2, f"{self.prog}: error: {msg} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -59,8 +60,13 @@ def main(argv=None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 2
+    def one_line_warning(message, category, filename, lineno, file=None, line=None):
+        print(f"sculptjax {args.command}: warning: {' '.join(str(message).split())}", file=sys.stderr)
+
     try:
-        rc = args.func(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = one_line_warning
+            rc = args.func(args)
     except SculptError as e:
         msg = " ".join(str(e).split())
         print(f"sculptjax {args.command}: error: {msg}", file=sys.stderr)
