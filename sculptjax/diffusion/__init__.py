@@ -9,7 +9,10 @@ from sculptjax.diffusion.sampling import (SampleResult, ddim_invert, ddim_sample
                                           rescale_noise_cfg)
 from sculptjax.diffusion.blend import (OFFICIAL_DILATION, blend_in, dilate_mask, latent_mask, noise_to_level,
                                        resize_mask_nearest)
-from sculptjax.diffusion.inpaint import INPAINT_METHODS, inpaint_background
+from sculptjax.diffusion.inpaint import CLASSICAL_INPAINT_METHODS, INPAINT_METHODS, inpaint_background
+from sculptjax.diffusion.inpaint_sdxl import (SDXL_INPAINT_REPO, InpaintLatents, InpaintResult, SDXLInpaintConfig,
+                                              check_inpainting_pipeline, inpaint_mask_latent, inpaint_sample,
+                                              inpaint_schedule, inpaint_start, sdxl_inpaint)
 from sculptjax.diffusion.pnp import (BlendIn, ControlFn, PnPResult, UNetFn, controlled_eps_fn, injection_gates,
                                      make_pnp_cond, pnp_sample)
 from sculptjax.diffusion.inversion import invert_latent
@@ -41,7 +44,10 @@ __all__ = [
     "SampleResult", "guided_eps", "rescale_noise_cfg", "ddim_sample", "ddim_invert", "euler_sample",
     # background blend-in and inpainting
     "dilate_mask", "resize_mask_nearest", "latent_mask", "noise_to_level", "blend_in", "OFFICIAL_DILATION",
-    "inpaint_background", "INPAINT_METHODS",
+    "inpaint_background", "INPAINT_METHODS", "CLASSICAL_INPAINT_METHODS",
+    # SDXL inpainting (9-channel UNet)
+    "SDXL_INPAINT_REPO", "SDXLInpaintConfig", "InpaintLatents", "InpaintResult", "inpaint_start",
+    "inpaint_mask_latent", "inpaint_schedule", "inpaint_sample", "check_inpainting_pipeline", "sdxl_inpaint",
     # Plug-and-Play injection sampling and latent inversion
     "BlendIn", "PnPResult", "pnp_sample", "make_pnp_cond", "injection_gates", "controlled_eps_fn", "UNetFn",
     "ControlFn", "invert_latent",

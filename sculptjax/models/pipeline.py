@@ -4,7 +4,9 @@
 that sculptjax has a network for (unet, vae, text_encoder, text_encoder_2, tokenizer, tokenizer_2,
 controlnet) with the component loaders; the scheduler config is kept as its JSON dict (build a
 schedule from it with ``sculptjax.diffusion.ScheduleConfig.from_dict``). Components named
-``[null, null]`` (the SDXL refiner has no first text encoder) are None.
+``[null, null]`` (the SDXL refiner has no first text encoder) are None. An inpainting UNet
+(``in_channels = 9``, e.g. diffusers/stable-diffusion-xl-1.0-inpainting-0.1) loads like any other;
+``Pipeline.is_inpainting`` says so and ``sculptjax.diffusion.sdxl_inpaint`` runs it.
 
 SDXL conditioning (Podell et al. 2023, sec. 2.1-2.2), as diffusers' StableDiffusionXLPipeline:
 
@@ -56,6 +58,11 @@ class Pipeline(NamedTuple):
     @property
     def force_zeros_for_empty_prompt(self) -> bool:
         return bool(self.model_index.get("force_zeros_for_empty_prompt", False))
+
+    @property
+    def is_inpainting(self) -> bool:
+        """Whether the UNet is an inpainting UNet: 9 input channels (4 latent + 1 mask + 4 masked image)."""
+        return self.unet.module.config.in_channels == 9
 
 
 def _present(index: Dict[str, Any], name: str, folder: Path) -> bool:

@@ -145,3 +145,32 @@ def fake_encoder(seed: int):
         return SDXLPromptEmbeds(pe, ne, pp, npool)
 
     return encode
+
+
+def build_tiny_sdxl_inpaint(root):
+    """A tiny random StableDiffusionXLInpaintPipeline (9-channel UNet, VAE with downscale 2, both text
+    encoders and tokenizers, DDIM) saved at ``root / 'inpaint'``; the 4-channel base pipeline of
+    ``tests/models/test_pipeline_loader.py`` is saved at ``root / 'base'``. Returns the torch pipeline."""
+    import importlib.util
+    from pathlib import Path
+
+    from diffusers import StableDiffusionXLInpaintPipeline, UNet2DConditionModel
+
+    path = Path(__file__).resolve().parents[1] / "models" / "test_pipeline_loader.py"
+    spec = importlib.util.spec_from_file_location("_tiny_sdxl_pipeline_builder", path)
+    builder = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(builder)
+    base = builder.build_tiny_sdxl(root / "base")
+    torch.manual_seed(5)
+    unet = UNet2DConditionModel(**dict(MICRO_UNET_CONFIG, in_channels=9, sample_size=16, cross_attention_dim=64))
+    with torch.no_grad():
+        for p in unet.parameters():
+            if float(p.abs().max()) == 0.0:
+                p.normal_(0.0, 0.05)
+    comps = {k: v for k, v in base.components.items() if k in ("vae", "text_encoder", "text_encoder_2", "tokenizer",
+                                                                 "tokenizer_2", "scheduler")}
+    pipe = StableDiffusionXLInpaintPipeline(unet=unet.eval(), add_watermarker=False, force_zeros_for_empty_prompt=True,
+                                            **comps)
+    pipe.set_progress_bar_config(disable=True)
+    pipe.save_pretrained(root / "inpaint")
+    return pipe
