@@ -13,9 +13,15 @@ render:                 # the reference view of the official code
   azimuth: 0.0
   distance: 3.8
   fovy: 20.0
-  shading: albedo
+  shading: official      # pyrender-style lighting of the official code (ambient 0.1 + point light at the camera)
 inpaint:
-  method: biharmonic
+  method: auto          # SDXL inpainting when diffusers/stable-diffusion-xl-1.0-inpainting-0.1 is found, else classical
+  classical: biharmonic
+  sdxl:
+    prompt: "empty background, nothing in the foreground, high quality photo, detailed"
+    num_inference_steps: 20
+    guidance_scale: 8.0
+    strength: 0.99
 enhance:
   method: ours          # a row of Table 1: coarse, ours, sdedit_0.4, sdedit_0.6, dreambooth, no_feature_injection, ...
   weights: null         # folder with stable-diffusion-xl-base-1.0/, controlnet-depth-sdxl-1.0/, stable-diffusion-xl-refiner-1.0/

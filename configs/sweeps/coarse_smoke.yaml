@@ -5,6 +5,6 @@ cases: builtin
 overrides: [evaluate.enabled=false]
 runs:
   - {method: coarse, overrides: [enhance.method=coarse]}
-  - {method: coarse_official_shading, overrides: [enhance.method=coarse, render.shading=official]}
+  - {method: coarse_albedo_shading, overrides: [enhance.method=coarse, render.shading=albedo]}
 executor: local
 run_root: runs/coarse_smoke

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import List, Optional
 
 from sculptjax.diffusion.enhance import EnhanceConfig
+from sculptjax.diffusion.inpaint_sdxl import SDXLInpaintConfig
 
 __all__ = ["PipelineConfig", "MaskConfig", "RecenterConfig", "ReconstructConfig", "ExtractStageConfig",
            "RenderConfig", "InpaintConfig", "EnhanceStageConfig", "EvaluateConfig", "METHODS"]
@@ -57,10 +58,11 @@ class ExtractStageConfig:
 
 @dataclass
 class RenderConfig:
-    """The coarse render (at the photo's size): the reference view and the shading ('albedo' or
-    'official')."""
+    """The coarse render (at the photo's size): the reference view and the shading: 'official' (the
+    official code's pyrender lighting, ambient 0.1 plus a point light at the camera; Table 1 is
+    measured on it) or 'albedo' (the texture alone)."""
 
-    shading: str = "albedo"
+    shading: str = "official"
     elevation: float = 0.0
     azimuth: float = 0.0
     distance: float = 3.8
@@ -69,11 +71,16 @@ class RenderConfig:
 
 @dataclass
 class InpaintConfig:
-    """method: 'given' uses the case's background when it has one, else the classical inpainting
-    ('biharmonic' or 'telea') of the photo under the dilated mask."""
+    """The background fill under the dilated mask (a case's own background wins). method: 'auto'
+    (SDXL inpainting when its folder is found, else ``classical``), 'sdxl', 'biharmonic' or 'telea';
+    weights: the SDXL inpainting folder or repo id (``pipeline/inpaint_stage.py`` says where it is
+    looked for otherwise); sdxl: its prompts and knobs."""
 
-    method: str = "biharmonic"
+    method: str = "auto"
+    classical: str = "biharmonic"
     dilation: int = 15
+    weights: Optional[str] = None
+    sdxl: SDXLInpaintConfig = field(default_factory=SDXLInpaintConfig)
 
 
 @dataclass

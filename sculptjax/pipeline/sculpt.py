@@ -26,6 +26,7 @@ from sculptjax.io.atomic import atomic_path, ensure_writable_dir
 from sculptjax.io.images import load_image, load_mask, save_image
 from sculptjax.pipeline.config import METHODS, PipelineConfig
 from sculptjax.pipeline.enhance_stage import enhance_params, enhance_weights, stage_enhance
+from sculptjax.pipeline.inpaint_stage import inpaint_method, stage_inpaint
 from sculptjax.pipeline.stages import StageResult, file_digest, run_stage
 
 __all__ = ["STAGES", "SculptResult", "sculpt", "sculpt_run", "load_pipeline_config"]
@@ -168,20 +169,6 @@ def _stage_edit(edit, skeleton, mesh_path):
     return fn
 
 
-def _stage_inpaint(cfg, background, mask_files):
-    def fn(d: Path):
-        if background is not None:
-            bg, _ = load_image(background)
-            return {"background": save_image(d / "background.png", bg)}, {"source": "given"}
-        from sculptjax.diffusion.inpaint import inpaint_background
-
-        rgb, _ = load_image(mask_files["image"])
-        m = load_mask(mask_files["mask"])
-        bg = inpaint_background(rgb, m, method=cfg.inpaint.method, dilation=cfg.inpaint.dilation)
-        return {"background": save_image(d / "background.png", bg)}, {"source": cfg.inpaint.method}
-    return fn
-
-
 def _stage_render(cfg, camera, mesh_path, bg_path):
     def fn(d: Path):
         import jax.numpy as jnp
@@ -284,8 +271,10 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
                    _stage_edit(edit, skeleton, rec.files["mesh"]))
         if done("edit"):
             return out
+        fill, fill_dir = ("given", None) if background else inpaint_method(cfg)  # stop before missing weights
         inp = stage("inpaint", {"up": m.digest, "bg": file_digest(background) if background else None,
-                                "cfg": c["inpaint"]}, _stage_inpaint(cfg, background, m.files))
+                                "cfg": c["inpaint"], "method": fill, "weights": str(fill_dir) if fill_dir else None},
+                    stage_inpaint(cfg, background, m.files, fill, fill_dir))
         files.update(inp.files)
         if done("inpaint"):
             return out

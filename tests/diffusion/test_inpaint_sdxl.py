@@ -128,3 +128,26 @@ def test_bad_input(tiny, base, inputs):
         sdxl_inpaint(base, image, mask, prompt=PROMPT, noise=noise)
     with pytest.raises(InputError, match="weights"):
         inpaint_background(image, mask, method="sdxl", dilation=3)
+
+
+def test_pipeline_stage_runs_sdxl_when_the_folder_is_found(tiny, inputs, tmp_path):
+    from sculptjax.config import load_config
+    from sculptjax.io.images import load_image, save_image
+    from sculptjax.pipeline.config import PipelineConfig
+    from sculptjax.pipeline.inpaint_stage import SDXL_INPAINT_FOLDER, inpaint_method, stage_inpaint
+    from sculptjax.pipeline.stages import run_stage
+
+    image, mask, _ = inputs
+    (tmp_path / "w").mkdir()
+    (tmp_path / "w" / SDXL_INPAINT_FOLDER).symlink_to(tiny[1] / "inpaint")
+    cfg = load_config(PipelineConfig, None, [f"enhance.weights={tmp_path / 'w'}", "inpaint.dilation=3",
+                                             f"inpaint.sdxl.size={SIZE}", f"inpaint.sdxl.num_inference_steps={STEPS}"])
+    method, folder = inpaint_method(cfg)
+    assert method == "sdxl" and folder == tmp_path / "w" / SDXL_INPAINT_FOLDER
+    files = {"image": str(save_image(tmp_path / "in.png", image)),
+             "mask": str(save_image(tmp_path / "m.png", (mask > 0.5).astype(np.float32)))}
+    res = run_stage(tmp_path / "run", "inpaint", {"m": 1}, stage_inpaint(cfg, None, files, method, folder))
+    assert res.summary == {"method": "sdxl", "source": "sdxl", "weights": str(folder)}
+    bg, photo = load_image(res.files["background"])[0], load_image(files["image"])[0]
+    assert bg.shape == photo.shape and np.abs(bg - photo).max() > 0.05
+    assert np.array_equal(bg[:4], photo[:4])  # rows far from the hole are the photo's

@@ -62,7 +62,7 @@ def test_rerun_is_cached_and_a_changed_edit_reruns_downstream(cases, tmp_path):
     enhanced = tmp_path / "enhance" / "enhanced.png"
     assert coarse.read_bytes() == enhanced.read_bytes()  # 'coarse' is Table 1's coarse-rendering row
     # A different render shading changes the render and everything after it, nothing before.
-    _run(cases["translation"], tmp_path, ov + ["render.shading=official"])
+    _run(cases["translation"], tmp_path, ov + ["render.shading=albedo"])
     last = _last_run(read_stage_log(tmp_path), 7)
     assert [last[s] for s in ("mask", "recenter", "reconstruct", "edit", "inpaint")] == ["cached"] * 5
     assert last["render"] == "ran" and last["enhance"] == "ran"
