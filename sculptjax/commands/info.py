@@ -11,6 +11,7 @@ KNOWN_MODELS = {
     "sdxl_base": ("stabilityai/stable-diffusion-xl-base-1.0", "enhance"),
     "sdxl_refiner": ("stabilityai/stable-diffusion-xl-refiner-1.0", "enhance (refiner)"),
     "controlnet_depth": ("diffusers/controlnet-depth-sdxl-1.0", "enhance (depth control)"),
+    "sdxl_inpaint": ("diffusers/stable-diffusion-xl-1.0-inpainting-0.1", "inpaint (background fill)"),
     "zero123": ("bennyguo/zero123-xl-diffusers", "reconstruct (SDS guidance)"),
     "dino": ("facebook/dino-vits16", "eval (DINO)"),
     "clip": ("openai/clip-vit-base-patch32", "eval (CLIP-I)"),
