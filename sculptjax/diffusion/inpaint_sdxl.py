@@ -41,8 +41,8 @@ from sculptjax.diffusion.sampling import guided_eps
 from sculptjax.diffusion.schedules import ScheduleConfig
 from sculptjax.errors import ConfigError, InputError, WeightsError
 
-__all__ = ["SDXL_INPAINT_REPO", "SDXLInpaintConfig", "InpaintLatents", "InpaintResult", "inpaint_start", "inpaint_mask_latent",
-           "inpaint_schedule", "inpaint_sample", "check_inpainting_pipeline", "sdxl_inpaint"]
+__all__ = ["SDXL_INPAINT_REPO", "SDXLInpaintConfig", "InpaintLatents", "InpaintResult", "inpaint_start",
+           "inpaint_mask_latent", "inpaint_schedule", "inpaint_sample", "check_inpainting_pipeline", "sdxl_inpaint"]
 
 SDXL_INPAINT_REPO = "diffusers/stable-diffusion-xl-1.0-inpainting-0.1"
 """The Hugging Face repo of the SDXL inpainting pipeline (diffusers layout, 9-channel UNet)."""

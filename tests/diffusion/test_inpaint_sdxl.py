@@ -51,7 +51,7 @@ def _diffusers(ref, monkeypatch, image, mask, noise, **kw):
 
     t_noise = torch.from_numpy(noise.transpose(2, 0, 1)[None].copy())
     monkeypatch.setattr(mod, "randn_tensor", lambda shape, **_: t_noise.clone())
-    monkeypatch.setattr(mod, "retrieve_latents", lambda enc, generator=None, sample_mode="sample": enc.latent_dist.mode())
+    monkeypatch.setattr(mod, "retrieve_latents", lambda enc, **_: enc.latent_dist.mode())
     seen = {}
 
     def grab(pipe, i, t, tensors):
