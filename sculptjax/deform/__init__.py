@@ -1,5 +1,5 @@
-"""Deformations and edits: FK + LBS, skinning weights, ARAP, cages, lattices, rigid edits, carving,
-composition and YAML edit specs."""
+"""Deformations and edits: FK + LBS, skinning weights, automatic rigging, ARAP, cages, lattices,
+rigid edits, carving, composition and YAML edit specs."""
 
 from sculptjax.deform.arap import (ArapData, ArapResult, arap, arap_energy, arap_precompute,
                                    arap_rotations, arap_solve)
@@ -14,6 +14,7 @@ from sculptjax.deform.rigid import (apply_transform, axis_vector, rotation_trans
 from sculptjax.deform.dual_quaternion import dual_quaternion_skinning, transforms_to_dual_quaternions
 from sculptjax.deform.fk import forward_kinematics, local_rotation_matrices, rigid_inverse
 from sculptjax.deform.lbs import lbs
+from sculptjax.deform.rig import RIG_TEMPLATES, auto_rig
 from sculptjax.deform.skinning_weights import bbw_weights_igl, bone_heat_weights, bone_segments
 from sculptjax.deform.rotations import (axis_angle_to_matrix, euler_to_matrix, fit_rotations,
                                         matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis)
@@ -27,4 +28,5 @@ __all__ = ["ArapData", "ArapResult", "arap", "arap_energy", "arap_precompute", "
            "lattice_weights", "apply_transform", "axis_vector", "rotation_transform", "scale_transform",
            "surface_centroid", "translation_transform", "MOLDS", "carve", "mold_mesh", "to_manifold",
            "PRIMITIVES", "add_object", "merge_meshes", "primitive_mesh", "OPS", "EditOp", "EditResult",
-           "EditSpec", "apply_edits", "load_edit_spec", "parse_edit_spec", "spec_camera"]
+           "EditSpec", "apply_edits", "load_edit_spec", "parse_edit_spec", "spec_camera", "RIG_TEMPLATES",
+           "auto_rig"]
