@@ -104,12 +104,12 @@ def _check_options(template, voxel_resolution, spur_ratio, bend_ratio, max_bone_
 
 
 def auto_rig(mesh: Mesh, template: Optional[str] = None, *, voxel_resolution: int = 96,
-             spur_ratio: float = 0.6, bend_ratio: float = 0.5, max_bone_ratio: float = 6.0,
-             exact_inside: bool = False) -> Skeleton:
+             spur_ratio: float = 0.6, bend_ratio: float = 0.5, max_bone_ratio: float = 4.0,
+             inside_test: str = "auto") -> Skeleton:
     """A skeleton for a closed mesh from its curve skeleton (voxel thinning; module docstring).
 
     Args:
-        mesh: a closed (or nearly closed: the inside is a winding-number test) triangle mesh.
+        mesh: a closed triangle mesh (one with small holes takes the winding-number test).
         template: ``None`` (generic names ``root``, ``branch{c}_joint{i}``), ``"humanoid"`` or
             ``"quadruped"`` (the demo creature's joint names: pelvis, spine, chest, neck, head,
             {left,right}_{shoulder,elbow,wrist}, {left,right}_{hip,knee,ankle}, optional
@@ -120,7 +120,9 @@ def auto_rig(mesh: Mesh, template: Optional[str] = None, *, voxel_resolution: in
         spur_ratio: a limb tip within (1 + spur_ratio) junction radii of its junction is a spur.
         bend_ratio: a bend deviating by more than bend_ratio limb radii places a joint.
         max_bone_ratio: bones longer than this many limb radii are split (generic joints).
-        exact_inside: evaluate the winding number at every voxel (else coarse to fine).
+        inside_test: how voxel centres are classified: "parity" (ray parity, closed meshes),
+            "winding_number" (tolerates holes, ~20x slower) or "auto" (parity when the welded
+            mesh is closed and consistently oriented).
     Returns:
         Skeleton with J joints: rest transforms with identity axes at the joint positions;
         parents first; the root is ``pelvis`` with a template, else the joint nearest the
@@ -129,7 +131,7 @@ def auto_rig(mesh: Mesh, template: Optional[str] = None, *, voxel_resolution: in
     _check_options(template, voxel_resolution, spur_ratio, bend_ratio, max_bone_ratio)
     V = np.asarray(mesh.vertices, np.float64)
     F = np.asarray(mesh.faces, np.int64)
-    interior = voxel_interior(V, F, int(voxel_resolution), exact=exact_inside)
+    interior = voxel_interior(V, F, int(voxel_resolution), inside_test=inside_test)
     ijk = skeleton_voxels(interior)
     sk_pts = interior.centres(ijk)
     tree = prune_spurs(voxel_tree(ijk, sk_pts, interior.distance[tuple(ijk.T)]), spur_ratio=spur_ratio)

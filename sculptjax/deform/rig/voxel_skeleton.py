@@ -1,9 +1,11 @@
 """Curve skeleton of a closed mesh by voxel thinning: inside voxels -> 1-voxel-thick curves.
 
-The interior is the set of voxel centres whose generalised winding number (Jacobson et al. 2013,
-libigl's fast winding number) exceeds 1/2, the sign test of ``sculptjax.extract.voxelize`` in its
-``winding_number`` mode: a closed mesh gives its exact inside, a mesh with small holes a nearly
-exact one. The interior is thinned with ``skimage.morphology.skeletonize`` (Lee et al. 1994, a
+The interior is the set of voxel centres inside the mesh. For a closed, consistently oriented
+mesh (after welding equal positions) that is ray parity: one ray per grid column along each axis
+(embree), inside where an odd number of hits precedes the centre, by majority of the three
+axes. Otherwise the generalised winding number (Jacobson et al. 2013, libigl's fast winding
+number) > 1/2 at every centre, the sign test of ``sculptjax.extract.voxelize`` in its
+``winding_number`` mode: it tolerates holes but costs about 20x more. The interior is thinned with ``skimage.morphology.skeletonize`` (Lee et al. 1994, a
 topology-preserving 3-D thinning) to curves one voxel wide; the Euclidean distance transform of
 the interior gives each skeleton voxel its radius (distance to the nearest outside voxel centre).
 
@@ -20,6 +22,7 @@ from jaxtyping import Bool, Float, Int
 from scipy import ndimage
 
 from sculptjax.errors import InputError
+from sculptjax.geometry.adjacency import is_edge_manifold_closed
 
 __all__ = ["VoxelInterior", "winding_numbers", "voxel_interior", "skeleton_voxels"]
 
@@ -60,43 +63,44 @@ def winding_numbers(vertices: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "
                                    np.ascontiguousarray(np.reshape(points, (-1, 3)), np.float64))
 
 
-def _inside_coarse_to_fine(vertices, faces, origin, h, shape) -> np.ndarray:
-    """Inside test on every voxel centre, exact where it matters.
+def _inside_by_ray_parity(vertices, faces, origin, h, shape) -> np.ndarray:
+    """Inside test of every voxel centre by ray parity along x, y and z, majority of the three.
 
-    The winding number is evaluated on every second voxel; a fine voxel whose coarse neighbours
-    all agree takes their value, the others (near the surface) are evaluated exactly. Parts
-    thinner than two voxels can fall between coarse samples and be missed.
+    One ray per grid column and axis (embree through trimesh, all hits); a centre is inside
+    along an axis when an odd number of hits lies before it. Exact for a closed mesh; the vote
+    outvotes a column that slips through a small hole or grazes an edge.
     """
-    coarse_shape = tuple((s + 1) // 2 + 1 for s in shape)
-    axes = [origin[k] + 2.0 * h * np.arange(coarse_shape[k]) for k in range(3)]
-    cpts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    coarse = (winding_numbers(vertices, faces, cpts) > 0.5).reshape(coarse_shape)
-    # each fine voxel sits in (or on) the coarse cell [i//2, i//2 + 1] per axis
-    idx = np.meshgrid(*[np.arange(s) // 2 for s in shape], indexing="ij")
-    lo_all = np.ones(shape, bool)
-    hi_any = np.zeros(shape, bool)
-    for dx in (0, 1):
-        for dy in (0, 1):
-            for dz in (0, 1):
-                c = coarse[idx[0] + dx, idx[1] + dy, idx[2] + dz]
-                lo_all &= c
-                hi_any |= c
-    inside = lo_all.copy()
-    # one voxel of margin: the surface may cross a fine voxel whose coarse cell looked uniform
-    unsure = ndimage.binary_dilation(hi_any & ~lo_all, structure=np.ones((3, 3, 3), bool))
-    ijk = np.argwhere(unsure)
-    if len(ijk):
-        inside[unsure] = winding_numbers(vertices, faces, origin + h * ijk) > 0.5
-    return inside
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    votes = np.zeros(shape, np.int8)
+    for ax in range(3):
+        o = [k for k in range(3) if k != ax]
+        gi, gj = (g.ravel() for g in np.meshgrid(np.arange(shape[o[0]]), np.arange(shape[o[1]]), indexing="ij"))
+        org = np.zeros((gi.size, 3))
+        org[:, o[0]] = origin[o[0]] + h * gi
+        org[:, o[1]] = origin[o[1]] + h * gj
+        org[:, ax] = origin[ax] - h
+        direction = np.zeros((gi.size, 3))
+        direction[:, ax] = 1.0
+        locs, ray, _ = mesh.ray.intersects_location(org, direction, multiple_hits=True)
+        # a hit at t (voxel units) lies before the centres k >= ceil(t)
+        first = np.ceil((locs[:, ax] - origin[ax]) / h).astype(np.int64)
+        ok = (first >= 0) & (first < shape[ax])
+        count = np.zeros((gi.size, shape[ax]), np.int16)
+        np.add.at(count, (ray[ok], first[ok]), 1)
+        odd = (np.cumsum(count, axis=1) % 2).astype(np.int8)
+        votes += np.moveaxis(odd.reshape(shape[o[0]], shape[o[1]], shape[ax]), 2, ax)
+    return votes >= 2
 
 
 def voxel_interior(vertices: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F 3"],
-                   resolution: int = 96, *, exact: bool = False) -> VoxelInterior:
+                   resolution: int = 96, *, inside_test: str = "auto") -> VoxelInterior:
     """Voxelize the inside of a mesh on cubic voxels, ``resolution`` along its longest side.
 
-    Two empty voxels pad every side, so thinning never touches the grid border. ``exact``
-    evaluates the winding number at every voxel (else coarse to fine, see
-    ``_inside_coarse_to_fine``; parts thinner than two voxels may be missed either way).
+    Two empty voxels pad every side, so thinning never touches the grid border. ``inside_test``:
+    "parity" (closed meshes), "winding_number" (tolerates holes) or "auto" (parity when the
+    welded mesh is closed and oriented, else the winding number).
     """
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
@@ -111,12 +115,18 @@ def voxel_interior(vertices: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F
     h = extent / (int(resolution) - 1)
     origin = lo - 2.0 * h
     shape = tuple(int(np.ceil((hi[k] - lo[k]) / h)) + 5 for k in range(3))
-    if exact:
+    if inside_test not in ("auto", "parity", "winding_number"):
+        raise InputError(f"inside_test must be 'auto', 'parity' or 'winding_number', got {inside_test!r}")
+    if inside_test == "auto":
+        _, weld = np.unique(v, axis=0, return_inverse=True)
+        closed = is_edge_manifold_closed(weld.reshape(-1)[f])
+        inside_test = "parity" if closed else "winding_number"
+    if inside_test == "winding_number":
         axes = [origin[k] + h * np.arange(shape[k]) for k in range(3)]
         pts = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
         inside = (winding_numbers(v, f, pts) > 0.5).reshape(shape)
     else:
-        inside = _inside_coarse_to_fine(v, f, origin, h, shape)
+        inside = _inside_by_ray_parity(v, f, origin, h, shape)
     inside[:2] = inside[-2:] = False
     inside[:, :2] = inside[:, -2:] = False
     inside[:, :, :2] = inside[:, :, -2:] = False
