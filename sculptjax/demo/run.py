@@ -23,7 +23,7 @@ from sculptjax.io.meshes import save_mesh
 
 __all__ = ["run_demo", "STAGES"]
 
-STAGES = ("render", "edits", "extract", "reconstruct", "sculpt")
+STAGES = ("render", "edits", "extract", "reconstruct", "rig", "sculpt")
 
 
 def _write_asset(ctx: DemoContext) -> None:
