@@ -177,6 +177,21 @@ def test_pose_edit_on_auto_rigged_demo(rigs, demo):
     assert new_hand_z > v0[hand, 2].mean() + 0.2  # raised, not lowered
 
 
+def test_extracted_isosurface_of_the_demo_creature(demo):
+    """A marching-cubes mesh like the one reconstruction and extraction write: same labels."""
+    from sculptjax.extract import IsosurfaceOptions, extract_isosurface, voxelize
+
+    iso = extract_isosurface(voxelize(demo.mesh, resolution=64), IsosurfaceOptions(resolution=64)).mesh
+    sk = auto_rig(iso, "humanoid")
+    w = igl.winding_number(np.asarray(iso.vertices, np.float64), np.asarray(iso.faces, np.int64),
+                           np.asarray(sk.positions, np.float64))
+    assert np.all(w > 0.5)
+    ref = np.asarray(demo.skeleton.positions)
+    for n in demo.skeleton.names:
+        nearest = demo.skeleton.names[int(np.argmin(np.linalg.norm(ref - np.asarray(sk.positions[sk.index(n)]), axis=1)))]
+        assert nearest == n or n in ("pelvis", "spine", "chest", "neck"), (n, nearest)
+
+
 def test_skeleton_json_round_trip(rigs):
     sk = rigs[("quadruped", "quadruped")]
     back = Skeleton.from_dict(json.loads(json.dumps(sk.to_dict())))

@@ -19,7 +19,7 @@ import numpy as np
 from sculptjax.core.mesh import Mesh
 from sculptjax.core.skeleton import Skeleton
 from sculptjax.deform.rig.joints import branch_joint_indices, generic_joint_tree, generic_names, root_tree
-from sculptjax.deform.rig.skeleton_graph import BranchGraph, branch_graph, prune_spurs, voxel_tree
+from sculptjax.deform.rig.skeleton_graph import BranchGraph, branch_graph, prune_spurs, trim_tips, voxel_tree
 from sculptjax.deform.rig.templates import TEMPLATES, limb_joint_indices, match_limbs
 from sculptjax.deform.rig.voxel_skeleton import skeleton_voxels, voxel_interior, winding_numbers
 from sculptjax.errors import InputError
@@ -134,9 +134,9 @@ def auto_rig(mesh: Mesh, template: Optional[str] = None, *, voxel_resolution: in
     interior = voxel_interior(V, F, int(voxel_resolution), inside_test=inside_test)
     ijk = skeleton_voxels(interior)
     sk_pts = interior.centres(ijk)
-    tree = prune_spurs(voxel_tree(ijk, sk_pts, interior.distance[tuple(ijk.T)]), spur_ratio=spur_ratio)
-    graph = branch_graph(tree)
     h = interior.spacing
+    tree = prune_spurs(voxel_tree(ijk, sk_pts, interior.distance[tuple(ijk.T)]), spur_ratio=spur_ratio)
+    graph = branch_graph(trim_tips(tree, tolerance=h))
     inside_pts = interior.centres(np.argwhere(interior.inside))
     if template is None:
         names, parents, pos = _generic_skeleton(graph, inside_pts.mean(0), bend_ratio=bend_ratio,

@@ -9,9 +9,12 @@ Pruning: a leaf branch is a spur when its tip lies less than ``spur_ratio`` time
 radius r_j beyond the junction's inscribed ball, i.e. |tip - junction| - r_j < spur_ratio r_j (a
 bump on a thick part: an ear on a head, a stub on a torso), or less than ``min_spur`` (world
 units) beyond it. The straight distance, not the path length, measures the overhang: thinning
-lets a spur's path wander inside the thick part. Spurs are removed shortest-overhang first, one at a time, since removing one can turn
-its junction into an ordinary path voxel. Branch points closer together than the larger of their
-radii are then merged (thinning splits one anatomical junction into several).
+lets a spur's path wander inside the thick part. All spurs of a pass go together (removing one
+ear first would turn the head's junction into a path voxel and let the other ear pass for the
+head's tip); passes repeat until none is left, and a pass in which every tip is a spur keeps the
+one that overhangs most. A tip inside the ball of a thicker point of its own limb is then pulled
+back to that point (``trim_tips``). Branch points closer together than the larger of their radii
+are merged (thinning splits one anatomical junction into several).
 
 Notation: r radius (distance to the outside) at a skeleton voxel, world units.
 """
@@ -25,7 +28,7 @@ import networkx as nx
 import numpy as np
 from jaxtyping import Float, Int
 
-__all__ = ["Branch", "BranchGraph", "voxel_tree", "prune_spurs", "branch_graph"]
+__all__ = ["Branch", "BranchGraph", "voxel_tree", "prune_spurs", "trim_tips", "branch_graph"]
 
 
 @dataclass(frozen=True)
@@ -109,18 +112,54 @@ def _path_length(tree: nx.Graph, path: List[int]) -> float:
 
 
 def prune_spurs(tree: nx.Graph, *, spur_ratio: float = 0.6, min_spur: float = 0.0) -> nx.Graph:
-    """Remove leaf paths whose overhang beyond their junction's ball is short (module docstring)."""
+    """Remove leaf paths whose tip overhangs their junction's ball by little (module docstring)."""
     tree = tree.copy()
     while True:
-        best = None
-        for path in _leaf_paths(tree):
+        paths = _leaf_paths(tree)
+        spurs = []
+        for path in paths:
             rj = tree.nodes[path[-1]]["r"]
             overhang = float(np.linalg.norm(tree.nodes[path[0]]["pos"] - tree.nodes[path[-1]]["pos"])) - rj
-            if overhang < max(spur_ratio * rj, min_spur) and (best is None or overhang < best[0]):
-                best = (overhang, path)
-        if best is None:
+            if overhang < max(spur_ratio * rj, min_spur):
+                spurs.append((overhang, path))
+        if not spurs:
             return tree
-        tree.remove_nodes_from(best[1][:-1])
+        if len(spurs) == len(paths):  # all tips are bumps: keep the longest as the shape's one limb
+            spurs.remove(max(spurs, key=lambda t: t[0]))
+            if not spurs:
+                return tree
+        for _, path in spurs:
+            tree.remove_nodes_from(path[:-1])
+
+
+def trim_tips(tree: nx.Graph, *, tolerance: float) -> nx.Graph:
+    """Pull each limb tip back to the thickest path point whose inscribed ball contains it.
+
+    Thinning may run a limb on through a blob into a bump (a head into one ear when the other
+    ear left no branch); the tip then lies inside the blob's ball, and the blob's centre is the
+    limb's real end. Radii within ``tolerance`` of the largest count as equal, and the point
+    nearest the tip among them wins (a cylinder's tip stays where it is).
+    """
+    tree = tree.copy()
+    for leaf in [n for n in tree if tree.degree(n) == 1]:
+        if leaf not in tree or tree.degree(leaf) != 1:
+            continue
+        path, prev, cur = [leaf], None, leaf
+        while True:
+            nxt = [m for m in tree[cur] if m != prev]
+            if len(nxt) != 1 or tree.degree(nxt[0]) != 2:
+                break
+            prev, cur = cur, nxt[0]
+            path.append(cur)
+        tip = tree.nodes[leaf]["pos"]
+        r = np.asarray([tree.nodes[n]["r"] for n in path])
+        d = np.asarray([np.linalg.norm(tree.nodes[n]["pos"] - tip) for n in path])
+        cand = np.nonzero(d < r)[0]
+        if len(cand) == 0:
+            continue
+        best = int(cand[np.nonzero(r[cand] >= r[cand].max() - tolerance)[0][0]])
+        tree.remove_nodes_from(path[:best])
+    return tree
 
 
 def _trace(tree: nx.Graph, start: int, first: int, key: set) -> List[int]:
