@@ -8,9 +8,9 @@ def add_parser(sub) -> None:
         "demo", help="run the pipeline on the built-in demo creature",
         description="Build the demo creature (a rigged, textured, watertight mesh made of fused "
                     "primitives, with a procedural background), write it, and run each stage "
-                    "that is available on it: coarse render, edits, extraction, reconstruction, automatic "
-                    "rigging of the reconstruction with a pose edit. "
-                    "Everything lands in --out with a manifest.json.")
+                    "that is available on it: coarse render, edits, extraction, reconstruction, "
+                    "automatic rigging of the reconstruction with a pose edit. Everything lands in "
+                    "--out with a manifest.json.")
     p.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
     p.add_argument("--size", type=int, default=512, help="render size in pixels (default 512)")
     p.add_argument("--seed", type=int, default=0, help="seed of every random choice (default 0)")
