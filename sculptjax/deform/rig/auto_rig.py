@@ -142,8 +142,9 @@ def auto_rig(mesh: Mesh, template: Optional[str] = None, *, voxel_resolution: in
         names, parents, pos = _generic_skeleton(graph, inside_pts.mean(0), bend_ratio=bend_ratio,
                                                 max_bone_ratio=max_bone_ratio, voxel=h)
     else:
-        names, parents, pos = _template_skeleton(template, graph, inside_pts, float(interior.distance.max()),
-                                                 bend_ratio=bend_ratio, max_bone_ratio=max_bone_ratio, voxel=h)
+        body_radius = float(interior.distance.max())
+        names, parents, pos = _template_skeleton(template, graph, inside_pts, body_radius, bend_ratio=bend_ratio,
+                                                 max_bone_ratio=max_bone_ratio, voxel=h)
     outside = winding_numbers(V, F, pos) <= 0.5
     for j in np.nonzero(outside)[0]:  # only averaged joints (pelvis, chest) can land outside
         pos[j] = sk_pts[int(np.argmin(np.linalg.norm(sk_pts - pos[j], axis=1)))]

@@ -5,7 +5,9 @@ mesh (after welding equal positions) that is ray parity: one ray per grid column
 (embree), inside where an odd number of hits precedes the centre, by majority of the three
 axes. Otherwise the generalised winding number (Jacobson et al. 2013, libigl's fast winding
 number) > 1/2 at every centre, the sign test of ``sculptjax.extract.voxelize`` in its
-``winding_number`` mode: it tolerates holes but costs about 20x more. The interior is thinned with ``skimage.morphology.skeletonize`` (Lee et al. 1994, a
+``winding_number`` mode: it tolerates holes but costs about 20x more.
+
+The interior is thinned with ``skimage.morphology.skeletonize`` (Lee et al. 1994, a
 topology-preserving 3-D thinning) to curves one voxel wide; the Euclidean distance transform of
 the interior gives each skeleton voxel its radius (distance to the nearest outside voxel centre).
 
@@ -76,7 +78,8 @@ def _inside_by_ray_parity(vertices, faces, origin, h, shape) -> np.ndarray:
     votes = np.zeros(shape, np.int8)
     for ax in range(3):
         o = [k for k in range(3) if k != ax]
-        gi, gj = (g.ravel() for g in np.meshgrid(np.arange(shape[o[0]]), np.arange(shape[o[1]]), indexing="ij"))
+        gi, gj = (g.ravel() for g in np.meshgrid(np.arange(shape[o[0]]), np.arange(shape[o[1]]),
+                                                 indexing="ij"))
         org = np.zeros((gi.size, 3))
         org[:, o[0]] = origin[o[0]] + h * gi
         org[:, o[1]] = origin[o[1]] + h * gj
