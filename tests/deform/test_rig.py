@@ -167,12 +167,14 @@ def test_pose_edit_on_auto_rigged_demo(rigs, demo):
     out = apply_edits(spec, demo.mesh, skeleton=sk)
     v0 = np.asarray(demo.mesh.vertices)
     d = np.linalg.norm(np.asarray(out.objects[0].mesh.vertices) - v0, axis=1)
-    hand = np.linalg.norm(v0 - (np.asarray(demo.skeleton.positions)[demo.skeleton.index("left_wrist")]), axis=1) < 0.06
+    ref = np.asarray(demo.skeleton.positions)
+    hand = np.linalg.norm(v0 - ref[demo.skeleton.index("left_wrist")], axis=1) < 0.06
+    other_hand = np.linalg.norm(v0 - ref[demo.skeleton.index("right_wrist")], axis=1) < 0.06
     feet = v0[:, 2] < -0.45
-    assert hand.sum() > 20 and feet.sum() > 20
+    assert hand.sum() > 20 and other_hand.sum() > 20 and feet.sum() > 20
+    assert float(d[other_hand].max()) < 1e-4  # left is left: the right arm stays
     assert d[hand].min() > 0.2          # the raised hand moves (arm length ~0.3 about the shoulder)
     assert float(d[feet].max()) < 1e-4  # the feet stay
-    assert float(v0[hand, 2].mean() + d[hand].mean()) > v0[hand, 2].mean()
     new_hand_z = np.asarray(out.objects[0].mesh.vertices)[hand, 2].mean()
     assert new_hand_z > v0[hand, 2].mean() + 0.2  # raised, not lowered
 
