@@ -201,6 +201,19 @@ def test_skeleton_json_round_trip(rigs):
     np.testing.assert_array_equal(np.asarray(back.rest_transforms), np.asarray(sk.rest_transforms))
 
 
+def test_cavity_is_filled(meshes, rigs):
+    """A hollow pocket inside (as a reconstruction may have) leaves the curve skeleton as it was."""
+    cap = meshes["capsule"]
+    pocket = trimesh.creation.icosphere(2, radius=0.12)
+    v = np.concatenate([np.asarray(cap.vertices), pocket.vertices])
+    f = np.concatenate([np.asarray(cap.faces), pocket.faces[:, ::-1] + len(cap.vertices)])  # inward-facing
+    sk = auto_rig(Mesh.create(v, f))
+    plain = rigs[("capsule", None)]
+    assert sk.num_joints == plain.num_joints
+    np.testing.assert_allclose(np.sort(np.asarray(sk.positions)[:, 2]), np.sort(np.asarray(plain.positions)[:, 2]),
+                               atol=0.05)
+
+
 def test_small_hole_takes_the_winding_number():
     s = trimesh.creation.icosphere(3, radius=0.5)
     mesh = Mesh.create(s.vertices, s.faces[3:])  # three faces missing: open

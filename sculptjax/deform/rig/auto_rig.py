@@ -104,7 +104,7 @@ def _check_options(template, voxel_resolution, spur_ratio, bend_ratio, max_bone_
 
 
 def auto_rig(mesh: Mesh, template: Optional[str] = None, *, voxel_resolution: int = 96,
-             spur_ratio: float = 0.6, bend_ratio: float = 0.5, max_bone_ratio: float = 4.0,
+             spur_ratio: float = 0.8, bend_ratio: float = 0.5, max_bone_ratio: float = 4.0,
              inside_test: str = "auto") -> Skeleton:
     """A skeleton for a closed mesh from its curve skeleton (voxel thinning; module docstring).
 

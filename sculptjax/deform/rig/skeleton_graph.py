@@ -111,7 +111,7 @@ def _path_length(tree: nx.Graph, path: List[int]) -> float:
     return float(sum(tree[a][b]["weight"] for a, b in zip(path[:-1], path[1:])))
 
 
-def prune_spurs(tree: nx.Graph, *, spur_ratio: float = 0.6, min_spur: float = 0.0) -> nx.Graph:
+def prune_spurs(tree: nx.Graph, *, spur_ratio: float = 0.8, min_spur: float = 0.0) -> nx.Graph:
     """Remove leaf paths whose tip overhangs their junction's ball by little (module docstring)."""
     tree = tree.copy()
     while True:

@@ -7,8 +7,9 @@ axes. Otherwise the generalised winding number (Jacobson et al. 2013, libigl's f
 number) > 1/2 at every centre, the sign test of ``sculptjax.extract.voxelize`` in its
 ``winding_number`` mode: it tolerates holes but costs about 20x more.
 
-The interior is thinned with ``skimage.morphology.skeletonize`` (Lee et al. 1994, a
-topology-preserving 3-D thinning) to curves one voxel wide; the Euclidean distance transform of
+Enclosed cavities are filled (a hollow pocket inside a reconstruction would make thinning wrap
+a shell around it). The interior is thinned with ``skimage.morphology.skeletonize`` (Lee et
+al. 1994, a topology-preserving 3-D thinning) to curves one voxel wide; the Euclidean distance transform of
 the interior gives each skeleton voxel its radius (distance to the nearest outside voxel centre).
 
 Notation: R voxels along the mesh's longest side, h the voxel side (cubic voxels), N skeleton
@@ -130,6 +131,8 @@ def voxel_interior(vertices: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F
         inside = (winding_numbers(v, f, pts) > 0.5).reshape(shape)
     else:
         inside = _inside_by_ray_parity(v, f, origin, h, shape)
+    # a cavity (a reconstruction's hollow pocket) would wrap the skeleton around itself
+    inside = ndimage.binary_fill_holes(inside)
     inside[:2] = inside[-2:] = False
     inside[:, :2] = inside[:, -2:] = False
     inside[:, :, :2] = inside[:, :, -2:] = False
