@@ -9,8 +9,9 @@ number) > 1/2 at every centre, the sign test of ``sculptjax.extract.voxelize`` i
 
 Enclosed cavities are filled (a hollow pocket inside a reconstruction would make thinning wrap
 a shell around it). The interior is thinned with ``skimage.morphology.skeletonize`` (Lee et
-al. 1994, a topology-preserving 3-D thinning) to curves one voxel wide; the Euclidean distance transform of
-the interior gives each skeleton voxel its radius (distance to the nearest outside voxel centre).
+al. 1994, a topology-preserving 3-D thinning) to curves one voxel wide; the Euclidean distance
+transform of the interior gives each skeleton voxel its radius (distance to the nearest outside
+voxel centre).
 
 Notation: R voxels along the mesh's longest side, h the voxel side (cubic voxels), N skeleton
 voxels. Voxel (i, j, k) has its centre at ``origin + h * (i, j, k)``.
