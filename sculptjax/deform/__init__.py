@@ -20,6 +20,7 @@ from sculptjax.deform.rotations import (axis_angle_to_matrix, euler_to_matrix, f
                                         matrix_to_quaternion, quaternion_to_matrix, rotation_about_axis)
 
 __all__ = ["ArapData", "ArapResult", "arap", "arap_energy", "arap_precompute", "arap_rotations",
+           "RIG_TEMPLATES", "auto_rig",
            "arap_solve", "axis_angle_to_matrix", "euler_to_matrix", "fit_rotations",
            "matrix_to_quaternion", "quaternion_to_matrix", "rotation_about_axis",
            "dual_quaternion_skinning", "transforms_to_dual_quaternions", "forward_kinematics",
@@ -28,5 +29,4 @@ __all__ = ["ArapData", "ArapResult", "arap", "arap_energy", "arap_precompute", "
            "lattice_weights", "apply_transform", "axis_vector", "rotation_transform", "scale_transform",
            "surface_centroid", "translation_transform", "MOLDS", "carve", "mold_mesh", "to_manifold",
            "PRIMITIVES", "add_object", "merge_meshes", "primitive_mesh", "OPS", "EditOp", "EditResult",
-           "EditSpec", "apply_edits", "load_edit_spec", "parse_edit_spec", "spec_camera", "RIG_TEMPLATES",
-           "auto_rig"]
+           "EditSpec", "apply_edits", "load_edit_spec", "parse_edit_spec", "spec_camera"]
