@@ -1,0 +1,302 @@
+"""The viser layer: panel widgets and 3-D view mapped onto ``EditorApp.dispatch`` events, and the
+state mapped back onto the scene and the coarse-render panel. No editing logic lives here."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable, Optional
+
+import numpy as np
+
+from sculptjax.deform.carve import MOLDS
+from sculptjax.deform.compose import PRIMITIVES
+from sculptjax.editor import events as ev
+from sculptjax.editor import scene_view
+from sculptjax.editor.app import EditorApp
+from sculptjax.editor.picking import interior_point, surface_point
+from sculptjax.editor.preview import Preview
+from sculptjax.editor.state import EditorState
+
+__all__ = ["build_ui", "CLICK_MODES"]
+
+CLICK_MODES = ("select joint", "add joint", "drag handle", "drag fixed", "carve at", "add object at")
+VIEW_POSITION = (2.6, -2.6, 1.4)  # where the 3-D view starts: the creature and the photo camera in sight
+RELEASE_S = 0.4  # a gizmo that has not moved for this long counts as released
+
+
+class _Debounce:
+    """Run ``fn(value)`` once the stream of values has been quiet for RELEASE_S seconds."""
+
+    def __init__(self, fn: Callable):
+        self.fn, self.timer, self.lock = fn, None, threading.Lock()
+
+    def __call__(self, value) -> None:
+        with self.lock:
+            if self.timer is not None:
+                self.timer.cancel()
+            self.timer = threading.Timer(RELEASE_S, self.fn, args=(value,))
+            self.timer.daemon = True
+            self.timer.start()
+
+
+def _from_user(fn: Callable[[], None]) -> Callable:
+    """A widget callback that ignores the updates this layer makes itself (they have no client)."""
+    def callback(event) -> None:
+        if event.client is not None:
+            fn()
+    return callback
+
+
+def _pose_panel(server, app: EditorApp, w: dict) -> None:
+    gui = server.gui
+    with gui.add_folder("Pose"):
+        names = list(app.state.doc.skeleton.names) if app.state.doc.skeleton is not None else ["(no skeleton)"]
+        w["joint"] = gui.add_dropdown("joint", names, initial_value=names[0])
+        w["deg"] = [gui.add_number(f"rotate {a} (deg)", 0.0, step=0.1) for a in "xyz"]
+        w["joint"].on_update(_from_user(lambda: app.dispatch(ev.select_joint, w["joint"].value)))
+
+        @_from_user
+        def set_angle():
+            app.dispatch(ev.set_joint_rotation, w["joint"].value, [float(n.value) for n in w["deg"]])
+        for n in w["deg"]:
+            n.on_update(set_angle)
+
+
+def _rig_panel(server, app: EditorApp, w: dict, rig_fn: Callable) -> None:
+    gui = server.gui
+    with gui.add_folder("Rig", expand_by_default=False):
+        gui.add_button("auto-rig").on_click(lambda _: app.dispatch(ev.rig, rig_fn))
+        w["joint_pos"] = gui.add_vector3("joint position", (0.0, 0.0, 0.0), step=0.001)
+        gui.add_button("move joint").on_click(
+            lambda _: app.dispatch(ev.edit_skeleton, "move_joint", w["joint"].value, w["joint_pos"].value))
+        gui.add_button("delete joint").on_click(
+            lambda _: app.dispatch(ev.edit_skeleton, "delete_joint", w["joint"].value))
+        w["new_parent"] = gui.add_text("reparent to (empty: root)", "")
+        gui.add_button("reparent joint").on_click(
+            lambda _: app.dispatch(ev.edit_skeleton, "reparent_joint", w["joint"].value,
+                                   w["new_parent"].value.strip() or None))
+        gui.add_button("mirror left -> right").on_click(
+            lambda _: app.dispatch(ev.edit_skeleton, "mirror_joints", "left"))
+
+
+def _drag_panel(server, app: EditorApp, w: dict) -> None:
+    gui = server.gui
+    with gui.add_folder("Drag (ARAP)", expand_by_default=False):
+        w["radius"] = gui.add_number("region radius", 0.06, min=0.001, step=0.005)
+        w["drag_by"] = gui.add_vector3("move handle by", (0.0, 0.0, 0.0), step=0.005)
+        gui.add_button("apply drag").on_click(lambda _: app.dispatch(ev.drag_handle_by, w["drag_by"].value))
+        gui.add_button("clear regions").on_click(lambda _: app.dispatch(ev.clear_drag_regions))
+
+
+def _object_panel(server, app: EditorApp, w: dict) -> None:
+    gui = server.gui
+    with gui.add_folder("Object", expand_by_default=False):
+        frame = gui.add_dropdown("frame", ["world", "camera"], initial_value="world")
+        axis = gui.add_dropdown("axis", ["x", "y", "z"], initial_value="z")
+        deg = gui.add_number("degrees", 0.0, step=0.1)
+        gui.add_button("rotate").on_click(lambda _: app.dispatch(ev.rotate_object, axis.value, deg.value, frame.value))
+        by = gui.add_vector3("translate by", (0.0, 0.0, 0.0), step=0.001)
+        gui.add_button("translate").on_click(lambda _: app.dispatch(ev.translate_object, by.value, frame.value))
+        factor = gui.add_number("scale factor", 1.0, min=1e-3, step=0.01)
+        gui.add_button("scale").on_click(lambda _: app.dispatch(ev.scale_object, factor.value))
+    with gui.add_folder("Carve", expand_by_default=False):
+        mold = gui.add_dropdown("mold", list(MOLDS), initial_value=MOLDS[0])
+        w["carve_at"] = gui.add_vector3("mold at", (0.15, 0.0, 0.05), step=0.001)
+        size = gui.add_number("mold size", 0.08, min=1e-3, step=0.005)
+        depth = gui.add_number("mold depth", 0.14, min=1e-3, step=0.005)
+        gui.add_button("carve").on_click(
+            lambda _: app.dispatch(ev.carve_mold, mold.value, w["carve_at"].value, size.value, depth.value))
+    with gui.add_folder("Add object", expand_by_default=False):
+        prim = gui.add_dropdown("primitive", list(PRIMITIVES), initial_value=PRIMITIVES[0])
+        w["add_at"] = gui.add_vector3("place at", (0.25, 0.3, -0.45), step=0.001)
+        psize = gui.add_number("object size", 0.1, min=1e-3, step=0.005)
+        gui.add_button("add object").on_click(
+            lambda _: app.dispatch(ev.add_primitive, prim.value, psize.value, w["add_at"].value))
+
+
+def _file_panel(server, app: EditorApp, w: dict) -> None:
+    gui = server.gui
+    with gui.add_folder("Edits"):
+        w["edits"] = gui.add_markdown("")
+        gui.add_button("undo").on_click(lambda _: app.dispatch(ev.undo))
+        gui.add_button("redo").on_click(lambda _: app.dispatch(ev.redo))
+        w["remove"] = gui.add_number("edit to remove", 0, min=0, step=1)
+        gui.add_button("remove edit").on_click(lambda _: app.dispatch(ev.remove_edit, int(w["remove"].value)))
+        w["load_path"] = gui.add_text("edit YAML to load", "")
+        gui.add_button("load").on_click(lambda _: _load_file(app, w["load_path"].value))
+        gui.add_button("export").on_click(lambda _: _export(app, w))
+        w["exported"] = gui.add_markdown("")
+
+
+def _load_file(app: EditorApp, path: str) -> None:
+    from pathlib import Path
+
+    p = Path(path.strip())
+    if not p.is_file():
+        app.dispatch(ev.report_error, f"edit spec {p} does not exist")
+        return
+    app.dispatch(ev.load_edit_text, p.read_text(), str(p))
+
+
+def _export(app: EditorApp, w: dict) -> None:
+    files = app.export()
+    if files is not None:
+        w["exported"].content = "exported: " + ", ".join(f"`{v}`" for v in files.values())
+
+
+def _click_handler(app: EditorApp, w: dict, mode) -> Callable:
+    def on_click(event) -> None:
+        o, d = np.asarray(event.ray_origin, np.float64), np.asarray(event.ray_direction, np.float64)
+        mesh = app.current.result.mesh
+        V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+        m = mode.value
+        if m == "add joint":
+            p = interior_point(V, F, o, d)
+            if p is not None:
+                parent = w["joint"].value if app.state.doc.skeleton is not None else None
+                app.dispatch(ev.edit_skeleton, "add_joint", parent, p)
+            return
+        p = surface_point(V, F, o, d)
+        if p is None:
+            return
+        if m == "drag handle":
+            app.dispatch(ev.set_drag_handle, p, w["radius"].value)
+        elif m == "drag fixed":
+            app.dispatch(ev.add_fixed_region, p, w["radius"].value)
+        elif m == "carve at":
+            w["carve_at"].value = tuple(float(x) for x in p)
+        elif m == "add object at":
+            w["add_at"].value = tuple(float(x) for x in p)
+    return on_click
+
+
+def _status_text(state: EditorState, app: EditorApp) -> str:
+    lines = [f"**{state.source}** · {len(state.doc.edits)} edits · render {app.renders}"]
+    if state.error:
+        lines.append(f"\n**error:** {state.error}")
+    return "\n".join(lines)
+
+
+def _edit_list(state: EditorState) -> str:
+    if not state.doc.edits:
+        return "_no edits yet_"
+    return "\n".join(f"{i}. `{e}`" for i, e in enumerate(state.doc.edits))
+
+
+def build_ui(server, app: EditorApp, rig_fn: Callable) -> dict:
+    """Create the panel and the scene on ``server`` and subscribe them to ``app``."""
+    server.scene.set_up_direction("+z")
+    w: dict = {}
+    gui = server.gui
+    w["render"] = gui.add_image(app.current.panel, label="coarse render: RGB | control depth", format="jpeg")
+    w["status"] = gui.add_markdown("")
+    show = gui.add_checkbox("show mesh (hide it to see the skeleton)", True)
+    show.on_update(lambda _: setattr(w["mesh"], "visible", show.value) if "mesh" in w else None)
+    mode = gui.add_dropdown("click mode", list(CLICK_MODES), initial_value=CLICK_MODES[0])
+    _pose_panel(server, app, w)
+    _rig_panel(server, app, w, rig_fn)
+    _drag_panel(server, app, w)
+    _object_panel(server, app, w)
+    _file_panel(server, app, w)
+    on_mesh_click = _click_handler(app, w, mode)
+    joint_gizmo = _JointGizmo(server, app, w)
+    handle_gizmo = _HandleGizmo(server, app)
+
+    def redraw(state: EditorState, pv: Preview, changed: bool) -> None:
+        w["status"].content = _status_text(state, app)
+        w["edits"].content = _edit_list(state)
+        if changed or "drawn" not in w:
+            w["drawn"] = True
+            w["render"].image = pv.panel
+            w["mesh"] = scene_view.draw_mesh(server, pv.result.mesh, on_mesh_click)
+            w["mesh"].visible = show.value
+            scene_view.draw_frustum(server, pv.camera)
+        _sync_joint_widgets(server, state, pv, w)
+        scene_view.draw_skeleton(server, pv.result.skeleton, state.selection.joint,
+                                 lambda name: app.dispatch(ev.select_joint, name))
+        joint_gizmo.place(state, pv)
+        handle_gizmo.place(state)
+
+    app.on_change(redraw)
+
+    @server.on_client_connect
+    def _(client) -> None:
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+        client.camera.position = VIEW_POSITION
+        client.camera.look_at = (0.0, 0.0, 0.0)
+        print(f"sculptjax editor: browser {client.client_id} connected", flush=True)
+    scene_view.draw_grid(server, float(np.asarray(app.state.mesh.vertices)[:, 2].min()))
+    redraw(app.state, app.current, True)
+    return w
+
+
+def _sync_joint_widgets(server, state: EditorState, pv: Preview, w: dict) -> None:
+    sk = state.doc.skeleton
+    names = list(sk.names) if sk is not None else ["(no skeleton)"]
+    if tuple(w["joint"].options) != tuple(names):
+        w["joint"].options = names
+    if state.selection.joint is not None and w["joint"].value != state.selection.joint:
+        w["joint"].value = state.selection.joint
+    if sk is not None and w["joint"].value in sk.names:
+        deg = ev.joint_rotation(state.doc, w["joint"].value)
+        for n, v in zip(w["deg"], deg):
+            if abs(float(n.value) - v) > 1e-9:
+                n.value = float(v)
+        w["joint_pos"].value = tuple(float(x) for x in np.asarray(sk.positions)[sk.index(w["joint"].value)])
+
+
+class _JointGizmo:
+    """Rotation rings at the selected joint's posed frame; a release poses the joint."""
+
+    def __init__(self, server, app: EditorApp, w: dict):
+        self.server, self.app, self.w, self.frame, self.handle = server, app, w, None, None
+        self.release = _Debounce(self._released)
+
+    def place(self, state: EditorState, pv: Preview) -> None:
+        sk = pv.result.skeleton
+        name = self.w["joint"].value
+        if sk is None or name not in sk.names:
+            return
+        G = np.asarray(sk.rest_transforms, np.float64)[sk.index(name)]
+        self.frame = (name, G[:3, :3])
+        if self.handle is None:
+            self.handle = self.server.scene.add_transform_controls(
+                "/joint_gizmo", scale=0.15, disable_axes=True, disable_sliders=True, depth_test=False)
+            self.handle.on_update(lambda h: self.release(h.wxyz))
+        self.handle.position = tuple(G[:3, 3])
+        self.handle.wxyz = scene_view.rotation_wxyz(G[:3, :3])
+
+    def _released(self, wxyz) -> None:
+        name, R0 = self.frame
+        if np.allclose(scene_view.wxyz_rotation(wxyz), R0, atol=1e-6):
+            return
+        self.app.dispatch(ev.rotate_joint_by_gizmo, name, R0, scene_view.wxyz_rotation(wxyz))
+
+
+class _HandleGizmo:
+    """A translation gizmo at the ARAP handle region; a release drags the handle there."""
+
+    def __init__(self, server, app: EditorApp):
+        self.server, self.app, self.handle, self.centre = server, app, None, None
+        self.release = _Debounce(self._released)
+
+    def place(self, state: EditorState) -> None:
+        h = state.selection.handle
+        if h is None:
+            if self.handle is not None:
+                self.handle.visible = False
+            return
+        if self.handle is None:
+            self.handle = self.server.scene.add_transform_controls(
+                "/handle_gizmo", scale=0.2, disable_rotations=True, depth_test=False)
+            self.handle.on_update(lambda g: self.release(g.position))
+        if self.centre is None or not np.allclose(self.centre, h["near"]):
+            self.centre = np.asarray(h["near"], np.float64)
+            self.handle.position = tuple(self.centre)
+        self.handle.visible = True
+
+    def _released(self, position) -> None:
+        by = np.asarray(position, np.float64) - self.centre
+        if np.linalg.norm(by) > 1e-9:
+            self.app.dispatch(ev.drag_handle_by, by)
