@@ -18,7 +18,21 @@ from sculptjax.editor.preview import Preview, preview
 from sculptjax.editor.state import EditorState
 from sculptjax.errors import SculptError
 
-__all__ = ["EditorApp"]
+__all__ = ["EditorApp", "warm_up"]
+
+
+def warm_up(state: EditorState, size: int) -> None:
+    """Compile the pose path once (a zero rotation of the first joint) so the first edit is quick."""
+    if state.doc.skeleton is None:
+        return
+    from sculptjax.editor.events import set_joint_rotation
+
+    posed = set_joint_rotation(state, state.doc.skeleton.names[0], [0.0, 0.0, 0.0])
+    if posed.error is None:
+        try:
+            preview(posed, size)
+        except SculptError:
+            pass  # the real edit will report it
 
 
 class EditorApp:
@@ -30,6 +44,7 @@ class EditorApp:
         self.out_dir = out_dir
         self.state = state
         self.current: Preview = preview(state, size)
+        warm_up(state, size)
         self.renders = 1
         self._views: List[Callable[[EditorState, Preview, bool], None]] = []
 

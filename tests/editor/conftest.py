@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 import pytest
 
 
@@ -23,3 +25,16 @@ def demo_inputs(demo_dir):
     from sculptjax.editor import load_inputs
 
     return load_inputs(demo_dir)
+
+
+@pytest.fixture(scope="session")
+def same_points():
+    """assert_same(a, b, tol): every point of a has one of b within tol and back (mesh files
+    split vertices at UV seams and loading welds them again, so order and count may differ)."""
+    from scipy.spatial import cKDTree
+
+    def assert_same(a, b, tol):
+        a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+        assert cKDTree(b).query(a)[0].max() <= tol
+        assert cKDTree(a).query(b)[0].max() <= tol
+    return assert_same
