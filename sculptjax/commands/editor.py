@@ -28,8 +28,6 @@ def check_port_free(host: str, port: int) -> None:
 
     from sculptjax.errors import InputError
 
-    if not 1 <= port <= 65535:
-        raise InputError(f"--port must be in 1..65535, got {port}")
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     with socket.socket(family, socket.SOCK_STREAM) as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server will: TIME_WAIT is free
@@ -54,14 +52,15 @@ def run(args) -> int:
     import sys
     import time
 
+    from sculptjax.deform import auto_rig
     from sculptjax.editor import EditorApp, initial_state, load_edit_text, load_inputs
-    from sculptjax.editor.rigging import automatic_rig
     from sculptjax.errors import InputError
     from sculptjax.io.atomic import ensure_writable_dir
 
     if not 16 <= args.size <= 2048:
         raise InputError(f"--size must be in 16..2048, got {args.size}")
-    check_port_free(args.host, args.port)
+    if not 1 <= args.port <= 65535:
+        raise InputError(f"--port must be in 1..65535, got {args.port}")
     inputs = load_inputs(args.input, args.skeleton)
     out = ensure_writable_dir(args.out)
     state = initial_state(inputs.mesh, inputs.skeleton, source=str(inputs.mesh_path))
@@ -74,6 +73,7 @@ def run(args) -> int:
         state = load_edit_text(state, p.read_text(), str(p))
         if state.error is not None:
             raise InputError(state.error)
+    check_port_free(args.host, args.port)
     print(f"sculptjax editor: {inputs.mesh_path} ({inputs.mesh.num_faces} faces), "
           f"skeleton: {inputs.skeleton_path or 'none'}; preparing the first render ...", flush=True)
     app = EditorApp(state, out, size=args.size)
@@ -85,7 +85,7 @@ def run(args) -> int:
     if server.get_port() != args.port:
         server.stop()
         raise InputError(f"port {args.port} was taken while starting; pick another --port")
-    build_ui(server, app, automatic_rig)
+    build_ui(server, app, auto_rig)
     if not is_loopback(args.host):
         print(f"sculptjax editor: warning: listening on {args.host}, reachable from other machines; "
               "the editor has no authentication", file=sys.stderr, flush=True)

@@ -66,7 +66,10 @@ def _pose_panel(server, app: EditorApp, w: dict) -> None:
 def _rig_panel(server, app: EditorApp, w: dict, rig_fn: Callable) -> None:
     gui = server.gui
     with gui.add_folder("Rig", expand_by_default=False):
-        gui.add_button("auto-rig").on_click(lambda _: app.dispatch(ev.rig, rig_fn))
+        template = gui.add_dropdown("rig template", ["generic names", "humanoid", "quadruped"],
+                                    initial_value="humanoid")
+        gui.add_button("auto-rig").on_click(lambda _: app.dispatch(
+            ev.rig, lambda mesh: rig_fn(mesh, None if template.value == "generic names" else template.value)))
         w["joint_pos"] = gui.add_vector3("joint position", (0.0, 0.0, 0.0), step=0.001)
         gui.add_button("move joint").on_click(
             lambda _: app.dispatch(ev.edit_skeleton, "move_joint", w["joint"].value, w["joint_pos"].value))
@@ -185,7 +188,8 @@ def _edit_list(state: EditorState) -> str:
 
 
 def build_ui(server, app: EditorApp, rig_fn: Callable) -> dict:
-    """Create the panel and the scene on ``server`` and subscribe them to ``app``."""
+    """Create the panel and the scene on ``server`` and subscribe them to ``app``; ``rig_fn(mesh,
+    template)`` is the auto-rig button's rig (``sculptjax.deform.auto_rig``)."""
     server.scene.set_up_direction("+z")
     w: dict = {}
     gui = server.gui
