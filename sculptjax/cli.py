@@ -26,7 +26,7 @@ scene with no downloads. Model weights are read from local folders only.
 """
 
 # The order in which subcommands are listed in --help.
-_ORDER = ["demo", "info", "render", "edit", "rig", "reconstruct", "extract", "enhance", "eval", "sculpt", "sweep"]
+_ORDER = ["demo", "info", "render", "edit", "rig", "editor", "reconstruct", "extract", "enhance", "eval", "sculpt", "sweep"]
 
 
 def _command_modules():

@@ -18,7 +18,7 @@ from sculptjax.core.skeleton import Skeleton
 from sculptjax.deform.edit_spec import parse_edit_spec
 from sculptjax.editor import skeleton_edit
 from sculptjax.editor.state import REFERENCE_CAMERA, Document, EditorState, Selection, document_spec, plain
-from sculptjax.errors import ConfigError, InputError, SculptError
+from sculptjax.errors import InputError, SculptError
 
 __all__ = ["report_error", "commit", "undo", "redo", "select_joint", "set_joint_rotation", "joint_rotation",
            "rotate_joint_by_gizmo", "append_edit", "remove_edit", "set_camera", "set_skeleton",

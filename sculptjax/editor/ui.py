@@ -3,9 +3,7 @@ state mapped back onto the scene and the coarse-render panel. No editing logic l
 
 from __future__ import annotations
 
-import threading
-import time
-from typing import Callable, Optional
+from typing import Callable
 
 import numpy as np
 
@@ -14,6 +12,7 @@ from sculptjax.deform.compose import PRIMITIVES
 from sculptjax.editor import events as ev
 from sculptjax.editor import scene_view
 from sculptjax.editor.app import EditorApp
+from sculptjax.editor.gizmos import HandleGizmo, JointGizmo, PointGizmo
 from sculptjax.editor.picking import interior_point, surface_point
 from sculptjax.editor.preview import Preview
 from sculptjax.editor.state import EditorState
@@ -21,23 +20,8 @@ from sculptjax.editor.state import EditorState
 __all__ = ["build_ui", "CLICK_MODES"]
 
 CLICK_MODES = ("select joint", "add joint", "drag handle", "drag fixed", "carve at", "add object at")
-VIEW_POSITION = (2.6, -2.6, 1.4)  # where the 3-D view starts: the creature and the photo camera in sight
-RELEASE_S = 0.4  # a gizmo that has not moved for this long counts as released
-
-
-class _Debounce:
-    """Run ``fn(value)`` once the stream of values has been quiet for RELEASE_S seconds."""
-
-    def __init__(self, fn: Callable):
-        self.fn, self.timer, self.lock = fn, None, threading.Lock()
-
-    def __call__(self, value) -> None:
-        with self.lock:
-            if self.timer is not None:
-                self.timer.cancel()
-            self.timer = threading.Timer(RELEASE_S, self.fn, args=(value,))
-            self.timer.daemon = True
-            self.timer.start()
+# Where the 3-D view starts: the creature and the photo camera both in sight.
+VIEW_POSITION, VIEW_TARGET = (2.3, -2.6, 1.1), (0.7, 0.0, -0.1)
 
 
 def _from_user(fn: Callable[[], None]) -> Callable:
@@ -118,6 +102,15 @@ def _object_panel(server, app: EditorApp, w: dict) -> None:
             lambda _: app.dispatch(ev.add_primitive, prim.value, psize.value, w["add_at"].value))
 
 
+def _camera_panel(server, app: EditorApp) -> None:
+    gui = server.gui
+    with gui.add_folder("Photo camera", expand_by_default=False):
+        cam = app.state.doc.camera_dict
+        fields = {k: gui.add_number(f"{k}", float(v), step=0.1) for k, v in cam.items()}
+        gui.add_button("set camera").on_click(
+            lambda _: app.dispatch(ev.set_camera, **{k: float(f.value) for k, f in fields.items()}))
+
+
 def _file_panel(server, app: EditorApp, w: dict) -> None:
     gui = server.gui
     with gui.add_folder("Edits"):
@@ -191,6 +184,7 @@ def build_ui(server, app: EditorApp, rig_fn: Callable) -> dict:
     """Create the panel and the scene on ``server`` and subscribe them to ``app``; ``rig_fn(mesh,
     template)`` is the auto-rig button's rig (``sculptjax.deform.auto_rig``)."""
     server.scene.set_up_direction("+z")
+    server.scene.add_light_ambient("/ambient", intensity=1.5)  # albedo textures read as in the render
     w: dict = {}
     gui = server.gui
     w["render"] = gui.add_image(app.current.panel, label="coarse render: RGB | control depth", format="jpeg")
@@ -202,10 +196,13 @@ def build_ui(server, app: EditorApp, rig_fn: Callable) -> dict:
     _rig_panel(server, app, w, rig_fn)
     _drag_panel(server, app, w)
     _object_panel(server, app, w)
+    _camera_panel(server, app)
     _file_panel(server, app, w)
     on_mesh_click = _click_handler(app, w, mode)
-    joint_gizmo = _JointGizmo(server, app, w)
-    handle_gizmo = _HandleGizmo(server, app)
+    joint_gizmo = JointGizmo(server, app, w["joint"])
+    handle_gizmo = HandleGizmo(server, app)
+    PointGizmo(server, "/mold_gizmo", w["carve_at"])
+    PointGizmo(server, "/add_gizmo", w["add_at"])
 
     def redraw(state: EditorState, pv: Preview, changed: bool) -> None:
         w["status"].content = _status_text(state, app)
@@ -228,7 +225,7 @@ def build_ui(server, app: EditorApp, rig_fn: Callable) -> dict:
     def _(client) -> None:
         client.camera.up_direction = (0.0, 0.0, 1.0)
         client.camera.position = VIEW_POSITION
-        client.camera.look_at = (0.0, 0.0, 0.0)
+        client.camera.look_at = VIEW_TARGET
         print(f"sculptjax editor: browser {client.client_id} connected", flush=True)
     scene_view.draw_grid(server, float(np.asarray(app.state.mesh.vertices)[:, 2].min()))
     redraw(app.state, app.current, True)
@@ -248,59 +245,3 @@ def _sync_joint_widgets(server, state: EditorState, pv: Preview, w: dict) -> Non
             if abs(float(n.value) - v) > 1e-9:
                 n.value = float(v)
         w["joint_pos"].value = tuple(float(x) for x in np.asarray(sk.positions)[sk.index(w["joint"].value)])
-
-
-class _JointGizmo:
-    """Rotation rings at the selected joint's posed frame; a release poses the joint."""
-
-    def __init__(self, server, app: EditorApp, w: dict):
-        self.server, self.app, self.w, self.frame, self.handle = server, app, w, None, None
-        self.release = _Debounce(self._released)
-
-    def place(self, state: EditorState, pv: Preview) -> None:
-        sk = pv.result.skeleton
-        name = self.w["joint"].value
-        if sk is None or name not in sk.names:
-            return
-        G = np.asarray(sk.rest_transforms, np.float64)[sk.index(name)]
-        self.frame = (name, G[:3, :3])
-        if self.handle is None:
-            self.handle = self.server.scene.add_transform_controls(
-                "/joint_gizmo", scale=0.15, disable_axes=True, disable_sliders=True, depth_test=False)
-            self.handle.on_update(lambda h: self.release(h.wxyz))
-        self.handle.position = tuple(G[:3, 3])
-        self.handle.wxyz = scene_view.rotation_wxyz(G[:3, :3])
-
-    def _released(self, wxyz) -> None:
-        name, R0 = self.frame
-        if np.allclose(scene_view.wxyz_rotation(wxyz), R0, atol=1e-6):
-            return
-        self.app.dispatch(ev.rotate_joint_by_gizmo, name, R0, scene_view.wxyz_rotation(wxyz))
-
-
-class _HandleGizmo:
-    """A translation gizmo at the ARAP handle region; a release drags the handle there."""
-
-    def __init__(self, server, app: EditorApp):
-        self.server, self.app, self.handle, self.centre = server, app, None, None
-        self.release = _Debounce(self._released)
-
-    def place(self, state: EditorState) -> None:
-        h = state.selection.handle
-        if h is None:
-            if self.handle is not None:
-                self.handle.visible = False
-            return
-        if self.handle is None:
-            self.handle = self.server.scene.add_transform_controls(
-                "/handle_gizmo", scale=0.2, disable_rotations=True, depth_test=False)
-            self.handle.on_update(lambda g: self.release(g.position))
-        if self.centre is None or not np.allclose(self.centre, h["near"]):
-            self.centre = np.asarray(h["near"], np.float64)
-            self.handle.position = tuple(self.centre)
-        self.handle.visible = True
-
-    def _released(self, position) -> None:
-        by = np.asarray(position, np.float64) - self.centre
-        if np.linalg.norm(by) > 1e-9:
-            self.app.dispatch(ev.drag_handle_by, by)

@@ -113,3 +113,12 @@ def test_click_adds_joint_midway_between_entry_and_exit():
     p = interior_point(box.vertices, box.faces, o, tilted)
     np.testing.assert_allclose(p[0], 0.0, atol=1e-9)  # the midpoint of the chord through the slab
     assert interior_point(box.vertices, box.faces, o, -d) is None
+
+
+def test_camera_change_is_undoable_and_exported(state):
+    from sculptjax.editor import set_camera
+
+    s = set_camera(state, azimuth=30.0, fovy=25.0)
+    assert s.doc.camera_dict == {"elevation": 0.0, "azimuth": 30.0, "distance": 3.8, "fovy": 25.0}
+    assert "azimuth: 30.0" in spec_text(s.doc) and undo(s).doc.camera == state.doc.camera
+    assert "unknown camera field" in set_camera(state, roll=3.0).error
