@@ -70,7 +70,7 @@ def run(args) -> int:
         p = Path(args.edit)
         if not p.is_file():
             raise InputError(f"edit spec {p} does not exist")
-        state = load_edit_text(state, p.read_text(), str(p))
+        state = load_edit_text(state, p.read_text(), str(p), base_dir=p.parent)
         if state.error is not None:
             raise InputError(state.error)
     check_port_free(args.host, args.port)

@@ -242,9 +242,24 @@ def drag_handle_by(state: EditorState, by, max_iters: int = 10) -> EditorState:
     return commit(replace(state, selection=replace(sel, drag_index=i)), replace(state.doc, edits=tuple(edits)))
 
 
+def _absolute_files(edit: Dict[str, Any], base_dir) -> Dict[str, Any]:
+    """A spec's file names (``add`` meshes, ``carve`` molds) made absolute against its folder, so
+    the exported spec finds them from any folder."""
+    from pathlib import Path
+
+    from sculptjax.deform.carve import MOLDS
+    from sculptjax.deform.compose import PRIMITIVES
+
+    key, builtin = {"add": ("mesh", PRIMITIVES), "carve": ("mold", MOLDS)}.get(edit["op"], (None, ()))
+    if base_dir is None or key is None or edit[key] in builtin or Path(edit[key]).is_absolute():
+        return edit
+    return {**edit, key: str((Path(base_dir) / edit[key]).resolve())}
+
+
 @_user_errors
-def load_edit_text(state: EditorState, text: str, source: str = "<edit spec>") -> EditorState:
-    """Replace the edit list (and camera) by an edit-spec YAML; errors carry ``source:line``."""
+def load_edit_text(state: EditorState, text: str, source: str = "<edit spec>", base_dir=None) -> EditorState:
+    """Replace the edit list (and camera) by an edit-spec YAML; errors carry ``source:line``.
+    File names inside it are relative to ``base_dir`` (the spec's folder)."""
     spec = parse_edit_spec(text, source=source)
     sk = state.doc.skeleton
     for op in spec.ops:
@@ -254,7 +269,7 @@ def load_edit_text(state: EditorState, text: str, source: str = "<edit spec>") -
             if op.params["joint"] not in sk.names:
                 raise op.error(f"unknown joint {op.params['joint']!r}; this skeleton has {', '.join(sk.names)}",
                                "joint")
-    edits = tuple(plain({"op": op.op, **op.params}) for op in spec.ops)
+    edits = tuple(_absolute_files(plain({"op": op.op, **op.params}), base_dir) for op in spec.ops)
     camera = {**REFERENCE_CAMERA, **spec.camera}
     state = replace(state, selection=replace(state.selection, drag_index=None))
     return commit(state, replace(state.doc, edits=edits, camera=tuple(camera.items())))

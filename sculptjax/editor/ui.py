@@ -13,7 +13,7 @@ from sculptjax.editor import events as ev
 from sculptjax.editor import scene_view
 from sculptjax.editor.app import EditorApp
 from sculptjax.editor.gizmos import HandleGizmo, JointGizmo, PointGizmo
-from sculptjax.editor.picking import interior_point, surface_point
+from sculptjax.editor.picking import interior_point, nearest_joint, surface_point
 from sculptjax.editor.preview import Preview
 from sculptjax.editor.state import EditorState
 
@@ -132,7 +132,7 @@ def _load_file(app: EditorApp, path: str) -> None:
     if not p.is_file():
         app.dispatch(ev.report_error, f"edit spec {p} does not exist")
         return
-    app.dispatch(ev.load_edit_text, p.read_text(), str(p))
+    app.dispatch(ev.load_edit_text, p.read_text(), str(p), base_dir=p.parent)
 
 
 def _export(app: EditorApp, w: dict) -> None:
@@ -147,6 +147,13 @@ def _click_handler(app: EditorApp, w: dict, mode) -> Callable:
         mesh = app.current.result.mesh
         V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces)
         m = mode.value
+        if m == "select joint":
+            sk = app.current.result.skeleton
+            if sk is not None:
+                name = nearest_joint(np.asarray(sk.positions), sk.names, o, d, max_distance=0.08)
+                if name is not None:
+                    app.dispatch(ev.select_joint, name)
+            return
         if m == "add joint":
             p = interior_point(V, F, o, d)
             if p is not None:

@@ -122,3 +122,10 @@ def test_camera_change_is_undoable_and_exported(state):
     assert s.doc.camera_dict == {"elevation": 0.0, "azimuth": 30.0, "distance": 3.8, "fovy": 25.0}
     assert "azimuth: 30.0" in spec_text(s.doc) and undo(s).doc.camera == state.doc.camera
     assert "unknown camera field" in set_camera(state, roll=3.0).error
+
+
+def test_loaded_file_names_become_absolute(state, tmp_path):
+    text = "edits:\n  - {op: add, mesh: parts/cup.obj, size: 0.1}\n  - {op: add, mesh: box}\n"
+    s = load_edit_text(state, text, "spec.yaml", base_dir=tmp_path)
+    assert s.doc.edits[0]["mesh"] == str((tmp_path / "parts" / "cup.obj").resolve())
+    assert s.doc.edits[1]["mesh"] == "box"
