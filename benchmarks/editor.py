@@ -48,7 +48,7 @@ def time_refresh(repeats: int = 5, size: int = 512) -> dict:
         apply_document(app.state, size)
 
     def render_only():
-        np.asarray(render_preview(app.current.result, app.current.camera).rgb)
+        np.asarray(render_preview(app.current.result, app.current.camera, app.current.precompute).rgb)
 
     def view_mesh():
         mesh_to_trimesh(app.current.result.mesh).export(file_type="glb")

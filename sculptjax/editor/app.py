@@ -21,7 +21,7 @@ from sculptjax.errors import SculptError
 __all__ = ["EditorApp", "warm_up"]
 
 
-def warm_up(state: EditorState, size: int) -> None:
+def warm_up(state: EditorState, size: int, previous: Optional[Preview] = None) -> None:
     """Compile the pose path once (a zero rotation of the first joint) so the first edit is quick."""
     if state.doc.skeleton is None:
         return
@@ -30,7 +30,7 @@ def warm_up(state: EditorState, size: int) -> None:
     posed = set_joint_rotation(state, state.doc.skeleton.names[0], [0.0, 0.0, 0.0])
     if posed.error is None:
         try:
-            preview(posed, size)
+            preview(posed, size, previous=previous)
         except SculptError:
             pass  # the real edit will report it
 
@@ -44,7 +44,7 @@ class EditorApp:
         self.out_dir = out_dir
         self.state = state
         self.current: Preview = preview(state, size)
-        warm_up(state, size)
+        warm_up(state, size, self.current)
         self.renders = 1
         self._views: List[Callable[[EditorState, Preview, bool], None]] = []
 
@@ -59,7 +59,7 @@ class EditorApp:
             changed = new.doc is not old.doc
             if changed:
                 try:
-                    self.current = preview(new, self.size)
+                    self.current = preview(new, self.size, previous=self.current)
                     self.renders += 1
                 except SculptError as e:
                     new = replace(old, error=" ".join(str(e).split()))

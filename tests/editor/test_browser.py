@@ -116,6 +116,8 @@ def test_type_joint_angle_render_changes_export_matches(demo_dir, demo_inputs, s
             page.get_by_role("button", name="export").click()
             page.get_by_text("exported:").wait_for(timeout=30_000)
             browser.close()
+    except Exception as e:  # the editor's own output says why the page did not change
+        raise AssertionError(f"{e}\neditor output:\n{''.join(editor.log)}") from e
     finally:
         editor.stop()
     spec = yaml.safe_load((out / "edit.yaml").read_text())
