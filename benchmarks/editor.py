@@ -3,9 +3,10 @@
 Refresh = one UI change to a new coarse render: ``EditorApp.dispatch`` of a pose edit (a new
 angle each call) on the demo creature (about 10k faces) at 512x512, which applies the whole edit
 list (bone-heat weights, LBS) and renders RGB + control depth for the panel; likewise a rigid
-rotation. The breakdown times the two halves, and the 3-D view's mesh update (the GLB that viser
-sends). The target is a refresh within 1.5 s on a 2-core CPU. The rig row is ``auto_rig`` on the
-same creature (``benchmarks/rig.py``). Medians after a warm-up call (compilation).
+rotation. The breakdown times the two halves (with the bone-heat weights that every pose refresh
+recomputes) and the 3-D view's mesh update (the GLB that viser sends). The target is a refresh
+within 1.5 s on a 2-core CPU. The rig row is ``auto_rig`` on the same creature
+(``benchmarks/rig.py``). Medians after a warm-up call (compilation).
 
     python -m benchmarks.editor [--repeats 5] [--size 512]
 """
@@ -21,6 +22,7 @@ import numpy as np
 
 from benchmarks.rig import time_rig
 from benchmarks.timing import interleaved_median_times
+from sculptjax.deform import bone_heat_weights
 from sculptjax.demo import build_demo_asset
 from sculptjax.editor import EditorApp, append_edit, initial_state, set_joint_rotation
 from sculptjax.editor.preview import apply_document, render_preview
@@ -44,8 +46,13 @@ def time_refresh(repeats: int = 5, size: int = 512) -> dict:
         app.state = base
         app.dispatch(append_edit, {"op": "rotate", "axis": "z", "degrees": float(next(degrees))})
 
+    posed = set_joint_rotation(base, "left_shoulder", [30.0, 0.0, 0.0])
+
     def apply_only():
-        apply_document(app.state, size)
+        apply_document(posed, size)
+
+    def weights():
+        bone_heat_weights(np.asarray(a.mesh.vertices), np.asarray(a.mesh.faces), a.skeleton)
 
     def render_only():
         np.asarray(render_preview(app.current.result, app.current.camera, app.current.precompute).rgb)
@@ -53,9 +60,9 @@ def time_refresh(repeats: int = 5, size: int = 512) -> dict:
     def view_mesh():
         mesh_to_trimesh(app.current.result.mesh).export(file_type="glb")
 
-    names = ("refresh (pose)", "refresh (rotate)", "apply_edits (pose)", "render 512 (rgb, control depth)",
-             "3-D view mesh (GLB)")
-    times = interleaved_median_times([pose, rotate, apply_only, render_only, view_mesh], repeats)
+    names = ("refresh (pose)", "refresh (rotate)", "apply_edits (pose)", "  of which bone-heat weights",
+             f"render {size} (rgb, control depth)", "3-D view mesh (GLB)")
+    times = interleaved_median_times([pose, rotate, apply_only, weights, render_only, view_mesh], repeats)
     return {"faces": a.mesh.num_faces, **dict(zip(names, times))}
 
 
