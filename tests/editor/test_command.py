@@ -47,3 +47,11 @@ def test_run_dir_without_mesh_and_bad_edit_spec_exit_2(demo_dir, tmp_path, capsy
     assert main(["editor", str(demo_dir), "--edit", str(spec), "--port", "8799", "--out", str(tmp_path / "o")]) == 2
     err = _one_line_error(capsys)
     assert f"{spec}:3" in err and "wing" in err
+
+
+@pytest.mark.parametrize("host, loopback", [("127.0.0.1", True), ("localhost", True), ("::1", True),
+                                            ("0.0.0.0", False), ("192.168.1.4", False), ("example.org", False)])
+def test_non_loopback_hosts_are_the_ones_warned_about(host, loopback):
+    from sculptjax.commands.editor import is_loopback
+
+    assert is_loopback(host) is loopback
