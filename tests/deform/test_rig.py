@@ -167,12 +167,14 @@ def test_pose_edit_on_auto_rigged_demo(rigs, demo):
     out = apply_edits(spec, demo.mesh, skeleton=sk)
     v0 = np.asarray(demo.mesh.vertices)
     d = np.linalg.norm(np.asarray(out.objects[0].mesh.vertices) - v0, axis=1)
-    hand = np.linalg.norm(v0 - (np.asarray(demo.skeleton.positions)[demo.skeleton.index("left_wrist")]), axis=1) < 0.06
+    ref = np.asarray(demo.skeleton.positions)
+    hand = np.linalg.norm(v0 - ref[demo.skeleton.index("left_wrist")], axis=1) < 0.06
+    other_hand = np.linalg.norm(v0 - ref[demo.skeleton.index("right_wrist")], axis=1) < 0.06
     feet = v0[:, 2] < -0.45
-    assert hand.sum() > 20 and feet.sum() > 20
+    assert hand.sum() > 20 and other_hand.sum() > 20 and feet.sum() > 20
+    assert float(d[other_hand].max()) < 1e-4  # left is left: the right arm stays
     assert d[hand].min() > 0.2          # the raised hand moves (arm length ~0.3 about the shoulder)
     assert float(d[feet].max()) < 1e-4  # the feet stay
-    assert float(v0[hand, 2].mean() + d[hand].mean()) > v0[hand, 2].mean()
     new_hand_z = np.asarray(out.objects[0].mesh.vertices)[hand, 2].mean()
     assert new_hand_z > v0[hand, 2].mean() + 0.2  # raised, not lowered
 
@@ -197,6 +199,19 @@ def test_skeleton_json_round_trip(rigs):
     back = Skeleton.from_dict(json.loads(json.dumps(sk.to_dict())))
     assert back.names == sk.names and back.parents == sk.parents
     np.testing.assert_array_equal(np.asarray(back.rest_transforms), np.asarray(sk.rest_transforms))
+
+
+def test_cavity_is_filled(meshes, rigs):
+    """A hollow pocket inside (as a reconstruction may have) leaves the curve skeleton as it was."""
+    cap = meshes["capsule"]
+    pocket = trimesh.creation.icosphere(2, radius=0.12)
+    v = np.concatenate([np.asarray(cap.vertices), pocket.vertices])
+    f = np.concatenate([np.asarray(cap.faces), pocket.faces[:, ::-1] + len(cap.vertices)])  # inward-facing
+    sk = auto_rig(Mesh.create(v, f))
+    plain = rigs[("capsule", None)]
+    assert sk.num_joints == plain.num_joints
+    np.testing.assert_allclose(np.sort(np.asarray(sk.positions)[:, 2]), np.sort(np.asarray(plain.positions)[:, 2]),
+                               atol=0.05)
 
 
 def test_small_hole_takes_the_winding_number():

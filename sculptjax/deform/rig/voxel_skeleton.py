@@ -5,9 +5,13 @@ mesh (after welding equal positions) that is ray parity: one ray per grid column
 (embree), inside where an odd number of hits precedes the centre, by majority of the three
 axes. Otherwise the generalised winding number (Jacobson et al. 2013, libigl's fast winding
 number) > 1/2 at every centre, the sign test of ``sculptjax.extract.voxelize`` in its
-``winding_number`` mode: it tolerates holes but costs about 20x more. The interior is thinned with ``skimage.morphology.skeletonize`` (Lee et al. 1994, a
-topology-preserving 3-D thinning) to curves one voxel wide; the Euclidean distance transform of
-the interior gives each skeleton voxel its radius (distance to the nearest outside voxel centre).
+``winding_number`` mode: it tolerates holes but costs about 20x more.
+
+Enclosed cavities are filled (a hollow pocket inside a reconstruction would make thinning wrap
+a shell around it). The interior is thinned with ``skimage.morphology.skeletonize`` (Lee et
+al. 1994, a topology-preserving 3-D thinning) to curves one voxel wide; the Euclidean distance
+transform of the interior gives each skeleton voxel its radius (distance to the nearest outside
+voxel centre).
 
 Notation: R voxels along the mesh's longest side, h the voxel side (cubic voxels), N skeleton
 voxels. Voxel (i, j, k) has its centre at ``origin + h * (i, j, k)``.
@@ -76,7 +80,8 @@ def _inside_by_ray_parity(vertices, faces, origin, h, shape) -> np.ndarray:
     votes = np.zeros(shape, np.int8)
     for ax in range(3):
         o = [k for k in range(3) if k != ax]
-        gi, gj = (g.ravel() for g in np.meshgrid(np.arange(shape[o[0]]), np.arange(shape[o[1]]), indexing="ij"))
+        gi, gj = (g.ravel() for g in np.meshgrid(np.arange(shape[o[0]]), np.arange(shape[o[1]]),
+                                                 indexing="ij"))
         org = np.zeros((gi.size, 3))
         org[:, o[0]] = origin[o[0]] + h * gi
         org[:, o[1]] = origin[o[1]] + h * gj
@@ -127,6 +132,8 @@ def voxel_interior(vertices: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F
         inside = (winding_numbers(v, f, pts) > 0.5).reshape(shape)
     else:
         inside = _inside_by_ray_parity(v, f, origin, h, shape)
+    # a cavity (a reconstruction's hollow pocket) would wrap the skeleton around itself
+    inside = ndimage.binary_fill_holes(inside)
     inside[:2] = inside[-2:] = False
     inside[:, :2] = inside[:, -2:] = False
     inside[:, :, :2] = inside[:, :, -2:] = False
