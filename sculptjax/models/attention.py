@@ -37,10 +37,19 @@ def _softmax_product(logits: Float[Array, "... N M"], v: Float[Array, "... M Dv"
     return (o / jnp.sum(e, axis=-1, keepdims=True)).astype(v.dtype)
 
 
-def _full_attention(q, k, v):
+def _add_rel_pos(logits: Float[Array, "... N M"], rel_pos) -> Float[Array, "... N M"]:
+    """logits + rel_h[..., n, i] + rel_w[..., n, j] at key m = i * Kw + j (None: logits unchanged)."""
+    if rel_pos is None:
+        return logits
+    rh, rw = rel_pos
+    grid = logits.shape[:-1] + (rh.shape[-1], rw.shape[-1])
+    return (logits.reshape(grid) + rh[..., :, None] + rw[..., None, :]).reshape(logits.shape)
+
+
+def _full_attention(q, k, v, rel_pos=None):
     scale = jnp.float32(q.shape[-1] ** -0.5)
     logits = jnp.einsum("bhnd,bhmd->bhnm", q, k, preferred_element_type=jnp.float32) * scale
-    return _softmax_product(logits, v)
+    return _softmax_product(_add_rel_pos(logits, rel_pos), v)
 
 
 def _query_block(N: int, M: int) -> int:
@@ -51,19 +60,31 @@ def _query_block(N: int, M: int) -> int:
     return bq
 
 
-def _head_attention(q: Float[Array, "N D"], kt: Float[Array, "D M"], v: Float[Array, "M Dv"], bq: int):
-    """One head, queries in blocks of bq: plain 2D matrix products and a row softmax per block."""
-    def block(qb):
-        return _softmax_product(jnp.dot(qb, kt, preferred_element_type=jnp.float32), v)
+def _head_attention(q: Float[Array, "N D"], kt: Float[Array, "D M"], v: Float[Array, "M Dv"], bq: int,
+                    rel_pos=None):
+    """One head, queries in blocks of bq: plain 2D matrix products and a row softmax per block.
+
+    rel_pos: None or (rel_h (N, Kh), rel_w (N, Kw)), blocked along the queries with them.
+    """
+    def block(a):
+        qb, rb = a
+        return _softmax_product(_add_rel_pos(jnp.dot(qb, kt, preferred_element_type=jnp.float32), rb), v)
 
     if bq == q.shape[0]:
-        return block(q)
-    return jax.lax.map(block, q.reshape(-1, bq, q.shape[-1])).reshape(q.shape[0], v.shape[-1])
+        return block((q, rel_pos))
+    split = lambda t: t.reshape((-1, bq) + t.shape[1:])  # noqa: E731
+    rb = None if rel_pos is None else tuple(split(r) for r in rel_pos)
+    return jax.lax.map(block, (split(q), rb)).reshape(q.shape[0], v.shape[-1])
 
 
 def scaled_dot_product_attention(q: Float[Array, "B N H D"], k: Float[Array, "B M H D"],
-                                 v: Float[Array, "B M H Dv"]) -> Float[Array, "B N H Dv"]:
-    """softmax(q k^T / sqrt(D)) v per head; logits and softmax in float32.
+                                 v: Float[Array, "B M H Dv"], rel_pos=None) -> Float[Array, "B N H Dv"]:
+    """softmax(q k^T / sqrt(D) + bias) v per head; logits and softmax in float32.
+
+    rel_pos: None (bias 0) or a decomposed relative-position bias ``(rel_h (B, N, H, Kh),
+    rel_w (B, N, H, Kw))`` over keys on a Kh x Kw grid (M = Kh Kw, row-major): bias[n, i Kw + j]
+    = rel_h[n, i] + rel_w[n, j] (MViTv2, Li et al. 2022, eq. 4; SAM's image encoder). The bias is
+    formed block by block, never as a whole (B, H, N, M) array.
 
     When all logits fit in _BLOCK_BYTES they are one batched product. Longer sequences go head
     by head (``lax.map``) and, within a head, in query blocks whose logits fit in _BLOCK_BYTES:
@@ -77,13 +98,16 @@ def scaled_dot_product_attention(q: Float[Array, "B N H D"], k: Float[Array, "B 
     M = k.shape[1]
     if B * H * N * M * 4 <= _BLOCK_BYTES:
         qh, kh, vh = (jnp.transpose(t, (0, 2, 1, 3)) for t in (q, k, v))
-        return jnp.transpose(_full_attention(qh, kh, vh), (0, 2, 1, 3))
+        rh = None if rel_pos is None else tuple(jnp.transpose(r, (0, 2, 1, 3)) for r in rel_pos)
+        return jnp.transpose(_full_attention(qh, kh, vh, rh), (0, 2, 1, 3))
     scale = jnp.asarray(D ** -0.5, q.dtype)
     qh = jnp.transpose(q * scale, (0, 2, 1, 3)).reshape(B * H, N, D)
     kt = jnp.transpose(k, (0, 2, 3, 1)).reshape(B * H, D, M)
     vh = jnp.transpose(v, (0, 2, 1, 3)).reshape(B * H, M, D)
+    rh = None if rel_pos is None else tuple(
+        jnp.transpose(r, (0, 2, 1, 3)).reshape(B * H, N, r.shape[-1]) for r in rel_pos)
     bq = _query_block(N, M)
-    o = jax.lax.map(lambda a: _head_attention(*a, bq), (qh, kt, vh))
+    o = jax.lax.map(lambda a: _head_attention(*a[:3], bq, a[3]), (qh, kt, vh, rh))
     return jnp.transpose(o.reshape(B, H, N, -1), (0, 2, 1, 3))
 
 
