@@ -1,7 +1,7 @@
 # The pipeline's defaults (sculptjax/pipeline/config.py holds the schema; every key is optional).
 seed: 0
 mask:
-  method: auto          # given mask, else the image's alpha, else a clean-background segmentation
+  method: auto          # given mask, else the image's alpha, else SAM (a SAM folder found), else classical
 recenter:
   enabled: true
   min_area: 0.2         # the official move_to_center.py

@@ -15,6 +15,7 @@ KNOWN_MODELS = {
     "dino": ("facebook/dino-vits16", "eval (DINO)"),
     "clip": ("openai/clip-vit-base-patch32", "eval (CLIP-I)"),
     "midas": ("Intel/dpt-hybrid-midas", "eval (D-RMSE)"),
+    "sam": ("facebook/sam-vit-base", "mask (SAM; -large and -huge are used too)"),
 }
 
 _PACKAGES = ["jax", "jaxlib", "flax", "optax", "optimistix", "trimesh", "xatlas", "manifold3d",

@@ -14,7 +14,10 @@ def add_parser(sub) -> None:
                     "naming them, keeping all that was computed. Config: configs/pipeline/default.yaml "
                     "keys, overridden by key=value arguments.")
     p.add_argument("--image", required=True, help="the photo (RGB, or RGBA whose alpha is the object mask)")
-    p.add_argument("--mask", default=None, help="object mask (white = object); default: alpha or segmentation")
+    p.add_argument("--mask", default=None, help="object mask (white = object); default: alpha, else SAM when a "
+                   "SAM folder is found, else the classical segmentation (mask.method)")
+    p.add_argument("--point", default=None, metavar="X,Y", help="SAM prompt: a point on the object (photo pixels)")
+    p.add_argument("--box", default=None, metavar="X0,Y0,X1,Y1", help="SAM prompt: a box around the object")
     p.add_argument("--class", dest="class_name", required=True, help="object class noun, e.g. dog")
     p.add_argument("--edit", required=True, help="edit spec YAML (configs/edits/)")
     p.add_argument("--mesh", default=None, help="an existing reconstruction of the object (skips reconstruct)")
@@ -30,9 +33,14 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from rich.console import Console
 
+    from sculptjax.commands.segment import parse_numbers
     from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
 
     cfg = load_pipeline_config(args.config, args.overrides)
+    for key in ("point", "box"):
+        v = parse_numbers(getattr(args, key), 2 if key == "point" else 4, f"--{key}")
+        if v is not None:
+            setattr(cfg.mask, key, v)
     console = Console(stderr=True)
     console.print(f"sculpt -> {args.out}")
     res = sculpt(args.image, class_name=args.class_name, edit=args.edit, cfg=cfg, run_dir=args.out,

@@ -25,11 +25,18 @@ METHODS = ("coarse", "ours", "sdedit_0.4", "sdedit_0.6", "dreambooth", "no_featu
 
 @dataclass
 class MaskConfig:
-    """method: 'auto' (given mask, else the image's alpha, else segmentation), 'given', 'alpha' or
-    'segment' (a clean-background segmentation); threshold binarises soft masks."""
+    """method: 'auto' (given mask, else the image's alpha, else SAM when a SAM folder is found,
+    else the classical clean-background segmentation), 'given', 'alpha', 'sam' or 'classical'
+    ('segment' is its former name); weights: a transformers SamModel folder or repo id (None: the
+    first of facebook/sam-vit-huge, -large, -base in the local Hugging Face cache); point [x, y]
+    and box [x0, y0, x1, y1]: SAM's prompt in pixels of the photo (x = column; none: the
+    classical mask's box, else the centre); threshold binarises soft masks."""
 
     method: str = "auto"
     threshold: float = 0.5
+    weights: Optional[str] = None
+    point: Optional[List[float]] = None
+    box: Optional[List[float]] = None
 
 
 @dataclass

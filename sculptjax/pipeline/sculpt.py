@@ -56,28 +56,28 @@ def load_pipeline_config(path=None, overrides: Sequence[str] = ()) -> PipelineCo
 # ----------------------------------------------------------------------------------- stages
 def _stage_mask(cfg, image, mask):
     def fn(d: Path):
-        rgb, alpha = load_image(image)
-        m = None
-        method = cfg.mask.method
-        if method in ("auto", "given") and mask is not None:
-            m = load_mask(mask)
-        elif method in ("auto", "alpha") and alpha is not None:
-            m = alpha
-        elif method in ("auto", "segment"):
-            from sculptjax.pipeline.segment import segment_clean_background
+        from sculptjax.pipeline.segment import object_mask
 
-            m = segment_clean_background(rgb)
-        if m is None:
-            raise InputError(f"mask.method={method!r} but the case has no mask file and {image} no alpha; "
-                             "give --mask, an RGBA image, or mask.method=segment")
+        rgb, alpha = load_image(image)
+        m, how = object_mask(cfg.mask, rgb, given=load_mask(mask) if mask is not None else None, alpha=alpha)
         if m.shape != rgb.shape[:2]:
             raise InputError(f"mask is {m.shape[1]}x{m.shape[0]} but the image is {rgb.shape[1]}x{rgb.shape[0]}")
         m = (m > cfg.mask.threshold).astype(np.float32)
         if not m.any():
             raise InputError(f"the object mask of {image} is empty after thresholding at {cfg.mask.threshold}")
         return {"image": save_image(d / "input.png", rgb), "mask": save_image(d / "mask.png", m)}, \
-            {"size": list(rgb.shape[:2]), "area": float(m.mean())}
+            {"size": list(rgb.shape[:2]), "area": float(m.mean()), **how}
     return fn
+
+
+def _mask_models(cfg) -> Optional[str]:
+    """The SAM folder the mask stage would use (part of its hash: adding weights re-runs it)."""
+    from sculptjax.pipeline.segment import find_sam
+
+    if cfg.mask.method not in ("auto", "sam"):
+        return None
+    folder = find_sam(cfg.mask.weights)
+    return None if folder is None else str(folder)
 
 
 def _stage_recenter(cfg, mask_files):
@@ -267,7 +267,7 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
 
     try:
         m = stage("mask", {"image": file_digest(image), "mask": file_digest(mask) if mask else None,
-                           "cfg": c["mask"]}, _stage_mask(cfg, image, mask))
+                           "cfg": c["mask"], "sam": _mask_models(cfg)}, _stage_mask(cfg, image, mask))
         files.update(m.files)
         if done("mask"):
             return out

@@ -1,19 +1,30 @@
-"""A classical object mask for photos with a clean background (no network needed).
+"""Object masks: Segment Anything with a prompt, or a classical mask for a clean background.
 
-The background colour is the median of the image border; pixels whose colour distance to it is
-above an Otsu threshold are foreground; the largest connected component is kept and its holes
-filled. For cluttered backgrounds give a mask (or an RGBA image) instead.
+Classical (no network): the background colour is the median of the image border; pixels whose
+colour distance to it is above an Otsu threshold are foreground; the largest connected component
+is kept and its holes filled. SAM (``sculptjax.models.sam``): the photo is embedded once and
+prompted with points and/or a box; without a prompt, the box of the classical mask when it finds
+an object, else the image centre as a point; of SAM's three masks the highest predicted IoU wins.
+``object_mask`` picks the method the pipeline's ``mask`` config asks for.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Dict, Optional, Tuple
+
 import numpy as np
+from jaxtyping import Float
 from scipy import ndimage
 from skimage.filters import threshold_otsu
 
-from sculptjax.errors import InputError
+from sculptjax.errors import ConfigError, InputError, MissingWeightsError
 
-__all__ = ["segment_clean_background"]
+__all__ = ["segment_clean_background", "segment", "default_prompt", "mask_box", "find_sam", "object_mask",
+           "MASK_METHODS"]
+
+# 'segment' is the former name of 'classical'
+MASK_METHODS = ("auto", "given", "alpha", "sam", "classical", "segment")
 
 
 def segment_clean_background(image: np.ndarray, border: int = 4, min_fraction: float = 0.002) -> np.ndarray:
@@ -39,3 +50,116 @@ def segment_clean_background(image: np.ndarray, border: int = 4, min_fraction: f
     if keep.mean() < min_fraction:
         raise InputError(f"the object found covers only {keep.mean():.2%} of the image; provide --mask")
     return ndimage.binary_fill_holes(keep).astype(np.float32)
+
+
+def mask_box(mask: np.ndarray) -> Tuple[float, float, float, float]:
+    """(x0, y0, x1, y1): the first and last column and row of a non-empty (H, W) mask."""
+    rows, cols = np.nonzero(np.asarray(mask) > 0.5)
+    if len(rows) == 0:
+        raise InputError("the mask is empty: it has no box")
+    return float(cols.min()), float(rows.min()), float(cols.max()), float(rows.max())
+
+
+def default_prompt(image: Float[np.ndarray, "H W 3"]) -> Dict[str, list]:
+    """SAM's prompt when none is given: {'box': the classical mask's box} when that finds an
+    object, else {'points': [[W / 2, H / 2]], 'labels': [1]}."""
+    try:
+        return {"box": list(mask_box(segment_clean_background(image)))}
+    except InputError:
+        H, W = np.asarray(image).shape[:2]
+        return {"points": [[W / 2.0, H / 2.0]], "labels": [1]}
+
+
+def segment(image: Float[np.ndarray, "H W 3"], points=None, labels=None, box=None, *, sam,
+            embedding=None) -> Tuple[Float[np.ndarray, "H W"], float]:
+    """A SAM object mask of a photo -> ((H, W) float32 mask in {0, 1}, its predicted IoU).
+
+    image in [0, 1]; points (n, 2) (x = column, y = row, pixels) with labels (n,) (1 object,
+    0 background; default all 1) and/or box (x0, y0, x1, y1); none: :func:`default_prompt`.
+    ``sam``: a loaded ``sculptjax.models.sam.Sam``; ``embedding``: the photo's
+    ``embed_image(sam, image)`` to reuse across prompts (computed here when None). Of the
+    multimask outputs the one with the highest predicted IoU is returned, thresholded at the
+    processor's ``mask_threshold``.
+    """
+    from sculptjax.models.sam import embed_image, predict_masks
+
+    img = np.asarray(image, np.float32)
+    if points is None and box is None:
+        prompt = default_prompt(img)
+        points, labels, box = prompt.get("points"), prompt.get("labels"), prompt.get("box")
+    emb = embed_image(sam, img) if embedding is None else embedding
+    if tuple(emb.size) != img.shape[:2]:
+        raise InputError(f"the embedding is of a {emb.size[1]}x{emb.size[0]} image, not this {img.shape[1]}x{img.shape[0]} one")
+    logits, iou = predict_masks(sam, emb, points, labels, box, multimask=True)
+    best = int(np.argmax(np.asarray(iou)))
+    mask = (np.asarray(logits[best]) > sam.processor.mask_threshold).astype(np.float32)
+    return mask, float(iou[best])
+
+
+def find_sam(weights: Optional[str] = None) -> Optional[Path]:
+    """The SAM folder to use: ``weights`` (a folder or cached repo id; MissingWeightsError when it
+    is not there), else the first of ``models.sam.SAM_REPO_IDS`` in the local Hugging Face cache,
+    else None."""
+    from sculptjax.io.weights import resolve_model_dir
+    from sculptjax.models.sam import SAM_REPO_IDS
+
+    if weights:
+        folder = resolve_model_dir(str(weights))
+        if not (folder / "config.json").is_file():
+            raise MissingWeightsError(f"{folder} has no config.json: not a transformers SamModel folder")
+        return folder
+    for repo in SAM_REPO_IDS:
+        try:
+            folder = resolve_model_dir(repo)
+        except MissingWeightsError:
+            continue
+        if (folder / "config.json").is_file():
+            return folder
+    return None
+
+
+def object_mask(cfg, image: Float[np.ndarray, "H W 3"], *, given: Optional[np.ndarray] = None,
+                alpha: Optional[np.ndarray] = None) -> Tuple[np.ndarray, dict]:
+    """The object mask the pipeline's ``mask`` config (``MaskConfig``) asks for -> (mask, record).
+
+    'given': the case's mask; 'alpha': the image's alpha; 'sam': SAM prompted with ``cfg.point``
+    and/or ``cfg.box`` (default prompt without), from ``cfg.weights`` or a found SAM folder;
+    'classical' (formerly 'segment'): :func:`segment_clean_background`; 'auto': given, else alpha,
+    else SAM when a folder is found, else classical. The record says which method ran (and for SAM
+    the folder, the prompt and the predicted IoU).
+    """
+    method = cfg.method
+    if method not in MASK_METHODS:
+        raise ConfigError(f"mask.method={method!r} is not one of {list(MASK_METHODS)}")
+    if method in ("auto", "given") and given is not None:
+        return given, {"method": "given"}
+    if method in ("auto", "alpha") and alpha is not None:
+        return alpha, {"method": "alpha"}
+    if method in ("given", "alpha"):
+        raise InputError(f"mask.method={method!r} but the case has no mask file and the image no alpha; "
+                         "give --mask, an RGBA image, or mask.method=sam / classical")
+    for key, n in (("point", 2), ("box", 4)):
+        v = getattr(cfg, key)
+        if v is not None and len(v) != n:
+            raise ConfigError(f"mask.{key}={list(v)} must have {n} numbers (pixels of the photo, x = column)")
+    folder = find_sam(cfg.weights) if method in ("auto", "sam") else None
+    if folder is None and method == "auto" and (cfg.point is not None or cfg.box is not None):
+        method = "sam"  # a prompt asks for SAM: say that its weights are missing rather than ignore it
+    if method == "sam" and folder is None:
+        from sculptjax.models.sam import SAM_REPO_IDS
+
+        raise MissingWeightsError(f"mask.method=sam but no SAM folder was found: set mask.weights to a transformers "
+                                  f"SamModel folder, or place one of {', '.join(SAM_REPO_IDS)} in the local Hugging "
+                                  "Face cache (or use mask.method=classical)")
+    if folder is None:
+        return segment_clean_background(image), {"method": "classical"}
+    from sculptjax.models.sam import load_sam
+
+    prompt = {}
+    if cfg.point is not None:
+        prompt.update(points=[list(map(float, cfg.point))], labels=[1])
+    if cfg.box is not None:
+        prompt["box"] = list(map(float, cfg.box))
+    prompt = prompt or default_prompt(image)
+    m, iou = segment(image, prompt.get("points"), prompt.get("labels"), prompt.get("box"), sam=load_sam(folder))
+    return m, {"method": "sam", "weights": str(folder), "prompt": prompt, "iou": iou}

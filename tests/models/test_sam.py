@@ -13,38 +13,16 @@ from sculptjax.errors import InputError, MissingWeightsError, WeightsError
 from sculptjax.models.sam import SamModel, embed_image, load_sam, postprocess_masks, predict_masks
 from sculptjax.models.sam.processing import scale_coordinates
 from tests.metrics.helpers import rel_err
+from tests.models.sam_folder import tiny_sam_folder
 
 H, W = 120, 100  # the photo: shrunk to 64 x 53 and padded to 64 x 64 for the tiny model
-
-
-def _tiny_config():
-    from transformers import SamConfig, SamMaskDecoderConfig, SamPromptEncoderConfig, SamVisionConfig
-
-    # 8 x 8 patch grid: windows of 3 (padded to 9), block 1 global; 4x upscaled masks of 32 x 32
-    vision = SamVisionConfig(hidden_size=32, output_channels=16, num_hidden_layers=3, num_attention_heads=2,
-                             image_size=64, patch_size=8, window_size=3, global_attn_indexes=[1], num_pos_feats=8,
-                             mlp_dim=48)
-    prompt = SamPromptEncoderConfig(hidden_size=16, image_size=64, patch_size=8, mask_input_channels=8)
-    decoder = SamMaskDecoderConfig(hidden_size=16, mlp_dim=32, num_hidden_layers=2, num_attention_heads=2,
-                                   iou_head_hidden_dim=16)
-    return SamConfig(vision_config=vision, prompt_encoder_config=prompt, mask_decoder_config=decoder)
 
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     """(torch SamModel, SamProcessor, folder, our Sam, photo uint8 (H, W, 3))."""
-    from transformers import SamImageProcessorPil, SamModel as TorchSam, SamProcessor
-
     folder = tmp_path_factory.mktemp("sam")
-    torch.manual_seed(0)
-    ref = TorchSam(_tiny_config()).eval()
-    with torch.no_grad():  # the position tables start at zero: perturb everything so each one matters
-        for p in ref.parameters():
-            p.add_(torch.randn_like(p) * 0.2)
-    ref.save_pretrained(folder)
-    proc = SamProcessor(SamImageProcessorPil(size={"longest_edge": 64}, pad_size={"height": 64, "width": 64},
-                                             mask_size={"longest_edge": 16}, mask_pad_size={"height": 16, "width": 16}))
-    proc.save_pretrained(folder)
+    ref, proc = tiny_sam_folder(folder)
     rng = np.random.default_rng(0)
     img = ndimage.gaussian_filter(rng.uniform(0, 255, (H, W, 3)), (3, 3, 0))
     img = np.clip((img - img.mean()) * 6 + 128, 0, 255).astype(np.uint8)
