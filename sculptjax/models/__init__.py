@@ -23,3 +23,6 @@ from sculptjax.models.controlnet import ControlNet  # noqa: E402
 from sculptjax.models.injection import Injection, InjectionPlan, inject_site, pnp_plan  # noqa: E402
 from sculptjax.models.load_unet import load_controlnet, load_unet, unet_from_config  # noqa: E402
 from sculptjax.models.lora import LoRA, init_lora, load_lora, lora_state_dict, merge_lora, save_lora  # noqa: E402
+
+# --- Segment Anything (object masks for the pipeline's mask stage) ---
+from sculptjax.models.sam import Sam, SamImageEmbedding, embed_image, load_sam, predict_masks  # noqa: E402

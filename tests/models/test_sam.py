@@ -33,6 +33,8 @@ PROMPTS = {
     "point": dict(points=[[30.0, 70.0]], labels=[1]),
     "box": dict(box=[10.0, 20.0, 80.0, 100.0]),
     "point+box": dict(points=[[30.0, 70.0], [70.0, 30.0]], labels=[1, 0], box=[10.0, 20.0, 80.0, 100.0]),
+    "point+mask": dict(points=[[30.0, 70.0]], labels=[1],
+                       mask=np.random.default_rng(1).standard_normal((32, 32)).astype(np.float32)),
 }
 
 
@@ -42,7 +44,10 @@ def _torch_inputs(proc, img, prompt):
         kw.update(input_points=[[prompt["points"]]], input_labels=[[prompt["labels"]]])
     if "box" in prompt:
         kw.update(input_boxes=[[prompt["box"]]])
-    return proc(images=img, return_tensors="pt", **kw)
+    inputs = proc(images=img, return_tensors="pt", **kw)
+    if "mask" in prompt:
+        inputs["input_masks"] = torch.from_numpy(prompt["mask"])[None, None]
+    return inputs
 
 
 def _ours_embedding(sam, pixel_values):
@@ -77,8 +82,9 @@ def test_masks_and_iou_match_transformers(tiny, name):
         box = scale_coordinates(prompt["box"], (H, W), resized)
         np.testing.assert_allclose(box, inputs["input_boxes"][0, 0].numpy(), rtol=1e-6)
         box = jnp.asarray(box)[None]
+    mask = jnp.asarray(prompt["mask"])[None] if "mask" in prompt else None
     emb = _ours_embedding(sam, inputs["pixel_values"])[0]
-    low, iou = sam.module.apply({"params": sam.params}, emb, pts, lab, box, method=SamModel.decode)
+    low, iou = sam.module.apply({"params": sam.params}, emb, pts, lab, box, mask, method=SamModel.decode)
     assert low.shape == want_low.shape == (1, 3, 32, 32)
     assert rel_err(np.asarray(low), want_low) < 1e-4
     assert rel_err(np.asarray(iou), want_iou) < 1e-4
@@ -118,6 +124,8 @@ def test_prompt_errors(tiny):
         predict_masks(sam, emb, box=[50.0, 10.0, 20.0, 60.0])
     with pytest.raises(InputError, match="prompt"):
         predict_masks(sam, emb)
+    with pytest.raises(InputError, match="mask_input"):
+        predict_masks(sam, emb, points=[[5.0, 5.0]], mask_input=np.zeros((16, 16), np.float32))
 
 
 def test_loader_errors(tiny, tmp_path):

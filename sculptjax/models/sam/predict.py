@@ -83,11 +83,13 @@ def _check_prompts(points, labels, box, size):
 
 
 def predict_masks(sam: Sam, emb: SamImageEmbedding, points=None, labels=None, box=None,
+                  mask_input: Optional[Float[Array, "m m"]] = None,
                   multimask: bool = True) -> Tuple[Float[Array, "K H W"], Float[Array, "K"]]:
     """Prompts on the photo -> (mask logits at the photo's size (K, H, W), predicted IoU (K,)).
 
     points (n, 2) (x, y) pixel coordinates with labels (n,) (1 object, 0 background; default all
-    1), box (x0, y0, x1, y1). K = 3 with ``multimask`` else 1. Threshold the logits at
+    1), box (x0, y0, x1, y1); mask_input: low-resolution logits (4g, 4g) in the model's frame,
+    e.g. an earlier prediction's, to refine. K = 3 with ``multimask`` else 1. Threshold the logits at
     ``sam.processor.mask_threshold`` (0) for the masks. Raises InputError for a prompt outside
     the image, a box with x1 < x0 or y1 < y0, or no prompt at all.
     """
@@ -95,5 +97,12 @@ def predict_masks(sam: Sam, emb: SamImageEmbedding, points=None, labels=None, bo
     pts = None if points is None else jnp.asarray(scale_coordinates(points, emb.size, emb.resized))[None]
     lab = None if labels is None else jnp.asarray(labels, jnp.int32)[None]
     bx = None if box is None else jnp.asarray(scale_coordinates(box, emb.size, emb.resized))[None]
-    low, iou = _decode(sam.module, sam.params, emb.embedding, pts, lab, bx, None, multimask)
+    mask = None
+    if mask_input is not None:
+        m = 4 * sam.module.cfg.prompt.embedding_size
+        mask = jnp.asarray(mask_input, jnp.float32)
+        if mask.shape != (m, m):
+            raise InputError(f"mask_input must be ({m}, {m}) low-resolution logits, got shape {mask.shape}")
+        mask = mask[None]
+    low, iou = _decode(sam.module, sam.params, emb.embedding, pts, lab, bx, mask, multimask)
     return postprocess_masks(low[0], emb.size, emb.resized, sam.processor), iou[0]
