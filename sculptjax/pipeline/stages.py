@@ -82,5 +82,6 @@ def run_stage(run_dir, name: str, inputs: Dict[str, Any],
            "seconds": round(time.perf_counter() - t0, 3)}
     with atomic_path(record) as tmp:
         tmp.write_text(json.dumps(out, indent=1, default=str))
-    _log(run_dir, f"ran {name} {digest}")
+    method = out["summary"].get("method")  # stages with alternatives (mask, inpaint) say which ran
+    _log(run_dir, f"ran {name} {digest}" + (f" method={method}" if method else ""))
     return StageResult(name, digest, files, out["summary"], ran=True)

@@ -108,3 +108,19 @@ def test_segment_command(folder, tmp_path, no_cache, capsys):
         assert main(["segment", str(path), "--out", str(tmp_path / "e")] + bad) == 2
         err = capsys.readouterr().err.strip()
         assert err.startswith("sculptjax segment: error:") and "\n" not in err
+
+
+def test_sculpt_mask_stage_records_the_method(folder, tmp_path, no_cache):
+    from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
+    from sculptjax.pipeline.stages import read_stage_log
+
+    img, _ = _photo()
+    path, edit = tmp_path / "photo.png", tmp_path / "edit.yaml"
+    Image.fromarray((img * 255).astype(np.uint8)).save(path)
+    edit.write_text("ops: []\n")  # never read: the run stops after the mask
+    for overrides, want in (([f"mask.weights={folder}", "mask.point=[50,25]"], "sam"), ([], "classical")):
+        run = tmp_path / want
+        cfg = load_pipeline_config(None, ["stop_after=mask"] + overrides)
+        res = sculpt(path, class_name="disc", edit=edit, cfg=cfg, run_dir=run)
+        assert res.stages["mask"].summary["method"] == want
+        assert any(line.startswith("ran mask") and line.endswith(f"method={want}") for line in read_stage_log(run))
