@@ -7,7 +7,7 @@ matter, copied through our converter), float32, one 1024² image. Times are medi
 ``--repeats`` calls, timed interleaved in this process after a warm-up each (compilation
 reported separately). Peak memory: each implementation runs one forward in a fresh subprocess
 (spawned, model built and ours compiled there first), and the figure is the peak resident set
-during that forward (psutil RSS sampled every 2 ms by a thread) minus the RSS just before it, so
+during that forward (``/proc/self/statm`` sampled every 2 ms by a thread) minus the RSS just before it, so
 weights and inputs are excluded; for ours XLA's own estimate of the compiled function's temporary
 buffers (``memory_analysis().temp_size_in_bytes``) is printed too.
 Run: ``python -m benchmarks.sam [--repeats 3] [--image-size 1024]``.
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import threading
 import time
 
@@ -50,18 +51,21 @@ def _build(image_size: int):
     return ref, params, fwd
 
 
+def _rss() -> int:
+    """This process's resident set in bytes (Linux: /proc/self/statm)."""
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
 def _rss_growth(fn) -> int:
     """Peak RSS during ``fn()`` minus the RSS before it (bytes), sampled every 2 ms."""
-    import psutil
-
-    proc = psutil.Process()
-    before = proc.memory_info().rss
+    before = _rss()
     peak = [before]
     done = threading.Event()
 
     def sample():
         while not done.is_set():
-            peak[0] = max(peak[0], proc.memory_info().rss)
+            peak[0] = max(peak[0], _rss())
             time.sleep(0.002)
 
     th = threading.Thread(target=sample)
@@ -71,7 +75,7 @@ def _rss_growth(fn) -> int:
     finally:
         done.set()
         th.join()
-    return max(peak[0], proc.memory_info().rss) - before
+    return max(peak[0], _rss()) - before
 
 
 def _peak_rss_child(which: str, image_size: int, q) -> None:
