@@ -15,10 +15,8 @@ warm-up calls, then the renderers are timed in round-robin order (so that load o
 hits all of them alike), each timed call right after SETTLE untimed calls of the same renderer
 (``benchmarks.timing.interleaved_median_times``): the peers' worker threads keep
 spinning after they return (embree's, Mitsuba's, llvmpipe's), and on 2 cores whatever ran next
-was timed against them; ours measured 42 ms right after embree, 33 after Mitsuba, 25 after
-itself at 512^2, and pyrender 32.8 after us against 29.9 after itself. One untimed call is not
-enough after embree (512^2, tenth session): ours 30.9 / 20.1 / 17.3 ms after 1 / 3 / 6 untimed
-calls of itself, pyrender 31.6 / 26.4 / 26.9; 3 brings both to what they measure in a loop. The table shows medians
+was timed against them. One untimed call is not enough after embree; 3 bring every renderer to
+what it measures in a loop. The table shows medians
 in milliseconds and each peer's time divided by ours (> 1: we are faster). Peers that are not
 installed are reported and skipped. Finally it shows the compile counter of ``render`` while
 the camera and the vertex positions change (it must not grow).

@@ -5,18 +5,14 @@ effect when ``sculptjax`` is imported before anything runs on the CPU (``import 
 fine). A flag the user already set in ``XLA_FLAGS`` is left as they set it;
 ``SCULPTJAX_XLA_FLAGS=0`` disables all of this. They only choose which kernel library runs an
 operation, so results agree with the defaults to float rounding (the parity tests run with them).
-Measured on the 2-core development machine (`docs/architecture.md`, departures from the card):
+Why each (`docs/architecture.md`, departures from the card, has the measurements):
 
-* convolutions off YNNPACK (and offered to XNNPACK): 3x3 convolutions at SDXL's shapes (64² x 640,
-  32² x 1280, 128² x 320 channels) ran at 0.62-0.77x torch's oneDNN speed with XLA's default
-  and 0.93-1.02x with these flags (torch timed in the same process each time); the full SDXL
-  UNet at 64² latents took 10.7 s instead of 12.3 s per forward.
-* the memory-optimised instruction scheduler instead of the concurrency-optimised default: XLA's
-  temporary buffer for the full SDXL UNet forward (batch 1, fp32) is 0.016 / 0.060 / 0.241 GiB at
-  32² / 64² / 128² latents instead of 0.064 / 0.129 / 0.647 GiB (``compiled.memory_analysis()``),
-  at the same speed within noise (tiny UNet at 32² and 128², ``render`` at 512² and 1024²,
-  separate processes, alternated); the default schedules independent work side by side so that
-  both cores can take it, and keeps more buffers alive for it.
+* convolutions off YNNPACK (and offered to XNNPACK): the XNNPACK/Eigen path runs SDXL's 3x3
+  convolutions faster than YNNPACK on XLA:CPU, close to torch's oneDNN.
+* the memory-optimised instruction scheduler instead of the concurrency-optimised default: it
+  keeps far fewer temporary buffers alive for the SDXL UNet forward at the same speed; the
+  default schedules independent work side by side so that both cores can take it, and keeps more
+  buffers alive for it.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Pinhole cameras with the conventions of DESIGN.md.
+"""Pinhole cameras with the conventions of docs/architecture.md.
 
 World: right-handed, z up. ``Camera.from_spherical(e, a, d, fovy)`` sits at
 ``d · (cos e cos a, cos e sin a, sin e)`` (degrees; azimuth 0 on +x, turning toward +y), looks at
@@ -16,7 +16,6 @@ the convention as an argument.
 
 from __future__ import annotations
 
-import math
 from typing import Tuple
 
 import jax
@@ -252,7 +251,3 @@ def _pixel_offset(convention: str) -> float:
         return 0.0
     raise InputError(f"convention must be 'opencv' or 'colmap', got {convention!r}")
 
-
-def fov_to_focal(fovy_deg: float, height: int) -> float:
-    """Focal length in pixels for a vertical field of view in degrees."""
-    return 0.5 * height / math.tan(math.radians(fovy_deg) / 2)

@@ -14,8 +14,8 @@ Global step (eq. 9): ``-L_ff x_f = (K R)_f + L_fb x_b`` with the cotangent Lapla
 ``arap_rhs`` / ``min_quad_with_fixed`` system.
 
 Design: ``arap_precompute`` (host) builds the cotangent weights and an LU factorisation of the
-SPD matrix -L_ff (SuperLU, COLAMD ordering: 70 ms for 10k vertices, where a dense Cholesky would
-need 400 MB). ``arap_solve`` runs the iteration as an ``optimistix.fixed_point`` of
+SPD matrix -L_ff (SuperLU, COLAMD ordering: sparse, where a dense Cholesky would need memory
+quadratic in the vertex count). ``arap_solve`` runs the iteration as an ``optimistix.fixed_point`` of
 x_f ↦ global(local(x_f)) under ``jax.jit``. The global solve is a ``jax.lax.custom_linear_solve``
 whose solve calls the host factorisation through ``jax.pure_callback`` (symmetric, so it is its
 own transpose: forward and reverse mode both work), and optimistix's ``ImplicitAdjoint``
@@ -44,7 +44,8 @@ from jaxtyping import Array, Float, Int
 from sculptjax.core.mesh import validate_faces
 from sculptjax.deform.rotations import fit_rotations
 from sculptjax.errors import InputError, NumericalError
-from sculptjax.geometry.cotangent_laplacian import EDGE_CORNERS, cotangent_laplacian_scipy, laplacian_apply
+from sculptjax.geometry.cotangent_laplacian import (EDGE_CORNERS, cotangent_weights, cotangent_weights_numpy,
+                                                    laplacian_apply, laplacian_from_weights_scipy)
 
 __all__ = ["ArapData", "ArapResult", "arap", "arap_precompute", "arap_solve", "arap_energy",
            "arap_rotations"]
@@ -93,7 +94,7 @@ _FACTORS = _FactorCache()
 
 def _factor(csr: sp.csr_matrix):
     try:
-        # SPD matrix: symmetric mode with diagonal pivots is ~1.5x faster than plain COLAMD LU
+        # SPD matrix: symmetric mode with diagonal pivots is faster than plain COLAMD LU
         return sla.splu(csr.tocsc(), permc_spec="COLAMD", diag_pivot_thresh=0.0,
                         options=dict(SymmetricMode=True))
     except RuntimeError as e:  # exactly singular: a free component with no handle
@@ -180,10 +181,9 @@ def arap_precompute(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"], han
     h = _check_handles(handle_ids, v.shape[0])
     dtype = jnp.asarray(vertices).dtype if jnp.issubdtype(jnp.asarray(vertices).dtype, jnp.floating) else jnp.float32
     v64 = v.astype(np.float64)
-    from sculptjax.geometry.cotangent_laplacian import _cot_numpy
     f64 = f.astype(np.int64)
-    cot = _cot_numpy(v64, f64)
-    L = _laplacian_from_cot(cot, f64, v.shape[0])
+    cot = cotangent_weights_numpy(v64, f64)
+    L = laplacian_from_weights_scipy(cot, f64, v.shape[0])
     is_free = np.ones(v.shape[0], bool)
     is_free[h] = False
     free = np.nonzero(is_free)[0].astype(np.int32)
@@ -218,15 +218,6 @@ def arap_precompute(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"], han
                     jnp.asarray(Lfb.data, dtype))
 
 
-def _laplacian_from_cot(cot, faces, n) -> sp.csr_matrix:
-    src = faces[:, EDGE_CORNERS[:, 0]].reshape(-1)
-    dst = faces[:, EDGE_CORNERS[:, 1]].reshape(-1)
-    C = cot.reshape(-1)
-    rows = np.concatenate([src, dst, src, dst])
-    cols = np.concatenate([dst, src, src, dst])
-    return sp.coo_matrix((np.concatenate([C, C, -C, -C]), (rows, cols)), shape=(n, n)).tocsr()
-
-
 # ------------------------------------------------------------------------ local / global steps
 def _edge_vectors(x, faces):
     p = x[faces]  # F 3 3
@@ -246,7 +237,6 @@ def arap_energy(rest: Float[Array, "V 3"], deformed: Float[Array, "V 3"], faces:
                 cot: Optional[Float[Array, "F 3"]] = None, rotations=None) -> Float[Array, ""]:
     """Spokes-and-rims ARAP energy (module docstring); rotations default to the best fit."""
     if cot is None:
-        from sculptjax.geometry.cotangent_laplacian import cotangent_weights
         cot = cotangent_weights(rest, faces)
     cot = cot.astype(rest.dtype)
     R = arap_rotations(rest, deformed, faces, cot) if rotations is None else rotations
@@ -255,24 +245,6 @@ def arap_energy(rest: Float[Array, "V 3"], deformed: Float[Array, "V 3"], faces:
     Rf = R[faces]  # F 3(k) 3 3
     r = ed[:, :, None, :] - jnp.einsum("fkij,fej->feki", Rf, er)  # F e k 3
     return jnp.sum(cot[:, :, None] * jnp.sum(r * r, -1))
-
-
-def _rhs(data: ArapData, R):
-    """(K R): the rotation part of the global step's right-hand side, (V, 3)."""
-    er = _edge_vectors(data.rest, data.faces)  # F e 3
-    Rsum = R[data.faces].sum(1)  # F 3 3
-    val = (data.cot[:, :, None] / 3.0) * jnp.einsum("fij,fej->fei", Rsum, er)  # F e 3
-    src = data.faces[:, EDGE_CORNERS[:, 0]].reshape(-1)
-    dst = data.faces[:, EDGE_CORNERS[:, 1]].reshape(-1)
-    val = val.reshape(-1, 3)
-    n = data.rest.shape[0]
-    return jax.ops.segment_sum(val, src, n) - jax.ops.segment_sum(val, dst, n)
-
-
-def _full(data: ArapData, y, targets):
-    n = data.rest.shape[0]
-    x = jnp.zeros((n, 3), y.dtype)
-    return x.at[data.free_ids].set(y).at[data.handle_ids].set(targets.astype(y.dtype))
 
 
 def _global_solve(data: ArapData, b):
@@ -335,16 +307,6 @@ def _step(y, args):
     return _global_solve(data, _soa_rhs(data, R, targets))
 
 
-def _step_reference(y, args):
-    data, targets = args
-    x = _full(data, y, targets)
-    R = arap_rotations(data.rest, x, data.faces, data.cot)
-    n = data.rest.shape[0]
-    xb = jnp.zeros((n, 3), y.dtype).at[data.handle_ids].set(targets.astype(y.dtype))
-    b = _rhs(data, R) + laplacian_apply(data.cot, data.faces, xb)  # (K R) + L_{·b} x_b
-    return _global_solve(data, b[data.free_ids])
-
-
 def _soa_energy(data: ArapData, y, targets):
     ed = _soa_step_parts(data, y, targets)
     R = _soa_rotations(data, ed).reshape(-1, 9).T  # 9 V
@@ -368,14 +330,12 @@ def _make_adjoint():
 @eqx.filter_jit
 def _solve_jit(data: ArapData, targets, init, max_iters: int, tol: float):
     y0 = init[data.free_ids]
-    scale = jnp.max(jnp.abs(data.rest))
-    solver = optx.FixedPointIteration(rtol=0.0, atol=float(tol) * 1.0, norm=optx.max_norm)
-    sol = optx.fixed_point(_step, solver, y0 / 1.0, args=(data, targets), max_steps=max_iters,
+    solver = optx.FixedPointIteration(rtol=0.0, atol=float(tol), norm=optx.max_norm)
+    sol = optx.fixed_point(_step, solver, y0, args=(data, targets), max_steps=max_iters,
                            adjoint=_make_adjoint(), throw=False)
     xp = jnp.concatenate([sol.value, targets.astype(sol.value.dtype)], 0)
     x = xp[data.inv_order]
     energy = _soa_energy(data, sol.value, targets)
-    del scale
     return ArapResult(x, energy, sol.stats["num_steps"])
 
 

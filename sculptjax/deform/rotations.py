@@ -8,7 +8,7 @@ axes, so ``euler_to_matrix([a, b, c], 'xyz') = Rz(c) @ Ry(b) @ Rx(a)`` (Blender'
 ``fit_rotations(S)`` returns, for each covariance ``S = Σ w e eᵀ'`` of rest edges e and deformed
 edges e', the rotation maximising tr(R S) (Sorkine & Alexa 2007, eq. 6; reflections excluded as in
 libigl's ``fit_rotations``). It runs a batched cyclic Jacobi eigensolver on SᵀS written with
-elementwise ops (LAPACK's per-matrix SVD call is ~10x slower on 10k matrices on CPU) and has a
+elementwise ops (LAPACK's per-matrix SVD call is far slower for many small matrices on CPU) and has a
 custom JVP from the polar-decomposition derivative, which stays finite for repeated singular
 values (an SVD's derivative does not).
 """
@@ -134,7 +134,6 @@ def _jacobi_eigh(a, sweeps: int):
                 v[i][p] = c * vip - s * viq
                 v[i][q] = s * vip + c * viq
         # a barrier per sweep stops XLA from re-computing the whole chain inside one huge fusion
-        # (5 sweeps fused: 8 ms on 10k matrices; with barriers: 1.4 ms)
         a, v = jax.lax.optimization_barrier((a, v))
     return [a[(0, 0)], a[(1, 1)], a[(2, 2)]], v
 
@@ -145,14 +144,6 @@ def _dot(x, y):
 
 def _cross(x, y):
     return [x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]]
-
-
-def fit_rotations_components(m):
-    """``fit_rotations`` on components: ``m[i][j]`` are (...,) arrays; returns R as a nested 3x3 list.
-
-    Struct-of-arrays entry point for hot loops (ARAP's local step); forward only (no custom JVP).
-    """
-    return _fit_components(m)[0]
 
 
 def _fit_components(m):

@@ -28,6 +28,7 @@ from sculptjax.core.mesh import validate_faces
 from sculptjax.core.skeleton import Skeleton
 from sculptjax.errors import InputError, NumericalError
 from sculptjax.geometry.cotangent_laplacian import cotangent_laplacian_scipy
+from sculptjax.geometry.mass_matrix import voronoi_mass_numpy
 
 __all__ = ["bone_segments", "bone_heat_weights", "bbw_weights_igl"]
 
@@ -121,8 +122,7 @@ def bone_heat_weights(vertices, faces, skeleton: Skeleton, *, heat: float = 1.0,
     P = np.where(rs > 0, P / np.where(rs > 0, rs, 1.0), 0.0)
     H = np.where(has, heat / np.maximum(best, 1e-8) ** 2, 0.0)
     L = cotangent_laplacian_scipy(V, F)
-    from sculptjax.geometry.mass_matrix import _voronoi_numpy
-    M = _voronoi_numpy(V, F)
+    M = voronoi_mass_numpy(V, F)
     A = (-L + sp.diags(M * H)).tocsc()
     try:
         lu = sla.splu(A, permc_spec="COLAMD")

@@ -15,8 +15,8 @@ import numpy as np
 import scipy.sparse as sp
 from jaxtyping import Array, Float, Int
 
-__all__ = ["EDGE_CORNERS", "cotangent_weights", "cotangent_laplacian", "cotangent_laplacian_scipy",
-           "laplacian_apply"]
+__all__ = ["EDGE_CORNERS", "cotangent_weights", "cotangent_weights_numpy", "cotangent_laplacian",
+           "cotangent_laplacian_scipy", "laplacian_from_weights_scipy", "laplacian_apply"]
 
 #: corner pairs (source, dest) of the edge opposite corner e = 0, 1, 2
 EDGE_CORNERS = np.array([[1, 2], [2, 0], [0, 1]], dtype=np.int32)
@@ -41,10 +41,14 @@ def cotangent_weights(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -
     return jnp.stack(out, axis=-1)
 
 
-def _edge_lists(faces: np.ndarray):
+def _laplacian_triplets(weights, faces, xp):
+    """(rows, cols, values) of the Laplacian's entries, duplicates to be summed (``xp``: np or jnp)."""
+    C = weights.reshape(-1)
     src = faces[:, EDGE_CORNERS[:, 0]].reshape(-1)
     dst = faces[:, EDGE_CORNERS[:, 1]].reshape(-1)
-    return src, dst
+    rows = xp.concatenate([src, dst, src, dst])
+    cols = xp.concatenate([dst, src, src, dst])
+    return rows, cols, xp.concatenate([C, C, -C, -C])
 
 
 def laplacian_apply(weights: Float[Array, "F 3"], faces: Int[Array, "F 3"],
@@ -66,12 +70,7 @@ def cotangent_laplacian(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"])
     from jax.experimental import sparse as jsparse
 
     n = vertices.shape[0]
-    C = cotangent_weights(vertices, faces).reshape(-1)
-    src = faces[:, EDGE_CORNERS[:, 0]].reshape(-1)
-    dst = faces[:, EDGE_CORNERS[:, 1]].reshape(-1)
-    rows = jnp.concatenate([src, dst, src, dst])
-    cols = jnp.concatenate([dst, src, src, dst])
-    vals = jnp.concatenate([C, C, -C, -C])
+    rows, cols, vals = _laplacian_triplets(cotangent_weights(vertices, faces), faces, jnp)
     idx = jnp.stack([rows, cols], -1)
     return jsparse.BCOO((vals, idx), shape=(n, n))
 
@@ -80,16 +79,17 @@ def cotangent_laplacian_scipy(vertices, faces) -> sp.csr_matrix:
     """Host (numpy float64) cotangent Laplacian as a scipy CSR matrix, equal to ``igl.cotmatrix``."""
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
-    C = np.asarray(_cot_numpy(v, f)).reshape(-1)
-    src, dst = _edge_lists(f)
-    n = v.shape[0]
-    rows = np.concatenate([src, dst, src, dst])
-    cols = np.concatenate([dst, src, src, dst])
-    vals = np.concatenate([C, C, -C, -C])
-    return sp.coo_matrix((vals, (rows, cols)), shape=(n, n)).tocsr()
+    return laplacian_from_weights_scipy(cotangent_weights_numpy(v, f), f, v.shape[0])
 
 
-def _cot_numpy(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+def laplacian_from_weights_scipy(weights: np.ndarray, faces: np.ndarray, num_vertices: int) -> sp.csr_matrix:
+    """The (V, V) scipy CSR Laplacian of half-cotangent ``weights`` (F, 3) on ``faces`` (F, 3)."""
+    rows, cols, vals = _laplacian_triplets(np.asarray(weights), np.asarray(faces), np)
+    return sp.coo_matrix((vals, (rows, cols)), shape=(num_vertices, num_vertices)).tocsr()
+
+
+def cotangent_weights_numpy(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Host float64 ``cotangent_weights``: (F, 3) half cotangents of float64 vertices (V, 3), faces (F, 3)."""
     p = v[f]
     out = np.zeros(f.shape, np.float64)
     for e in range(3):

@@ -10,11 +10,10 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float, Int
 
-__all__ = ["face_areas", "mass_matrix"]
-
-import numpy as np
+__all__ = ["face_areas", "mass_matrix", "voronoi_mass_numpy"]
 
 
 def face_areas(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"]) -> Float[Array, "F"]:
@@ -52,8 +51,8 @@ def mass_matrix(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"],
     return jax.ops.segment_sum(per.reshape(-1), faces.reshape(-1), n)
 
 
-def _voronoi_numpy(vertices, faces) -> np.ndarray:
-    """Host float64 version of ``mass_matrix(..., 'voronoi')`` (for scipy systems)."""
+def voronoi_mass_numpy(vertices, faces) -> np.ndarray:
+    """Host float64 ``mass_matrix(..., 'voronoi')``: the (V,) diagonal, for scipy systems."""
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64)
     p = v[f]

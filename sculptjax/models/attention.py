@@ -28,8 +28,8 @@ def _softmax_product(logits: Float[Array, "... N M"], v: Float[Array, "... M Dv"
     """softmax(logits) v, normalised after the product: (e v) / sum(e) with e = exp(logits - max).
 
     The same numbers as normalising the weights first, but the division runs over N x Dv values
-    instead of N x M, and XLA:CPU keeps the product in one fast kernel: ViT-S/16's attention
-    (batch 8, 197 tokens, 6 heads) 8.1 vs 13.5 ms with ``jax.nn.softmax`` first (torch SDPA 4.9 ms).
+    instead of N x M, and XLA:CPU keeps the product in one fast kernel (faster than
+    ``jax.nn.softmax`` first).
     The max only shifts the exponent (softmax is shift-invariant), so no gradient flows through it.
     """
     e = jnp.exp(logits - jax.lax.stop_gradient(jnp.max(logits, axis=-1, keepdims=True)))
@@ -68,10 +68,9 @@ def scaled_dot_product_attention(q: Float[Array, "B N H D"], k: Float[Array, "B 
     When all logits fit in _BLOCK_BYTES they are one batched product. Longer sequences go head
     by head (``lax.map``) and, within a head, in query blocks whose logits fit in _BLOCK_BYTES:
     XLA:CPU's batched matrix products over (batch, head) run at a third of its 2D GEMM speed,
-    and the (B, H, N, M) logits would not stay in cache. Measured at SDXL's 64^2 self-attention
-    (4096 tokens, 10 heads of 64): 361 ms against 1140 ms batched in query blocks (torch's flash
-    SDPA: 212 ms), with N / bq times less memory than the whole logits; the result is the same
-    up to float rounding.
+    and the (B, H, N, M) logits would not stay in cache. Head by head is faster than batched
+    query blocks at SDXL's self-attention sizes and needs N / bq times less memory than the whole
+    logits; the result is the same up to float rounding.
     """
     B, N, H, D = q.shape
     M = k.shape[1]

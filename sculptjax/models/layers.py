@@ -38,9 +38,8 @@ class GroupNorm(nn.Module):
     (B, ..., C) -> same shape. Params: ``scale`` (C,), ``bias`` (C,) (torch ``weight``, ``bias``).
     Statistics are reduced per channel over the positions first (contiguous rows in NHWC), then
     per group over the few channel sums, and the output is one multiply-add per element with
-    per-channel factors, as torch's CPU kernel computes it. 2-3x faster on XLA:CPU than reducing
-    the (…, G, C/G) view directly (64² x 640: 2.9 vs 5.8 ms, torch 2.8 ms); same numbers to
-    float rounding.
+    per-channel factors, as torch's CPU kernel computes it: faster on XLA:CPU than reducing the
+    (…, G, C/G) view directly, and the same numbers to float rounding.
     """
 
     num_groups: int
@@ -93,8 +92,8 @@ def gelu_erf(x: Array) -> Array:
     """Exact GELU, ``0.5 x (1 + erf(x / sqrt 2))``, elementwise (Hendrycks & Gimpel 2016).
 
     The formula torch's GELU kernels evaluate. ``jax.nn.gelu(approximate=False)`` uses the ``erfc``
-    form instead, which XLA:CPU evaluates about 3x slower than ``erf`` (3.9 vs 1.3 ms on a
-    1576x1536 float32 array, `docs/metrics.md`); the two differ by float rounding only.
+    form instead, which XLA:CPU evaluates several times slower than ``erf`` (`docs/metrics.md`);
+    the two differ by float rounding only.
     """
     return 0.5 * x * (1 + jax.lax.erf(x * 0.7071067811865476))  # python floats keep x.dtype
 

@@ -184,8 +184,7 @@ def fused_dense(x: Float[Array, "... Din"], projs) -> Tuple[Float[Array, "... Do
     """x @ [W_1 .. W_n] + [b_1 .. b_n] as one matrix product, split back into the n outputs.
 
     projs: (kernel, bias or None) pairs of ``DenseParams``. One GEMM instead of n: XLA:CPU runs
-    the n products of the same input as separate kernels (measured on ViT-S/16, batch 8: 459 vs
-    470 ms per forward in one A/B run).
+    the n products of the same input as separate kernels.
     """
     dtype = jnp.result_type(x, *[k for k, _ in projs])
     kernel = jnp.concatenate([k.astype(dtype) for k, _ in projs], axis=1)

@@ -4,7 +4,7 @@ Notation (one view):
     F        number of triangles; H, W image size in pixels.
     v_k      clip-space vertex k = (x_k, y_k, z_k, w_k) of a triangle, k = 0, 1, 2.
     (X, Y)   normalised device coordinates (NDC) of a pixel centre: pixel (row i, col j) has
-             X = (2 j + 1) / W - 1 and Y = 1 - (2 i + 1) / H (row 0 at the top, DESIGN.md).
+             X = (2 j + 1) / W - 1 and Y = 1 - (2 i + 1) / H (row 0 at the top, docs/architecture.md).
     l_i(X,Y) edge function of the edge opposite vertex k = i; affine in (X, Y) and >= 0 on the
              triangle for all three i (after normalisation by the triangle's signed area).
     zw(X,Y)  z/w of the triangle's plane at the pixel: affine in (X, Y) (Olano & Greer 1997).

@@ -7,7 +7,7 @@ other exactly (one z-buffer). Shading modes:
     'official' : albedo * min(1, 0.1 + max(0, n . l)), ambient 0.1 plus a point light at the camera
                  (l = unit vector from the surface point to the camera centre, n the interpolated
                  vertex normal), the look of the official Image Sculpting coarse render.
-Outputs follow DESIGN.md: depth is camera-space z (> 0), 0 on background; control_depth is the
+Outputs follow docs/architecture.md: depth is camera-space z (> 0), 0 on background; control_depth is the
 inverse depth min-max normalised over the object pixels (nearest 1, farthest 0), background 0.
 """
 
