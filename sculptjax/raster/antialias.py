@@ -30,7 +30,7 @@ from sculptjax.errors import InputError
 from sculptjax.raster.clip import HOMOGENEOUS_LIMIT, pixel_ndc
 from sculptjax.raster.rasterize import Fragments
 
-__all__ = ["antialias", "antialias_topology"]
+__all__ = ["antialias", "antialias_topology", "antialias_view"]
 
 
 def antialias_topology(faces) -> Int[Array, "F 3"]:
@@ -151,7 +151,9 @@ def _pairs(color, tri, zw, pos, faces, topo, XA, YA, XB, YB, horizontal: bool, h
     return d_a, d_b
 
 
-def _one(color, tri, zw, pos, faces, topo):
+def antialias_view(color: Float[Array, "H W C"], tri: Int[Array, "H W"], zw: Float[Array, "H W"],
+                   pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], topo: Int[Array, "F 3"]) -> Float[Array, "H W C"]:
+    """``antialias`` of one view from its triangle ids and z/w (``Fragments`` fields) and topology."""
     h, w = tri.shape
     i, j = jnp.meshgrid(jnp.arange(h, dtype=jnp.int32), jnp.arange(w, dtype=jnp.int32), indexing="ij")
     X, Y = pixel_ndc(i, j, h, w)
@@ -199,6 +201,6 @@ def antialias(color: Float[Array, "*B H W C"], frags: Fragments, pos_clip: Float
         topology = antialias_topology(faces)
     faces = jnp.asarray(faces, jnp.int32)
     if batched:
-        return jax.vmap(_one, in_axes=(0, 0, 0, 0, None, None))(
+        return jax.vmap(antialias_view, in_axes=(0, 0, 0, 0, None, None))(
             color, frags.tri_id, frags.zw, pos_clip, faces, topology)
-    return _one(color, frags.tri_id, frags.zw, pos_clip, faces, topology)
+    return antialias_view(color, frags.tri_id, frags.zw, pos_clip, faces, topology)

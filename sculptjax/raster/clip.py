@@ -22,14 +22,15 @@ all l_i >= 0 and sum(l) > 0 are exactly the pixels whose ray meets the triangle 
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-__all__ = ["TriangleSetup", "triangle_setup", "needs_homogeneous", "frustum_outside", "pixel_ndc",
-           "pixel_grid", "pixel_grid_ndc", "HOMOGENEOUS_LIMIT"]
+__all__ = ["TriangleSetup", "triangle_setup", "needs_homogeneous", "per_view_tables", "frustum_outside",
+           "pixel_ndc", "pixel_grid", "pixel_grid_ndc", "HOMOGENEOUS_LIMIT"]
 
 # A triangle whose projected vertices leave [-HOMOGENEOUS_LIMIT, HOMOGENEOUS_LIMIT] in NDC (or has
 # a vertex with w <= 0) is set up in homogeneous form and rasterized on the full-screen path.
@@ -43,7 +44,7 @@ class TriangleSetup(NamedTuple):
         ox, oy: (F+1,) NDC origin of the affine functions below.
         ea, eb, ec: (3, F+1) edge functions l_i = ea_i (X-ox) + eb_i (Y-oy) + ec_i, normalised so
             that the triangle is where all three are >= 0 (corner-major: each l_i is a
-            contiguous row, which the per-triangle arithmetic reads ~3x faster than columns).
+            contiguous row, which the per-triangle arithmetic reads faster than columns).
         za, zb, zc: (F+1,) depth plane zw = za (X-ox) + zb (Y-oy) + zc.
         i0, j0: (F+1,) int32 first pixel row / column of the screen bounding box (clamped).
         size: (F+1,) int32 larger side of the bounding box in pixels (H*W+1 for the full screen).
@@ -81,8 +82,8 @@ def pixel_ndc(i, j, height: int, width: int):
 def pixel_grid(height: int, width: int):
     """Row and column of every pixel, flattened row-major: two (H*W,) int32 arrays.
 
-    From 2-D iotas: ``divmod`` of a flat iota was two separate 1M-pixel passes (~0.7 ms at
-    1024^2, with the sign corrections of floor division) where XLA fuses these into consumers."""
+    From 2-D iotas, which XLA fuses into their consumers: ``divmod`` of a flat iota is two
+    separate passes over the pixels, with the sign corrections of floor division."""
     i = jax.lax.broadcasted_iota(jnp.int32, (height, width), 0).reshape(-1)
     j = jax.lax.broadcasted_iota(jnp.int32, (height, width), 1).reshape(-1)
     return i, j
@@ -111,6 +112,15 @@ def needs_homogeneous(pos: Float[Array, "V 4"]) -> Bool[Array, ""]:
     return jnp.any(~(w > 0) | ~(jnp.abs(x) <= lim) | ~(jnp.abs(y) <= lim))
 
 
+def per_view_tables(tables, pos: Float[Array, "B V 4"]):
+    """``tables(p, homogeneous)`` of every view (vmapped), without the homogeneous form unless
+    some view needs it (``needs_homogeneous``; a ``lax.cond`` on all views at once, since under
+    ``vmap`` a cond would run both branches)."""
+    flat = ~jnp.any(jax.vmap(needs_homogeneous)(pos))
+    return jax.lax.cond(flat, lambda: jax.vmap(partial(tables, hom=False))(pos),
+                        lambda: jax.vmap(partial(tables, hom=True))(pos))
+
+
 def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: int, width: int,
                    cull_backfaces: bool = False, live: Optional[Bool[Array, "F"]] = None,
                    homogeneous: bool = True) -> TriangleSetup:
@@ -121,8 +131,8 @@ def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: i
     ``live`` (F,) marks the rows that hold a triangle (False: padding of a compacted list).
     ``homogeneous=False`` leaves the homogeneous form out (static): the same result when
     ``needs_homogeneous(pos)`` is False, and wrong otherwise (callers branch on it with a
-    ``lax.cond``). The homogeneous form, computed for every triangle and used by the few that
-    cross the eye plane, cost ~8 % of ``render`` at 512^2.
+    ``lax.cond``). The homogeneous form is computed for every triangle and used only by the few
+    that cross the eye plane, a cost worth skipping.
     """
     # Work on per-corner (F,) arrays: purely elementwise code fuses into a few XLA kernels.
     corners = pos[faces]  # (F, 3, 4): one row gather per triangle
@@ -141,59 +151,14 @@ def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: i
     Ys = [jnp.where(hom, 0.0, Y[k]) for k in range(3)]
     Zs = [jnp.where(hom, 0.0, z[k] / ws[k]) for k in range(3)]
 
-    # --- screen-space form, relative to vertex 0 (a_k, b_k = offsets of vertex k from vertex 0).
-    a = [jnp.zeros_like(Xs[0]), Xs[1] - Xs[0], Xs[2] - Xs[0]]
-    b = [jnp.zeros_like(Ys[0]), Ys[1] - Ys[0], Ys[2] - Ys[0]]
-    area2 = a[1] * b[2] - a[2] * b[1]  # twice the signed NDC area (CCW > 0)
-    inv_area = 1.0 / jnp.where(area2 == 0, 1.0, area2)
-    nx = (1, 2, 0)
-    nn = (2, 0, 1)
-    sa = [(b[nx[i]] - b[nn[i]]) * inv_area for i in range(3)]
-    sb = [(a[nn[i]] - a[nx[i]]) * inv_area for i in range(3)]
-    sc = [(a[nx[i]] * b[nn[i]] - a[nn[i]] * b[nx[i]]) * inv_area for i in range(3)]
-    dz1, dz2 = Zs[1] - Zs[0], Zs[2] - Zs[0]
-    sza = (dz1 * b[2] - dz2 * b[1]) * inv_area
-    szb = (a[1] * dz2 - a[2] * dz1) * inv_area
-    szc = Zs[0]
-
-    # --- homogeneous form: l = M^-1 (X, Y, 1), rows of M^-1 = cross(v_{i+1}, v_{i+2}) / det,
-    # with v_k = (x_k, y_k, w_k).
+    sa, sb, sc, sza, szb, szc, area2 = _screen_form(Xs, Ys, Zs)
     if homogeneous:
-        cx = [y[nx[i]] * w[nn[i]] - w[nx[i]] * y[nn[i]] for i in range(3)]
-        cy = [w[nx[i]] * x[nn[i]] - x[nx[i]] * w[nn[i]] for i in range(3)]
-        cw = [x[nx[i]] * y[nn[i]] - y[nx[i]] * x[nn[i]] for i in range(3)]
-        det = x[0] * cx[0] + y[0] * cy[0] + w[0] * cw[0]
-        inv_det = 1.0 / jnp.where(det == 0, 1.0, det)
-        ha = [c * inv_det for c in cx]
-        hb = [c * inv_det for c in cy]
-        hc = [c * inv_det for c in cw]
-        hza = z[0] * ha[0] + z[1] * ha[1] + z[2] * ha[2]
-        hzb = z[0] * hb[0] + z[1] * hb[1] + z[2] * hb[2]
-        hzc = z[0] * hc[0] + z[1] * hc[1] + z[2] * hc[2]
+        ha, hb, hc, hza, hzb, hzc, det = _homogeneous_form(x, y, z, w)
         front = jnp.where(hom, det > 0, area2 > 0)
         degenerate = jnp.where(hom, det == 0, area2 == 0)
     else:
         front, degenerate = area2 > 0, area2 == 0
-
-    # --- bounding box of pixel centres (full screen for the homogeneous form).
-    def clampf(t):
-        return jnp.clip(t, -2.0 * (height + width), 2.0 * (height + width))
-
-    xmin = jnp.minimum(jnp.minimum(Xs[0], Xs[1]), Xs[2])
-    xmax = jnp.maximum(jnp.maximum(Xs[0], Xs[1]), Xs[2])
-    ymin = jnp.minimum(jnp.minimum(Ys[0], Ys[1]), Ys[2])
-    ymax = jnp.maximum(jnp.maximum(Ys[0], Ys[1]), Ys[2])
-    jmin = jnp.ceil(clampf((xmin + 1.0) * (0.5 * width) - 0.5)).astype(jnp.int32)
-    jmax = jnp.floor(clampf((xmax + 1.0) * (0.5 * width) - 0.5)).astype(jnp.int32)
-    imin = jnp.ceil(clampf((1.0 - ymax) * (0.5 * height) - 0.5)).astype(jnp.int32)
-    imax = jnp.floor(clampf((1.0 - ymin) * (0.5 * height) - 0.5)).astype(jnp.int32)
-    jmin, imin = jnp.maximum(jmin, 0), jnp.maximum(imin, 0)
-    jmax, imax = jnp.minimum(jmax, width - 1), jnp.minimum(imax, height - 1)
-    empty = (~hom) & ((jmax < jmin) | (imax < imin))
-    size = jnp.maximum(jmax - jmin + 1, imax - imin + 1)
-    size = jnp.where(hom, height * width + 1, size)
-    i0 = jnp.where(hom, 0, imin)
-    j0 = jnp.where(hom, 0, jmin)
+    i0, j0, size, empty = _pixel_box(Xs, Ys, hom, height, width)
 
     valid = finite & ~outside & ~degenerate & ~empty
     if live is not None:
@@ -218,6 +183,70 @@ def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: i
     # barrier does not stop it: the CPU pipeline removes barriers before fusion).
     pad = lambda f: jnp.concatenate([f, jnp.zeros(f.shape[:-1] + (1,), f.dtype)], axis=-1)
     return TriangleSetup(*[pad(f) for f in fields])
+
+
+# corner k's successor and predecessor: edge function i belongs to the edge (nx[i], nn[i])
+_NEXT = (1, 2, 0)
+_PREV = (2, 0, 1)
+
+
+def _screen_form(Xs, Ys, Zs):
+    """Edge and depth functions of the screen-space form, relative to vertex 0, from the NDC
+    corners (lists of three (F,) arrays): (sa, sb, sc) lists of three, (sza, szb, szc), and
+    twice the signed NDC area (counter-clockwise > 0)."""
+    nx, nn = _NEXT, _PREV
+    a = [jnp.zeros_like(Xs[0]), Xs[1] - Xs[0], Xs[2] - Xs[0]]  # offsets of vertex k from vertex 0
+    b = [jnp.zeros_like(Ys[0]), Ys[1] - Ys[0], Ys[2] - Ys[0]]
+    area2 = a[1] * b[2] - a[2] * b[1]
+    inv_area = 1.0 / jnp.where(area2 == 0, 1.0, area2)
+    sa = [(b[nx[i]] - b[nn[i]]) * inv_area for i in range(3)]
+    sb = [(a[nn[i]] - a[nx[i]]) * inv_area for i in range(3)]
+    sc = [(a[nx[i]] * b[nn[i]] - a[nn[i]] * b[nx[i]]) * inv_area for i in range(3)]
+    dz1, dz2 = Zs[1] - Zs[0], Zs[2] - Zs[0]
+    sza = (dz1 * b[2] - dz2 * b[1]) * inv_area
+    szb = (a[1] * dz2 - a[2] * dz1) * inv_area
+    return sa, sb, sc, sza, szb, Zs[0], area2
+
+
+def _homogeneous_form(x, y, z, w):
+    """Edge and depth functions of the homogeneous form, l = M^-1 (X, Y, 1): the rows of M^-1 are
+    cross(v_{i+1}, v_{i+2}) / det with v_k = (x_k, y_k, w_k). Returns (ha, hb, hc) lists of
+    three, (hza, hzb, hzc) and det."""
+    nx, nn = _NEXT, _PREV
+    cx = [y[nx[i]] * w[nn[i]] - w[nx[i]] * y[nn[i]] for i in range(3)]
+    cy = [w[nx[i]] * x[nn[i]] - x[nx[i]] * w[nn[i]] for i in range(3)]
+    cw = [x[nx[i]] * y[nn[i]] - y[nx[i]] * x[nn[i]] for i in range(3)]
+    det = x[0] * cx[0] + y[0] * cy[0] + w[0] * cw[0]
+    inv_det = 1.0 / jnp.where(det == 0, 1.0, det)
+    ha = [c * inv_det for c in cx]
+    hb = [c * inv_det for c in cy]
+    hc = [c * inv_det for c in cw]
+    hza = z[0] * ha[0] + z[1] * ha[1] + z[2] * ha[2]
+    hzb = z[0] * hb[0] + z[1] * hb[1] + z[2] * hb[2]
+    hzc = z[0] * hc[0] + z[1] * hc[1] + z[2] * hc[2]
+    return ha, hb, hc, hza, hzb, hzc, det
+
+
+def _pixel_box(Xs, Ys, hom, height: int, width: int):
+    """Bounding box of the pixel centres a triangle may cover (the full screen for the
+    homogeneous form): first row i0, first column j0, larger side ``size`` and ``empty``."""
+    def clampf(t):
+        return jnp.clip(t, -2.0 * (height + width), 2.0 * (height + width))
+
+    xmin = jnp.minimum(jnp.minimum(Xs[0], Xs[1]), Xs[2])
+    xmax = jnp.maximum(jnp.maximum(Xs[0], Xs[1]), Xs[2])
+    ymin = jnp.minimum(jnp.minimum(Ys[0], Ys[1]), Ys[2])
+    ymax = jnp.maximum(jnp.maximum(Ys[0], Ys[1]), Ys[2])
+    jmin = jnp.ceil(clampf((xmin + 1.0) * (0.5 * width) - 0.5)).astype(jnp.int32)
+    jmax = jnp.floor(clampf((xmax + 1.0) * (0.5 * width) - 0.5)).astype(jnp.int32)
+    imin = jnp.ceil(clampf((1.0 - ymax) * (0.5 * height) - 0.5)).astype(jnp.int32)
+    imax = jnp.floor(clampf((1.0 - ymin) * (0.5 * height) - 0.5)).astype(jnp.int32)
+    jmin, imin = jnp.maximum(jmin, 0), jnp.maximum(imin, 0)
+    jmax, imax = jnp.minimum(jmax, width - 1), jnp.minimum(imax, height - 1)
+    empty = (~hom) & ((jmax < jmin) | (imax < imin))
+    size = jnp.maximum(jmax - jmin + 1, imax - imin + 1)
+    size = jnp.where(hom, height * width + 1, size)
+    return jnp.where(hom, 0, imin), jnp.where(hom, 0, jmin), size, empty
 
 
 def _all(conds):

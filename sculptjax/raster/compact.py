@@ -4,7 +4,7 @@ Notation (one view): F triangles, C = ``RasterPlan.compact`` (the capacity of on
 
 Setting a triangle up (edge and depth planes, window table, binning, attribute planes) is a
 dozen memory-bound passes over all F triangles, and with back faces culled most of that work is
-for triangles that are then dropped: 60 % of a closed mesh. With C > 0, each view first computes
+for triangles that are then dropped (the back half of a closed mesh and more). With C > 0, each view first computes
 a cheap test of which triangles can be visible (``candidates``: one fused pass over the corners),
 ranks the triangles that pass in their original order (one prefix sum) and sets up the first C
 of them, pass 0; the setup then drops whatever else it drops (degenerate, empty boxes). A
@@ -52,8 +52,8 @@ def candidates(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], cull_backface
     Facing from the clip positions without a division: det[v_0; v_1; v_2] of the (x, y, w) rows
     is w_0 w_1 w_2 times the NDC area, so for w > 0 it has the sign of the screen-space test,
     and it is the homogeneous form's test itself (``clip``). No divisions or bounding boxes:
-    XLA fuses the whole test into one pass over the corners (adding the empty-box test took
-    1.8 instead of 1.0 ms at F = 1e5 for 1.6 % fewer candidates).
+    XLA fuses the whole test into one pass over the corners (an empty-box test as well would
+    cost more than the few candidates it removes).
     """
     c = pos[faces]  # (F, 3, 4)
     x, y, z, w = ([c[:, k, i] for k in range(3)] for i in range(4))

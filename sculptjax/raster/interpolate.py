@@ -10,7 +10,7 @@ in the clip positions that ``rasterize`` was given.
 
 from __future__ import annotations
 
-from typing import Optional, Tuple, Union
+from typing import Tuple, Union
 
 import jax
 import jax.numpy as jnp

@@ -15,7 +15,7 @@ reason as the attributes below; the homogeneous form (rw_k = 1, sum_k l_k = 1 / 
 sum itself.
 Taking the attribute relative to its first corner keeps the rounding of thin (edge-on) triangles,
 whose edge terms are large and cancel, proportional to the attribute's variation over the
-triangle, not to its size (depth: 4e-5 -> 2e-6 relative at worst on a 100k-triangle mesh). It is
+triangle, not to its size. It is
 the same value as ``interpolate(attr, rasterize(...), faces)`` up to float rounding, but per
 pixel it reads 5 + 4 C numbers of the visible triangle instead of 11 for the barycentrics plus,
 per attribute, its three corner indices and values. ``render`` uses it; ``rasterize`` and
@@ -44,10 +44,10 @@ def attribute_planes(s: TriangleSetup, corners: Optional[Float[Array, "C 3 F"]])
 
     corners: (C, 3, F) channel c of the attribute at corner k of every triangle (e.g.
     ``attr.T[:, faces.T]``). Channel- and corner-major, like the setup's fields, so that every
-    quantity is a contiguous (F,) row: with (F, 3) columns this took ~3x longer.
+    quantity is a contiguous (F,) row (faster to read than (F, 3) columns).
     """
-    # rw_k times each edge term, (3, F+1); sums over the three corners are written out: as
-    # reductions over an axis of 3, XLA:CPU's kernel library took ~10 ms per row at F = 1e5
+    # rw_k times each edge term, (3, F+1); sums over the three corners are written out: a
+    # reduction over an axis of 3 is a slow kernel on XLA:CPU
     wa, wb, wc = (s.rw * e for e in (s.ea, s.eb, s.ec))
     corner_sum = lambda q: q[0] + q[1] + q[2]
     drw = s.rw - s.rw[0:1]

@@ -1,7 +1,7 @@
 """Prefix counts of boolean masks as small matrix products (the level lists and compaction).
 
-``jnp.cumsum`` of 1e5 int32 values took 0.68 ms on XLA:CPU (a reduce-window scan), and the
-rasterizer needs one per level and one for compaction. Within blocks of B = 64 elements the
+``jnp.cumsum`` is a slow reduce-window scan on XLA:CPU, and the rasterizer needs one per level
+and one for compaction. Within blocks of B = 64 elements the
 inclusive counts are one product with the B x B upper-triangular matrix of ones (exact: float32
 holds sums of up to 2^24 ones), and only the N / B block totals take a ``cumsum``.
 """

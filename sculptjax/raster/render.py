@@ -24,13 +24,14 @@ from jaxtyping import Array, Float, Int
 from sculptjax.core.camera import Camera
 from sculptjax.core.scene import Scene
 from sculptjax.errors import InputError
-from sculptjax.raster.antialias import _one as _antialias_one
-from sculptjax.raster.antialias import antialias_topology
+from sculptjax.raster.antialias import antialias_topology, antialias_view
 from sculptjax.raster.binning import RasterPlan, raster_plan
-from sculptjax.raster.clip import triangle_setup
+from sculptjax.raster.clip import per_view_tables, triangle_setup
 from sculptjax.raster.compact import compaction, pass_setup, pass_slots
 from sculptjax.raster.planes import attribute_planes, eval_planes
-from sculptjax.raster.rasterize import MAX_RESOLUTION, _per_view_tables, _visibility
+from sculptjax.raster.scene_arrays import RenderLayout, SceneArrays, clip_vertices, corner_values, scene_layout
+from sculptjax.raster.validate import MAX_RESOLUTION
+from sculptjax.raster.zbuffer import visibility
 from sculptjax.raster.texture import texture
 
 __all__ = ["RenderResult", "RenderPrecompute", "render", "render_precompute", "control_depth_map",
@@ -39,7 +40,6 @@ __all__ = ["RenderResult", "RenderPrecompute", "render", "render_precompute", "c
 SHADINGS = ("albedo", "official")
 RENDER_OUTPUTS = ("rgb", "mask", "depth", "normals", "control_depth")
 AMBIENT = 0.1
-DEFAULT_ALBEDO = 0.7
 
 
 class RenderResult(NamedTuple):
@@ -99,38 +99,6 @@ def control_depth_map(depth: Float[Array, "*B H W"], mask: Float[Array, "*B H W"
     return jnp.where(m, out, 0.0)
 
 
-# --------------------------------------------------------------------------- helpers
-def _world_vertices(scene: Scene):
-    verts = []
-    for o in scene.objects:
-        t = o.transform
-        verts.append(o.mesh.vertices @ t[:3, :3].T + t[:3, 3])
-    return jnp.concatenate(verts, 0)
-
-
-def _clip_vertices(scene: Scene, cam: Camera):
-    """(V, 4) clip positions of every object's vertices: one (V_k, 4) x (4, 4) product per object
-    with the camera's projection and the object's transform composed (the world positions as an
-    extra (V_k, 3) x (3, 3) product took ~0.9 ms at V = 5e4, the clip product ~0.1 ms)."""
-    proj = cam.full_projection()
-    out = []
-    for o in scene.objects:
-        t = o.transform
-        affine = jnp.concatenate([t[:3], jnp.array([[0.0, 0.0, 0.0, 1.0]], t.dtype)], 0)
-        v = o.mesh.vertices
-        out.append(jnp.concatenate([v, jnp.ones_like(v[:, :1])], -1) @ (proj @ affine).T)
-    return jnp.concatenate(out, 0)
-
-
-def _vertex_normals(verts, faces):
-    v0, v1, v2 = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    fn = jnp.cross(v1 - v0, v2 - v0)  # area weighted
-    vn = jnp.zeros_like(verts)
-    for k in range(3):
-        vn = vn.at[faces[:, k]].add(fn)
-    return vn / jnp.maximum(jnp.linalg.norm(vn, axis=-1, keepdims=True), 1e-12)
-
-
 def _is_batched(camera: Camera) -> bool:
     return jnp.ndim(camera.fx) == 1
 
@@ -168,154 +136,122 @@ def render_precompute(scene: Scene, camera: Optional[Camera] = None, *, cull_bac
         offs += int(o.mesh.vertices.shape[0])
     faces = np.concatenate(faces, 0).astype(np.int32)
     if _is_batched(camera):
-        pos = jax.vmap(lambda c: _clip_vertices(scene, c))(camera)
+        pos = jax.vmap(lambda c: clip_vertices(scene, c))(camera)
     else:
-        pos = _clip_vertices(scene, camera)
+        pos = clip_vertices(scene, camera)
     plan = raster_plan(pos, faces, (camera.height, camera.width), cull_backfaces=cull_backfaces,
                        headroom=headroom)
     return RenderPrecompute(jnp.asarray(faces), antialias_topology(faces), plan)
 
 
+def _full_planes(lay: RenderLayout, arr: SceneArrays, pos, hom=True):
+    """The setup of all triangles of one view and their attribute planes (None if none are needed)."""
+    setup = triangle_setup(pos, arr.faces, lay.height, lay.width, lay.cull_backfaces, homogeneous=hom)
+    planes = attribute_planes(setup, corner_values(lay, arr, arr.faces, arr.uv_faces)) if lay.need_planes else None
+    return setup, planes
+
+
+def _view_tables(lay: RenderLayout, arr: SceneArrays, pos, hom):
+    """Per-triangle work of one view: (pos, compaction, ids, setup, planes); compaction and ids
+    are None without a compaction capacity (``compact.py``)."""
+    F, cap = arr.faces.shape[0], lay.plan.compact
+    if not 0 < cap < F:
+        return (pos, None, None) + _full_planes(lay, arr, pos, hom)
+    comp = compaction(pos, arr.faces, lay.cull_backfaces)
+    setup, ids = pass_setup(pos, arr.faces, comp, 0, cap, lay.height, lay.width, lay.cull_backfaces, hom)
+    if not lay.need_planes:  # e.g. outputs=('mask',)
+        return pos, comp, ids, setup, None
+    rows = jnp.minimum(ids[:-1], F - 1)
+    uv_rows = arr.uv_faces[rows] if lay.textured else None
+    return pos, comp, ids, setup, attribute_planes(setup, corner_values(lay, arr, arr.faces[rows], uv_rows))
+
+
+def _visible_values(lay: RenderLayout, arr: SceneArrays, pos, comp, ids, setup, planes):
+    """Visibility and the planes' values at every pixel of one view: (tri (H, W), zw (H*W,),
+    values (H, W, C) or None, plane depth (H, W) or None)."""
+    h, w, plan = lay.height, lay.width, lay.plan
+    F, cap = arr.faces.shape[0], plan.compact
+    more = None
+    if comp is not None:
+        more = ((comp.count - 1) // cap,
+                lambda q: pass_setup(pos, arr.faces, comp, q, cap, h, w, lay.cull_backfaces))
+    tri, zw, _ = visibility(jax.lax.stop_gradient(setup), h, w, plan, ids, F, more)
+    tri = tri.reshape(h, w)
+    if planes is None:
+        return tri, zw, None, None
+    if comp is None:
+        return (tri, zw) + eval_planes(planes, tri)
+    slots, overflow = pass_slots(comp, tri, cap)
+    # a visible triangle outside pass 0: its attributes from the planes of all of them
+    values, plane_depth = jax.lax.cond(overflow, lambda: eval_planes(_full_planes(lay, arr, pos)[1], tri),
+                                       lambda: eval_planes(planes, slots))
+    return tri, zw, values, plane_depth
+
+
+def _shade(lay: RenderLayout, arr: SceneArrays, scene: Scene, cam: Camera, attr, n, tri, zw, pos):
+    """The rgb of one view: albedo (textures over vertex colours), shading, background,
+    antialiasing, clipped to [0, 1]."""
+    h, w = lay.height, lay.width
+    hit = tri >= 0
+    # vertex colours only where some object has no texture
+    albedo = attr.get("colors")
+    uv = attr.get("uv")
+    for k in lay.textured:
+        tex = scene.objects[k].mesh.texture
+        tex = tex[..., :3] if tex.shape[2] >= 3 else jnp.repeat(tex, 3, axis=2)
+        sample = texture(tex, uv, filter="linear", wrap="repeat")
+        in_k = (tri >= lay.f_off[k]) & (tri < lay.f_off[k + 1])
+        albedo = sample if albedo is None else jnp.where(in_k[..., None], sample, albedo)
+    if lay.shading == "official":
+        l = cam.position - attr["position"]
+        l = l / jnp.maximum(jnp.linalg.norm(l, axis=-1, keepdims=True), 1e-12)
+        ndl = jnp.maximum(jnp.sum(n * l, -1, keepdims=True), 0.0)
+        rgb_obj = albedo * jnp.minimum(1.0, AMBIENT + ndl)
+    else:
+        rgb_obj = albedo
+    bg = scene.background if scene.background is not None else jnp.zeros((h, w, 3), jnp.float32)
+    rgb = jnp.where(hit[..., None], rgb_obj, bg)
+    if lay.aa:
+        rgb = antialias_view(rgb, tri, zw.reshape(h, w), pos, arr.faces, arr.topo)
+    return jnp.clip(rgb, 0.0, 1.0)
+
+
+def _render_view(lay: RenderLayout, arr: SceneArrays, scene: Scene, args) -> RenderResult:
+    """One view: visibility, the attributes at each pixel, then the asked-for outputs."""
+    cam, pos, comp, ids, setup, planes = args
+    tri, zw, values, plane_depth = _visible_values(lay, arr, pos, comp, ids, setup, planes)
+    hit = tri >= 0
+    mask = hit.astype(jnp.float32)
+    attr, k = {}, 0
+    for name, c in lay.channels:
+        attr[name] = values[..., k:k + c]
+        k += c
+    n = depth = rgb = control = None
+    if lay.want_normals:
+        n = attr["normals"]
+        n = n / jnp.maximum(jnp.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+        n = jnp.where(hit[..., None], n, 0.0)
+    if lay.want_depth:
+        depth = plane_depth
+        if "control_depth" in lay.outputs:
+            control = control_depth_map(depth, mask)
+    if lay.want_rgb:
+        rgb = _shade(lay, arr, scene, cam, attr, n, tri, zw, pos)
+    keep = lambda name, value: value if name in lay.outputs else None
+    return RenderResult(keep("rgb", rgb), keep("mask", mask), keep("depth", depth), keep("normals", n), control)
+
+
 @partial(jax.jit, static_argnames=("shading", "aa", "cull_backfaces", "plan", "outputs"))
 def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_backfaces, plan,
                 outputs=RENDER_OUTPUTS):
-    h, w = camera.height, camera.width
-    want_rgb = "rgb" in outputs
-    want_normals = "normals" in outputs or (want_rgb and shading == "official")
-    want_depth = "depth" in outputs or "control_depth" in outputs
-    verts = _world_vertices(scene) if want_normals or (want_rgb and shading == "official") else None
-    normals_v = _vertex_normals(verts, faces) if want_normals else None
-
-    # Static layout of the objects in the concatenated arrays.
-    f_off, v_off = [0], [0]
-    for o in scene.objects:
-        f_off.append(f_off[-1] + o.mesh.faces.shape[0])
-        v_off.append(v_off[-1] + o.mesh.vertices.shape[0])
-    colors = []
-    for o in scene.objects:
-        vc = o.mesh.vertex_colors
-        if vc is None:
-            colors.append(jnp.full((o.mesh.vertices.shape[0], 3), DEFAULT_ALBEDO, jnp.float32))
-        else:
-            colors.append(vc[:, :3] if vc.shape[1] >= 3 else jnp.repeat(vc[:, :1], 3, 1))
-    colors = jnp.concatenate(colors, 0)
-    textured = [k for k, o in enumerate(scene.objects) if want_rgb and o.mesh.texture is not None]
-    uvs = uv_faces = None
-    if textured:
-        uvs, uv_faces, t_off = [], [], 0
-        for k, o in enumerate(scene.objects):
-            if k in textured:
-                uvs.append(o.mesh.uvs)
-                uv_faces.append(o.mesh.uv_faces + t_off)
-                t_off += o.mesh.uvs.shape[0]
-            else:
-                uv_faces.append(jnp.zeros((o.mesh.faces.shape[0], 3), jnp.int32))
-        uvs = jnp.concatenate(uvs, 0)
-        uv_faces = jnp.concatenate(uv_faces, 0)
-
-    # The per-pixel attributes, each with its channel count; every one comes from a single
-    # pass over plane coefficients of the visible triangle (``planes``), not from barycentrics
-    # plus a gather of corner values per attribute. Depth needs none: it is the inverse of the
-    # planes' 1 / w denominator.
-    channels = [(name, size) for name, size, on in (
-        ("normals", 3, want_normals),
-        ("colors", 3, want_rgb and len(textured) < len(scene.objects)),  # vertex colours
-        ("uv", 2, bool(textured)), ("position", 3, want_rgb and shading == "official")) if on]
-
-    def corner_values(pos, fcs, uv_fcs):
-        """(C, 3, len(fcs)) every channel at the corners of the triangles ``fcs`` (uv: ``uv_fcs``)."""
-        at_corners = lambda attr, f_: attr.T[:, f_.T]
-        values = {"normals": lambda: normals_v, "colors": lambda: colors, "uv": lambda: uvs,
-                  "position": lambda: verts}
-        if not channels:
-            return None
-        return jnp.concatenate([at_corners(values[name](), uv_fcs if name == "uv" else fcs)
-                                for name, _ in channels], 0)
-
-    need_planes = bool(channels) or want_depth  # the planes' first rows give the depth
-
-    def full_planes(pos, hom=True):
-        setup = triangle_setup(pos, faces, h, w, cull_backfaces, homogeneous=hom)
-        return setup, (attribute_planes(setup, corner_values(pos, faces, uv_faces)) if need_planes else None)
-
-    F, cap = faces.shape[0], plan.compact
-    compact = 0 < cap < F
-
-    def tables(pos, hom):
-        """Per-triangle work of one view: compaction, setup, attribute planes."""
-        if not compact:
-            return (pos, None, None) + full_planes(pos, hom)
-        comp = compaction(pos, faces, cull_backfaces)
-        setup, ids = pass_setup(pos, faces, comp, 0, cap, h, w, cull_backfaces, hom)
-        if not need_planes:  # e.g. outputs=('mask',)
-            return pos, comp, ids, setup, None
-        rows = jnp.minimum(ids[:-1], F - 1)
-        uv_rows = uv_faces[rows] if textured else None
-        return pos, comp, ids, setup, attribute_planes(setup, corner_values(pos, faces[rows], uv_rows))
-
-    def view(args):
-        cam, pos, comp, ids, setup, planes = args
-        more = None
-        if compact:
-            more = ((comp.count - 1) // cap, lambda q: pass_setup(pos, faces, comp, q, cap, h, w, cull_backfaces))
-        tri, zw, _ = _visibility(jax.lax.stop_gradient(setup), h, w, plan, ids, F, more)
-        tri = tri.reshape(h, w)
-        if planes is None:
-            values = plane_depth = None
-        elif not compact:
-            values, plane_depth = eval_planes(planes, tri)
-        else:
-            slots, overflow = pass_slots(comp, tri, cap)
-            # a visible triangle outside pass 0: its attributes from the planes of all of them
-            values, plane_depth = jax.lax.cond(overflow, lambda: eval_planes(full_planes(pos)[1], tri),
-                                               lambda: eval_planes(planes, slots))
-        hit = tri >= 0
-        mask = hit.astype(jnp.float32)
-        attr, k = {}, 0
-        for name, c in channels:
-            attr[name] = values[..., k:k + c]
-            k += c
-        n = depth = rgb = control = None
-        if want_normals:
-            n = attr["normals"]
-            n = n / jnp.maximum(jnp.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
-            n = jnp.where(hit[..., None], n, 0.0)
-        if want_depth:
-            depth = plane_depth
-            if "control_depth" in outputs:
-                control = control_depth_map(depth, mask)
-        if want_rgb:
-            # vertex colours only where some object has no texture
-            albedo = attr.get("colors")
-            uv = attr.get("uv")
-            for k in textured:
-                tex = scene.objects[k].mesh.texture
-                tex = tex[..., :3] if tex.shape[2] >= 3 else jnp.repeat(tex, 3, axis=2)
-                sample = texture(tex, uv, filter="linear", wrap="repeat")
-                in_k = (tri >= f_off[k]) & (tri < f_off[k + 1])
-                albedo = sample if albedo is None else jnp.where(in_k[..., None], sample, albedo)
-            if shading == "official":
-                l = cam.position - attr["position"]
-                l = l / jnp.maximum(jnp.linalg.norm(l, axis=-1, keepdims=True), 1e-12)
-                ndl = jnp.maximum(jnp.sum(n * l, -1, keepdims=True), 0.0)
-                rgb_obj = albedo * jnp.minimum(1.0, AMBIENT + ndl)
-            else:
-                rgb_obj = albedo
-            bg = scene.background if scene.background is not None else jnp.zeros((h, w, 3), jnp.float32)
-            rgb = jnp.where(hit[..., None], rgb_obj, bg)
-            if aa:
-                rgb = _antialias_one(rgb, tri, zw.reshape(h, w), pos, faces, topo)
-            rgb = jnp.clip(rgb, 0.0, 1.0)
-        keep = lambda name, value: value if name in outputs else None
-        return RenderResult(keep("rgb", rgb), keep("mask", mask), keep("depth", depth),
-                            keep("normals", n), control)
-
-    # As in _rasterize_jit: the per-triangle tables of every view are computed before the loop
-    # over views, so the per-pixel passes inside it read materialised tables (XLA:CPU would
-    # otherwise fuse the setup into each gather and repeat it per gathered value).
+    lay, arr = scene_layout(scene, camera, faces, topo, shading, aa, cull_backfaces, plan, outputs)
+    # As in rasterize: the per-triangle tables of every view are computed before the loop over
+    # views, so the per-pixel passes inside it read materialised tables (XLA:CPU would otherwise
+    # fuse the setup into each gather and repeat it per gathered value).
     cams = camera if _is_batched(camera) else jax.tree_util.tree_map(lambda a: a[None], camera)
-    pos = jax.vmap(lambda c: _clip_vertices(scene, c))(cams)
-    out = jax.lax.map(view, (cams,) + _per_view_tables(tables, pos))  # one view at a time: see _rasterize_jit
+    pos = jax.vmap(lambda c: clip_vertices(scene, c))(cams)
+    tables = per_view_tables(lambda p, hom: _view_tables(lay, arr, p, hom), pos)
+    out = jax.lax.map(partial(_render_view, lay, arr, scene), (cams,) + tables)  # one view at a time: see rasterize
     return out if _is_batched(camera) else jax.tree_util.tree_map(lambda a: a[0], out)
 
 

@@ -182,15 +182,15 @@ def test_bad_input_raises_before_compiling(sphere, bad, match):
 
 
 def test_depth_keys_order_as_depth_then_highest_id_and_decode_exactly():
-    from sculptjax.raster.rasterize import _decode_keys, _depth_keys
+    from sculptjax.raster.zbuffer import decode_keys, depth_keys
     rng = np.random.default_rng(0)
     F = 100_000
     zw = np.concatenate([rng.uniform(-1, 1, 400), [-1.0, -0.0, 0.0, 1.0, 1e-30, -1e-30]]).astype(np.float32)
     zw = np.concatenate([zw, zw[:50], [np.inf]]).astype(np.float32)  # repeated depths test ties
     ids = rng.integers(0, F, zw.shape[0]).astype(np.int32)
     with jax.enable_x64(True):
-        keys = np.asarray(_depth_keys(jnp.asarray(zw), jnp.asarray(ids), F))
-        tid, z = (np.asarray(a) for a in _decode_keys(jnp.asarray(keys), F))
+        keys = np.asarray(depth_keys(jnp.asarray(zw), jnp.asarray(ids), F))
+        tid, z = (np.asarray(a) for a in decode_keys(jnp.asarray(keys), F))
     covered = np.isfinite(zw)
     np.testing.assert_array_equal(tid, np.where(covered, ids, -1))
     np.testing.assert_array_equal(z.view(np.int32)[covered], zw.view(np.int32)[covered])
