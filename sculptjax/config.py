@@ -8,6 +8,7 @@ type checking). ``load_config`` returns a plain dataclass instance.
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 from pathlib import Path
 from typing import Any, Iterable, Type, TypeVar
 
@@ -17,7 +18,8 @@ from omegaconf.errors import OmegaConfBaseException
 
 from sculptjax.errors import ConfigError
 
-__all__ = ["load_config", "config_to_dict", "config_to_yaml", "parse_overrides", "config_hash"]
+__all__ = ["load_config", "config_to_dict", "config_to_yaml", "parse_overrides", "config_hash",
+           "packaged_config_dir"]
 
 T = TypeVar("T")
 
@@ -107,3 +109,15 @@ def config_hash(*parts: Any) -> str:
 
     blob = json.dumps([norm(p) for p in parts], sort_keys=True, default=str).encode()
     return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def packaged_config_dir(name: str) -> Path:
+    """The folder ``configs/<name>`` shipped with the package (e.g. ``"edits"``: the edit specs the
+    demo and the built-in cases read), found through ``importlib.resources`` so that it works
+    from a checkout and from an installed wheel alike."""
+    d = importlib.resources.files("sculptjax").joinpath("configs", name)
+    if not d.is_dir():
+        raise ConfigError(f"the package data folder configs/{name} is missing from {d}; reinstall sculptjax "
+                          "(its wheel ships configs/) or run from a checkout")
+    return Path(str(d))
+

@@ -24,24 +24,6 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def write_edit_outputs(result, out_dir, camera, background=None, *, stem: str = "edited") -> dict:
-    """Render an EditResult from ``camera`` and write mesh + rgb/mask/depth/control depth."""
-    from pathlib import Path
-
-    from sculptjax.core import Scene
-    from sculptjax.io.meshes import save_mesh
-    from sculptjax.raster.render import render, write_render_outputs
-
-    out = Path(out_dir)
-    scene = Scene.create(result.objects, camera, background=background)
-    res = render(scene, shading="official")
-    files = dict(write_render_outputs(res, out))
-    merged = result.mesh
-    files["mesh_obj"] = str(save_mesh(merged, out / f"{stem}.obj"))
-    files["mesh_glb"] = str(save_mesh(merged, out / f"{stem}.glb"))
-    return files, res
-
-
 def run(args) -> int:
     import json
     from pathlib import Path
@@ -49,7 +31,7 @@ def run(args) -> int:
     import numpy as np
 
     from sculptjax.core import Skeleton
-    from sculptjax.deform import apply_edits, load_edit_spec, spec_camera
+    from sculptjax.deform import apply_edits, load_edit_spec, spec_camera, write_edit_outputs
     from sculptjax.errors import InputError
     from sculptjax.io.atomic import atomic_path, ensure_writable_dir
     from sculptjax.io.meshes import load_mesh

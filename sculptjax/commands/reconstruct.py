@@ -27,31 +27,6 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def load_input(image_path, mask_path=None):
-    """(rgb (H, W, 3), mask (H, W)) of the input, with clear errors for a missing or empty mask."""
-    import numpy as np
-
-    from sculptjax.errors import InputError
-    from sculptjax.io.images import load_image, load_mask
-
-    rgb, mask = load_image(image_path)
-    if mask_path is not None:
-        mask = load_mask(mask_path)
-    if mask is None:
-        raise InputError(f"{image_path} has no alpha channel, so the object is not segmented: save it as an "
-                         "RGBA PNG whose alpha is the object mask, or pass --mask MASK.png (white = object, "
-                         "same size as the image)")
-    if mask.shape != rgb.shape[:2]:
-        raise InputError(f"mask is {mask.shape[1]}x{mask.shape[0]} but the image is {rgb.shape[1]}x{rgb.shape[0]}")
-    if float(np.max(mask)) <= 0.0:
-        raise InputError(f"the object mask of {image_path} is empty (all zero): nothing to reconstruct; "
-                         "check the alpha channel / --mask")
-    if rgb.shape[0] != rgb.shape[1]:
-        raise InputError(f"{image_path} is {rgb.shape[1]}x{rgb.shape[0]}; the reference view is square: crop or "
-                         "pad it around the object first")
-    return rgb, mask
-
-
 def run(args) -> int:
     import json
 
@@ -60,13 +35,14 @@ def run(args) -> int:
 
     from sculptjax.config import config_to_yaml, load_config
     from sculptjax.io.atomic import atomic_path, ensure_writable_dir
+    from sculptjax.io.images import load_masked_image
     from sculptjax.nerf.config import ReconstructConfig
     from sculptjax.nerf.train import train_guided
     from sculptjax.nerf.zero123 import load_zero123_guidance
 
     console = Console(stderr=True)
     cfg = load_config(ReconstructConfig, args.config, list(args.overrides) + list(args.set_overrides)).validate()
-    rgb, mask = load_input(args.image, args.mask)
+    rgb, mask = load_masked_image(args.image, args.mask)
     out = ensure_writable_dir(args.out)
     r = cfg.reference
     guidance = load_zero123_guidance(cfg.guidance.model, rgb, mask, elevation=r.elevation, azimuth=r.azimuth,

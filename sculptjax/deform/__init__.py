@@ -8,6 +8,7 @@ from sculptjax.deform.compose import PRIMITIVES, add_object, merge_meshes, primi
 from sculptjax.deform.edit_spec import (OPS, EditOp, EditResult, EditSpec, apply_edits, load_edit_spec,
                                         parse_edit_spec, spec_camera)
 from sculptjax.deform.cage import cage_deform, mean_value_coordinates
+from sculptjax.deform.edit_outputs import write_edit_outputs
 from sculptjax.deform.lattice import ffd, lattice_rest, lattice_weights
 from sculptjax.deform.rigid import (apply_transform, axis_vector, rotation_transform, scale_transform,
                                     surface_centroid, translation_transform)
@@ -27,4 +28,4 @@ __all__ = ["ArapData", "ArapResult", "arap", "arap_energy", "arap_precompute", "
            "lattice_weights", "apply_transform", "axis_vector", "rotation_transform", "scale_transform",
            "surface_centroid", "translation_transform", "MOLDS", "carve", "mold_mesh", "to_manifold",
            "PRIMITIVES", "add_object", "merge_meshes", "primitive_mesh", "OPS", "EditOp", "EditResult",
-           "EditSpec", "apply_edits", "load_edit_spec", "parse_edit_spec", "spec_camera"]
+           "EditSpec", "apply_edits", "load_edit_spec", "parse_edit_spec", "spec_camera", "write_edit_outputs"]

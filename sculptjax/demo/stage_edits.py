@@ -1,30 +1,19 @@
 """Demo stage "edits": one edit of each of the paper's six kinds (pose, rotation, translation,
 composition, carving, serial addition) plus one ARAP drag, applied to the demo creature from the
-YAML specs in configs/edits/. Writes edits/<kind>/{rgb.png, mask.png, depth.exr,
+YAML specs the package ships in configs/edits/. Writes edits/<kind>/{rgb.png, mask.png, depth.exr,
 control_depth.png, edited.obj, edited.glb, edit_log.txt} and edits/contact_sheet.png
 (input | each edit, labelled).
 """
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Dict
 
 import numpy as np
 
-from sculptjax.errors import InputError
-
-__all__ = ["run", "DEMO_EDITS", "edits_dir"]
+__all__ = ["run", "DEMO_EDITS"]
 
 DEMO_EDITS = ("pose", "rotation", "translation", "composition", "carving", "serial_addition", "drag")
-
-
-def edits_dir() -> Path:
-    """configs/edits of this checkout (the demo's specs live there)."""
-    d = Path(__file__).resolve().parents[2] / "configs" / "edits"
-    if not d.is_dir():
-        raise InputError(f"cannot find the edit specs folder {d}; run the demo from a sculptjax checkout")
-    return d
 
 
 def _contact_sheet(tiles, labels, path):
@@ -43,9 +32,9 @@ def _contact_sheet(tiles, labels, path):
 
 
 def run(ctx) -> Dict[str, str]:
-    from sculptjax.commands.edit import write_edit_outputs
+    from sculptjax.config import packaged_config_dir
     from sculptjax.core import Scene
-    from sculptjax.deform import apply_edits, load_edit_spec, spec_camera
+    from sculptjax.deform import apply_edits, load_edit_spec, spec_camera, write_edit_outputs
     from sculptjax.demo.asset import reference_camera
     from sculptjax.io.atomic import atomic_path
     from sculptjax.raster.render import render
@@ -60,8 +49,9 @@ def run(ctx) -> Dict[str, str]:
     cam0 = reference_camera(size)
     base = render(Scene.create([ctx.asset.mesh], cam0, background=bg), shading="official")
     tiles, labels, files = [np.asarray(base.rgb)], ["input"], {}
+    edits = packaged_config_dir("edits")
     for name in DEMO_EDITS:
-        spec = load_edit_spec(edits_dir() / f"{name}.yaml")
+        spec = load_edit_spec(edits / f"{name}.yaml")
         cam = spec_camera(spec, size)
         result = apply_edits(spec, ctx.asset.mesh, skeleton=ctx.asset.skeleton, camera=cam)
         out = ctx.path("edits", name, "x").parent

@@ -16,7 +16,7 @@ __all__ = ["run"]
 
 def run(ctx) -> dict:
     from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
-    from sculptjax.sweep.builtin import write_builtin_cases
+    from sculptjax.demo.builtin_cases import write_builtin_cases
     from sculptjax.sweep.cases import load_case_manifest
 
     size = 128 if ctx.quick else min(ctx.size, 512)

@@ -2,11 +2,11 @@
 
 from sculptjax.io.atomic import atomic_path, ensure_writable_dir
 from sculptjax.io.depth import load_depth_exr, save_depth_exr
-from sculptjax.io.images import load_image, load_mask, save_image, to_uint8
+from sculptjax.io.images import load_image, load_mask, load_masked_image, save_image, to_uint8
 from sculptjax.io.meshes import load_mesh, mesh_to_trimesh, save_mesh, trimesh_to_mesh
 from sculptjax.io.weights import load_safetensors, load_weights, resolve_model_dir, save_safetensors
 
 __all__ = ["atomic_path", "ensure_writable_dir", "load_depth_exr", "save_depth_exr", "load_image",
-           "load_mask", "save_image", "to_uint8", "load_mesh", "save_mesh", "mesh_to_trimesh",
+           "load_mask", "load_masked_image", "save_image", "to_uint8", "load_mesh", "save_mesh", "mesh_to_trimesh",
            "trimesh_to_mesh", "load_safetensors", "load_weights", "resolve_model_dir",
            "save_safetensors"]

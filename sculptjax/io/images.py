@@ -15,7 +15,7 @@ from PIL import Image, UnidentifiedImageError
 from sculptjax.errors import InputError
 from sculptjax.io.atomic import atomic_path
 
-__all__ = ["load_image", "save_image", "load_mask", "to_uint8"]
+__all__ = ["load_image", "save_image", "load_mask", "load_masked_image", "to_uint8"]
 
 _EXR = (".exr",)
 
@@ -136,3 +136,25 @@ def save_image(path, image, mask=None) -> Path:
     with atomic_path(p) as tmp:
         im.save(tmp, format="PNG" if suffix == ".png" else "JPEG", **({"quality": 95} if suffix != ".png" else {}))
     return p
+
+
+def load_masked_image(image_path, mask_path=None) -> Tuple[np.ndarray, np.ndarray]:
+    """(rgb (H, W, 3), mask (H, W)) of a square photo of one object: the mask from ``mask_path``
+    or else the image's alpha. Raises InputError for a missing, mis-sized or empty mask, or a
+    non-square image (the reference view is square)."""
+    rgb, mask = load_image(image_path)
+    if mask_path is not None:
+        mask = load_mask(mask_path)
+    if mask is None:
+        raise InputError(f"{image_path} has no alpha channel, so the object is not segmented: save it as an "
+                         "RGBA PNG whose alpha is the object mask, or pass --mask MASK.png (white = object, "
+                         "same size as the image)")
+    if mask.shape != rgb.shape[:2]:
+        raise InputError(f"mask is {mask.shape[1]}x{mask.shape[0]} but the image is {rgb.shape[1]}x{rgb.shape[0]}")
+    if float(np.max(mask)) <= 0.0:
+        raise InputError(f"the object mask of {image_path} is empty (all zero): nothing to reconstruct; "
+                         "check the alpha channel / --mask")
+    if rgb.shape[0] != rgb.shape[1]:
+        raise InputError(f"{image_path} is {rgb.shape[1]}x{rgb.shape[0]}; the reference view is square: crop or "
+                         "pad it around the object first")
+    return rgb, mask

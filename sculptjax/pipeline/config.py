@@ -40,10 +40,11 @@ class RecenterConfig:
 
 @dataclass
 class ReconstructConfig:
-    """config: a reconstruct YAML (configs/reconstruct/*.yaml); guidance: the Zero-1-to-3 folder
-    or repo id; overrides: key=value for the reconstruct config."""
+    """config: a reconstruct YAML (configs/reconstruct/*.yaml), None for the schema defaults (the
+    official zero123 run, which configs/reconstruct/zero123.yaml spells out); guidance: the
+    Zero-1-to-3 folder or repo id; overrides: key=value for the reconstruct config."""
 
-    config: str = "configs/reconstruct/zero123.yaml"
+    config: Optional[str] = None
     guidance: str = "bennyguo/zero123-xl-diffusers"
     overrides: List[str] = field(default_factory=list)
 

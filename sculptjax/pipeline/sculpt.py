@@ -23,12 +23,12 @@ from rich.console import Console
 
 from sculptjax.errors import ConfigError, InputError, MissingWeightsError
 from sculptjax.io.atomic import atomic_path, ensure_writable_dir
-from sculptjax.io.images import load_image, load_mask, save_image
+from sculptjax.io.images import load_image, load_mask, load_masked_image, save_image
 from sculptjax.pipeline.config import METHODS, PipelineConfig
 from sculptjax.pipeline.enhance_stage import enhance_params, enhance_weights, stage_enhance
 from sculptjax.pipeline.stages import StageResult, file_digest, run_stage
 
-__all__ = ["STAGES", "SculptResult", "sculpt", "sculpt_run", "load_pipeline_config"]
+__all__ = ["STAGES", "SculptResult", "sculpt", "load_pipeline_config"]
 
 STAGES = ("mask", "recenter", "reconstruct", "edit", "inpaint", "render", "enhance", "evaluate")
 
@@ -103,7 +103,6 @@ def _stage_reconstruct(cfg, case_mesh, recenter_files):
     def fn(d: Path):
         if case_mesh is not None:
             return {"mesh": case_mesh}, {"source": "given"}
-        from sculptjax.commands.reconstruct import load_input
         from sculptjax.config import load_config
         from sculptjax.extract import Field, export_mesh, extract_textured_mesh
         from sculptjax.nerf.config import ReconstructConfig
@@ -112,7 +111,7 @@ def _stage_reconstruct(cfg, case_mesh, recenter_files):
         from sculptjax.nerf.zero123 import load_zero123_guidance
 
         rcfg = load_config(ReconstructConfig, cfg.reconstruct.config, cfg.reconstruct.overrides).validate()
-        rgb, m = load_input(recenter_files["object"])
+        rgb, m = load_masked_image(recenter_files["object"])
         r = rcfg.reference
         guidance = load_zero123_guidance(cfg.reconstruct.guidance, rgb, m, elevation=r.elevation,
                                          azimuth=r.azimuth, distance=r.distance,
@@ -369,13 +368,3 @@ def _contact_sheet(out: SculptResult, files: Dict[str, str]) -> None:
     tiles = [t[:H, : t.shape[1]] for t in tiles]
     sheet = np.concatenate([np.pad(t, ((4, 4), (4, 4), (0, 0)), constant_values=1.0) for t in tiles], 1)
     save_image(out.run_dir / "sheet.png", sheet)
-
-
-def sculpt_run(case: dict, overrides, base, run_dir) -> dict:
-    """The sweep runner's run function: a case dict, overrides and a base YAML -> metrics."""
-    cfg = load_pipeline_config(base, overrides)
-    res = sculpt(case["image"], class_name=case["class"], edit=case["edit"], cfg=cfg, run_dir=run_dir,
-                 mask=case.get("mask"), mesh=case.get("mesh"), skeleton=case.get("skeleton"),
-                 background=case.get("background"), category=case.get("category", ""),
-                 console=Console(stderr=True, quiet=True))
-    return res.metrics

@@ -188,11 +188,10 @@ def _visible_values(lay: RenderLayout, arr: SceneArrays, pos, comp, ids, setup, 
     return tri, zw, values, plane_depth
 
 
-def _shade(lay: RenderLayout, arr: SceneArrays, scene: Scene, cam: Camera, attr, n, tri, zw, pos):
+def _shade(lay: RenderLayout, arr: SceneArrays, scene: Scene, cam: Camera, attr, n, tri, hit, zw, pos):
     """The rgb of one view: albedo (textures over vertex colours), shading, background,
-    antialiasing, clipped to [0, 1]."""
+    antialiasing, clipped to [0, 1]. hit: (H, W) where a triangle is visible (tri >= 0)."""
     h, w = lay.height, lay.width
-    hit = tri >= 0
     # vertex colours only where some object has no texture
     albedo = attr.get("colors")
     uv = attr.get("uv")
@@ -236,7 +235,7 @@ def _render_view(lay: RenderLayout, arr: SceneArrays, scene: Scene, args) -> Ren
         if "control_depth" in lay.outputs:
             control = control_depth_map(depth, mask)
     if lay.want_rgb:
-        rgb = _shade(lay, arr, scene, cam, attr, n, tri, zw, pos)
+        rgb = _shade(lay, arr, scene, cam, attr, n, tri, hit, zw, pos)
     keep = lambda name, value: value if name in lay.outputs else None
     return RenderResult(keep("rgb", rgb), keep("mask", mask), keep("depth", depth), keep("normals", n), control)
 

@@ -5,6 +5,14 @@ complete and one without it is partial and is redone (its stages' own caches sti
 that raises is recorded with ``status: failed`` and its error, and the others go on. Results are
 gathered from the result files, in the order of the run list, so an interrupted and resumed sweep
 gives the same CSV as an uninterrupted one.
+
+The runner reaches the pipeline only through the run function, named ``module:function`` so that
+Ray workers can import it (``DEFAULT_RUN_FN``), and the built-in cases only through
+``BUILTIN_CASES_FN``. A run function may carry optional companions, found as its attributes:
+``validate(base, overrides)`` checks every run's config before the sweep starts;
+``group_key(case, base, overrides)`` and ``run_group(case, overrides_list, base, run_dirs)`` batch
+runs that differ only in traced knobs (``pipeline/sweep_run.py``). Without them each run stands
+alone and nothing is checked in advance.
 """
 
 from __future__ import annotations
@@ -22,10 +30,12 @@ from sculptjax.errors import ConfigError, InputError, SculptError
 from sculptjax.io.atomic import atomic_path, ensure_writable_dir
 from sculptjax.sweep.spec import Run, SweepSpec, expand_runs
 
-__all__ = ["run_sweep", "execute_run", "execute_batch", "group_runs", "DEFAULT_RUN_FN", "load_run_fn",
-           "read_result"]
+__all__ = ["run_sweep", "execute_run", "execute_batch", "group_runs", "DEFAULT_RUN_FN", "BUILTIN_CASES_FN",
+           "load_run_fn", "read_result"]
 
-DEFAULT_RUN_FN = "sculptjax.pipeline.sculpt:sculpt_run"
+DEFAULT_RUN_FN = "sculptjax.pipeline.sweep_run:sculpt_run"
+BUILTIN_CASES_FN = "sculptjax.demo.builtin_cases:write_builtin_cases"
+"""Writes the built-in cases into a folder and returns their manifest (``cases: builtin``)."""
 
 
 def load_run_fn(path: str) -> Callable:
@@ -80,20 +90,19 @@ def execute_run(run: dict, run_root: str, run_fn: str = DEFAULT_RUN_FN) -> dict:
 
 def execute_batch(batch: List[dict], run_root: str, run_fn: str = DEFAULT_RUN_FN) -> List[dict]:
     """Run a batch of runs; a batch of several is a traced-knob group (``group_runs``) and runs
-    through ``pipeline.group.sculpt_group``: one vmapped enhancement for all of them.
+    through the run function's ``run_group`` (the pipeline's: one vmapped enhancement for all).
 
     If the group fails as a whole (missing weights, a bug), each run is redone on its own, so that
     each records its own result or error; the stages the group finished stay cached.
     """
-    if len(batch) == 1:
-        return [execute_run(batch[0], run_root, run_fn)]
-    from sculptjax.pipeline.group import sculpt_group
-
+    run_group = getattr(load_run_fn(run_fn), "run_group", None) if len(batch) > 1 else None
+    if run_group is None:
+        return [execute_run(r, run_root, run_fn) for r in batch]
     dirs = [Path(run_root) / r["run_id"] for r in batch]
     for d in dirs:
         d.mkdir(parents=True, exist_ok=True)
     try:
-        metrics = sculpt_group(batch[0]["case"], [tuple(r["overrides"]) for r in batch], batch[0].get("base"), dirs)
+        metrics = run_group(batch[0]["case"], [tuple(r["overrides"]) for r in batch], batch[0].get("base"), dirs)
     except Exception:
         (dirs[0] / "group_traceback.txt").write_text(traceback.format_exc())
         return [execute_run(r, run_root, run_fn) for r in batch]
@@ -101,23 +110,24 @@ def execute_batch(batch: List[dict], run_root: str, run_fn: str = DEFAULT_RUN_FN
             for r, d, m in zip(batch, dirs, metrics)]
 
 
-def group_runs(runs: List[Run], max_size: int) -> List[List[Run]]:
-    """Batches of runs, in order of first appearance: runs that differ only in traced knobs
-    (``pipeline.group.traced_group_key``) share a batch of at most ``max_size``; others stand alone."""
-    from sculptjax.pipeline.group import traced_group_key
-
+def group_runs(runs: List[Run], max_size: int, run_fn: str = DEFAULT_RUN_FN) -> List[List[Run]]:
+    """Batches of runs, in order of first appearance: runs with the same ``group_key`` of the run
+    function (the pipeline's: runs that differ only in traced knobs) share a batch of at most
+    ``max_size``; others stand alone, and all do for a run function without ``group_key``."""
+    group_key = getattr(load_run_fn(run_fn), "group_key", None) if max_size > 1 else None
     groups: dict = {}
     for r in runs:
-        key = traced_group_key(r.case, r.base, r.overrides) if max_size > 1 else None
+        key = group_key(r.case, r.base, r.overrides) if group_key is not None else None
         groups.setdefault(key if key is not None else ("alone", r.run_id), []).append(r)
     return [g[i:i + max_size] for g in groups.values() for i in range(0, len(g), max_size)]
 
 
-def _validate_configs(runs: List[Run]) -> None:
-    """Build every run's pipeline config before any run starts: an unknown key or a bad value
-    fails the sweep at once, naming the key and the run."""
-    from sculptjax.pipeline.sculpt import load_pipeline_config
-
+def _validate_configs(runs: List[Run], run_fn: str) -> None:
+    """Check every run's config with the run function's ``validate`` before any run starts: an
+    unknown key or a bad value fails the sweep at once, naming the key and the run."""
+    validate = getattr(load_run_fn(run_fn), "validate", None)
+    if validate is None:
+        return
     seen = set()
     for r in runs:
         key = (r.base, r.overrides)
@@ -125,7 +135,7 @@ def _validate_configs(runs: List[Run]) -> None:
             continue
         seen.add(key)
         try:
-            load_pipeline_config(r.base, r.overrides)
+            validate(r.base, r.overrides)
         except ConfigError as e:
             raise ConfigError(f"sweep run {r.method!r} (overrides {list(r.overrides)}): {e}") from None
 
@@ -134,9 +144,7 @@ def _cases_of(spec: SweepSpec, run_root: Path) -> List[dict]:
     from sculptjax.sweep.cases import load_case_manifest
 
     if spec.cases == "builtin":
-        from sculptjax.sweep.builtin import write_builtin_cases
-
-        manifest = write_builtin_cases(run_root / "_builtin_cases")
+        manifest = load_run_fn(BUILTIN_CASES_FN)(run_root / "_builtin_cases")
     else:
         manifest = spec.cases
     return [c.to_dict() for c in load_case_manifest(manifest)]
@@ -157,8 +165,7 @@ def run_sweep(spec: SweepSpec, *, resume: bool = False, executor: str | None = N
     root = ensure_writable_dir(root)
     cases = _cases_of(spec, root)
     runs = expand_runs(spec, cases)
-    if run_fn == DEFAULT_RUN_FN:
-        _validate_configs(runs)
+    _validate_configs(runs, run_fn)
     with atomic_path(marker) as tmp:
         tmp.write_text(json.dumps({"name": spec.name, "runs": [r.run_id for r in runs]}, indent=1))
     todo = [r for r in runs if (read_result(root / r.run_id) or {}).get("run_id") != r.run_id]
@@ -169,7 +176,7 @@ def run_sweep(spec: SweepSpec, *, resume: bool = False, executor: str | None = N
     from sculptjax.sweep.executors import make_executor
 
     ex = make_executor(kind, address=address, resources=spec.resources)
-    batches = group_runs(todo, spec.group_size) if run_fn == DEFAULT_RUN_FN else [[r] for r in todo]
+    batches = group_runs(todo, spec.group_size, run_fn)
     ex.map(execute_batch, [[dataclasses.asdict(r) for r in b] for b in batches], str(root), run_fn,
            console=console)
     results = [read_result(root / r.run_id) for r in runs]

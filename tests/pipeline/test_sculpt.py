@@ -12,7 +12,7 @@ from PIL import Image
 from sculptjax.errors import MissingWeightsError
 from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
 from sculptjax.pipeline.stages import read_stage_log
-from sculptjax.sweep.builtin import write_builtin_cases
+from sculptjax.demo.builtin_cases import write_builtin_cases
 from sculptjax.sweep.cases import load_case_manifest
 
 TESTS = Path(__file__).resolve().parents[1]

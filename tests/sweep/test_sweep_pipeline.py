@@ -7,7 +7,7 @@ from pathlib import Path
 import yaml
 
 from sculptjax.sweep import load_case_manifest, load_sweep, run_sweep, save_case_manifest
-from sculptjax.sweep.builtin import write_builtin_cases
+from sculptjax.demo.builtin_cases import write_builtin_cases
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -2,7 +2,8 @@
 
 The "photo" of every case is the demo creature rendered from the reference view over its
 procedural background; the case carries the creature's mesh (so no reconstruction weights are
-needed), the exact background, and one edit spec from ``configs/edits/`` per category. The
+needed), the exact background, and one edit spec from the package's ``configs/edits/`` per
+category (``config.packaged_config_dir``). The
 official SculptingBench images cannot be shipped (no licence is given for them); point a case
 manifest at a local copy instead (``load_official_cases``).
 """
@@ -13,10 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
+from sculptjax.config import packaged_config_dir
+from sculptjax.demo.asset import build_demo_asset, reference_camera
 from sculptjax.errors import InputError
 from sculptjax.sweep.cases import CATEGORIES, Case, save_case_manifest
 
-__all__ = ["write_builtin_cases", "BUILTIN_EDITS", "edits_dir"]
+__all__ = ["write_builtin_cases", "BUILTIN_EDITS"]
 
 # category -> edit spec file in configs/edits/
 BUILTIN_EDITS = {
@@ -29,15 +32,9 @@ BUILTIN_EDITS = {
 }
 
 
-def edits_dir() -> Path:
-    """configs/edits/ of this checkout (the package's parent folder)."""
-    return Path(__file__).resolve().parents[2] / "configs" / "edits"
-
-
 def write_builtin_cases(out, size: int = 256) -> Path:
     """Write the demo-scene photo, mask, background, mesh and a case manifest into ``out``."""
     from sculptjax.core import Scene, SceneObject
-    from sculptjax.demo import build_demo_asset, reference_camera
     from sculptjax.io import save_image, save_mesh
     from sculptjax.raster import render
 
@@ -61,8 +58,9 @@ def write_builtin_cases(out, size: int = 256) -> Path:
 
     (out / "skeleton.json").write_text(json.dumps(asset.skeleton.to_dict()))
     cases = []
+    edits = packaged_config_dir("edits")
     for cat in CATEGORIES:
-        edit = edits_dir() / BUILTIN_EDITS[cat]
+        edit = edits / BUILTIN_EDITS[cat]
         if not edit.is_file():
             raise InputError(f"built-in case {cat!r} needs the edit spec {edit}, which is missing")
         cases.append(Case(name=f"creature_{cat}", image=str(out / "photo.png"), class_name="toy tiger",
