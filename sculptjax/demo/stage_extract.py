@@ -21,21 +21,6 @@ import numpy as np
 __all__ = ["run"]
 
 
-def _chamfer(a_v, a_f, b_v, b_f, n=20000, seed=0):
-    import igl
-    import trimesh
-
-    def samples(v, f, s):
-        pts, _ = trimesh.sample.sample_surface(trimesh.Trimesh(v, f, process=False), n, seed=s)
-        return pts
-
-    def dist(p, v, f):
-        d2, _, _ = igl.point_mesh_squared_distance(p, np.asarray(v, np.float64), np.asarray(f, np.int64))
-        return np.sqrt(d2)
-
-    return float(dist(samples(a_v, a_f, seed), b_v, b_f).mean() + dist(samples(b_v, b_f, seed + 1), a_v, a_f).mean())
-
-
 def _label(img: np.ndarray, text: str) -> np.ndarray:
     from PIL import Image, ImageDraw
 
@@ -85,7 +70,10 @@ def run(ctx) -> Dict[str, str]:
     iou = float(both.sum() / max((masks[0] | masks[1]).sum(), 1))
     v0, f0 = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     radius = float(np.linalg.norm(v0 - 0.5 * (v0.min(0) + v0.max(0)), axis=1).max())
-    chamfer = _chamfer(v0, f0, np.asarray(new.vertices), np.asarray(new.faces))
+    from sculptjax.geometry import chamfer_distance
+
+    cd = chamfer_distance(v0, f0, np.asarray(new.vertices), np.asarray(new.faces))
+    chamfer = cd.a_to_b + cd.b_to_a
 
     # contact sheet: 2 rows x 3 views, then a 4x close-up of the re-extracted render's centre
     names = ["reference view", "azimuth 90", "azimuth 215"]

@@ -17,7 +17,7 @@ import numpy as np
 from sculptjax.core.camera import Camera
 from sculptjax.core.mesh import Mesh
 
-__all__ = ["run", "view_cameras", "render_mesh_views", "chamfer", "reconstruct_asset"]
+__all__ = ["run", "view_cameras", "render_mesh_views", "reconstruct_asset"]
 
 
 def view_cameras(n: int, size: int, *, distance: float = 2.6, fovy: float = 32.0, seed: int = 0,
@@ -67,25 +67,16 @@ def _render_raster(mesh: Mesh, cameras, ss: int = 2):
     return rgb, m
 
 
-def chamfer(a: np.ndarray, b: np.ndarray) -> Dict[str, float]:
-    """Symmetric Chamfer distance of two point sets: mean nearest-neighbour distance each way."""
-    from scipy.spatial import cKDTree
-
-    ab = cKDTree(b).query(a)[0]
-    ba = cKDTree(a).query(b)[0]
-    return {"a_to_b": float(ab.mean()), "b_to_a": float(ba.mean()), "chamfer": float(0.5 * (ab.mean() + ba.mean()))}
-
-
 def reconstruct_asset(mesh: Mesh, *, n_views: int = 40, n_held_out: int = 4, size: int = 64,
                       cfg=None, progress: bool = True, extract_resolution: int = 128,
                       texture_size: int = 512, seed: int = 0, textured: bool = True, iso_threshold=25.0) -> dict:
     """Render, train, score and extract. Returns a dict of metrics, the state and the mesh."""
     import jax
-    import trimesh
 
     from sculptjax.extract import (ExtractOptions, Field, IsosurfaceOptions, extract_isosurface,
                                    extract_textured_mesh)
     from sculptjax.extract.bake import BakeOptions
+    from sculptjax.geometry import chamfer_distance
     from sculptjax.nerf.config import PhotometricConfig
     from sculptjax.nerf.field import make_field_fn
     from sculptjax.nerf.photometric import psnr, render_eval, train_photometric
@@ -112,11 +103,8 @@ def reconstruct_asset(mesh: Mesh, *, n_views: int = 40, n_held_out: int = 4, siz
     else:
         geo = extract_isosurface(field, opts.isosurface).mesh
     t_extract = time.perf_counter() - t2
-    rec = trimesh.Trimesh(np.asarray(geo.vertices), np.asarray(geo.faces), process=False)
-    true = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
-    pa, _ = trimesh.sample.sample_surface(rec, 100_000, seed=seed)
-    pb, _ = trimesh.sample.sample_surface(true, 100_000, seed=seed)
-    cd = chamfer(np.asarray(pa), np.asarray(pb))
+    dist = chamfer_distance(geo.vertices, geo.faces, mesh.vertices, mesh.faces, num_samples=100_000, seed=seed)
+    cd = {"a_to_b": dist.a_to_b, "b_to_a": dist.b_to_a, "chamfer": dist.symmetric}
     verts = np.asarray(mesh.vertices)
     bound_r = float(np.linalg.norm(verts - 0.5 * (verts.min(0) + verts.max(0)), axis=1).max())
     metrics = {

@@ -11,6 +11,8 @@ turn them into the frozen, hashable configs the jit-compiled code takes as stati
 
 from __future__ import annotations
 
+import dataclasses
+import typing
 from dataclasses import dataclass
 from dataclasses import field as dc_field
 from typing import List
@@ -26,24 +28,36 @@ __all__ = ["FieldSchema", "OptimSchema", "ReferenceViewSchema", "RandomViewSchem
            "LossSchema", "ReconstructConfig", "PhotometricConfig"]
 
 
-@dataclass
-class FieldSchema:
-    radius: float = 2.0
-    n_levels: int = 16
-    n_features_per_level: int = 2
-    log2_hashmap_size: int = 19
-    base_resolution: int = 16
-    per_level_scale: float = 1.447269
-    mlp_width: int = 64
-    mlp_hidden_layers: int = 2
-    blob_scale: float = 10.0
-    blob_std: float = 0.5
+def _schema_fields(cls, names=None):
+    """(name, type, field) of ``cls``'s dataclass fields (those in ``names``), with its defaults."""
+    hints = typing.get_type_hints(cls)
+    return [(f.name, hints[f.name], dc_field(default=f.default)) for f in dataclasses.fields(cls)
+            if names is None or f.name in names]
 
-    def field_config(self) -> FieldConfig:
-        enc = HashEncodingConfig(self.n_levels, self.n_features_per_level, self.log2_hashmap_size,
-                                 self.base_resolution, self.per_level_scale)
-        return FieldConfig(self.radius, enc, self.mlp_width, self.mlp_hidden_layers,
-                           self.blob_scale, self.blob_std)
+
+def _schema(name: str, fields, doc: str, **methods):
+    """A plain (mutable) dataclass schema for OmegaConf, defined in this module."""
+    cls = dataclasses.make_dataclass(name, fields, namespace=dict(methods, __doc__=doc))
+    cls.__module__ = __name__
+    return cls
+
+
+# the hash-encoding settings a reconstruct YAML exposes (flattened into ``field``)
+_ENCODING_KEYS = ("n_levels", "n_features_per_level", "log2_hashmap_size", "base_resolution", "per_level_scale")
+
+
+def _field_config(self) -> FieldConfig:
+    enc = HashEncodingConfig(**{k: getattr(self, k) for k in _ENCODING_KEYS})
+    return FieldConfig(encoding=enc, **{f.name: getattr(self, f.name) for f in dataclasses.fields(FieldConfig)
+                                        if f.name != "encoding"})
+
+
+FieldSchema = _schema(
+    "FieldSchema",
+    [fl for f in _schema_fields(FieldConfig) for fl in
+     (_schema_fields(HashEncodingConfig, _ENCODING_KEYS) if f[0] == "encoding" else [f])],
+    "``FieldConfig`` with its hash encoding flattened; the defaults are FieldConfig's.",
+    field_config=_field_config)
 
 
 @dataclass
@@ -90,19 +104,9 @@ class GuidanceSchema:
                          self.anneal_steps[0], self.anneal_steps[1], self.resolution)
 
 
-@dataclass
-class LossSchema:
-    sds: float = 0.1
-    rgb: float = 500.0
-    mask: float = 50.0
-    normal_smooth: float = 8.0
-    normal_smooth_3d: float = 8.0
-    orientation: float = 1.0
-    sparsity: float = 0.1
-    opaque: float = 0.1
-
-    def weights(self) -> LossWeights:
-        return LossWeights(**vars(self))
+LossSchema = _schema("LossSchema", _schema_fields(LossWeights),
+                     "The loss lambdas of ``LossWeights``, with its defaults.",
+                     weights=lambda self: LossWeights(**vars(self)))
 
 
 @dataclass
