@@ -264,9 +264,9 @@ class EditResult:
 def apply_edits(spec: EditSpec, mesh: Mesh, *, skeleton: Optional[Skeleton] = None,
                 camera: Optional[Camera] = None) -> EditResult:
     """Apply every op of ``spec`` in order to ``mesh`` (and its skeleton, for pose ops)."""
-    from sculptjax.deform import _apply
+    from sculptjax.deform import edit_ops
 
-    state = _apply.State([SceneObject(mesh, jnp.eye(4, dtype=jnp.float32), "main")], skeleton,
+    state = edit_ops.State([SceneObject(mesh, jnp.eye(4, dtype=jnp.float32), "main")], skeleton,
                          camera if camera is not None else spec_camera(spec, 64), spec.base_dir)
     i = 0
     while i < len(spec.ops):
@@ -276,10 +276,10 @@ def apply_edits(spec: EditSpec, mesh: Mesh, *, skeleton: Optional[Skeleton] = No
                 j = i
                 while j < len(spec.ops) and spec.ops[j].op == "pose":
                     j += 1
-                _apply.pose(state, spec.ops[i:j])
+                edit_ops.pose(state, spec.ops[i:j])
                 i = j
                 continue
-            getattr(_apply, op.op)(state, op)
+            getattr(edit_ops, op.op)(state, op)
         except ConfigError:
             raise
         except SculptError as e:

@@ -118,26 +118,9 @@ def _normalise(key: str) -> str:
     return key
 
 
-def load_lora(path, templates: Mapping[str, Mapping], *, skip: Iterable[str] = ()) -> Dict[str, LoRA]:
-    """Read a diffusers/PEFT LoRA safetensors file into one :class:`LoRA` per component.
-
-    Args:
-      path: the ``.safetensors`` file (or a folder holding ``pytorch_lora_weights.safetensors``).
-      templates: component prefix (``'unet'``, ``'text_encoder'``, ``'text_encoder_2'``) -> that
-        network's Flax params (arrays or ShapeDtypeStructs), used to place and check every adapter.
-      skip: component prefixes present in the file to ignore on purpose.
-
-    Raises:
-      WeightsError naming the key and the file for unknown formats (kohya, DoRA, LoRA biases),
-      adapters on modules the network lacks, wrong shapes and components not in ``templates``.
-    """
-    path = Path(path)
-    if path.is_dir():
-        path = path / "pytorch_lora_weights.safetensors"
-    if not path.is_file():
-        raise WeightsError(f"LoRA file {path} does not exist")
-    sd, meta = _read_with_metadata(path)
-    skip = set(skip)
+def _adapters_by_component(path: Path, sd: Mapping[str, np.ndarray], skip: set):
+    """Group a LoRA file's tensors: ({component: {module: {'down'|'up': array}}}, {component:
+    {module: alpha}}); raises WeightsError for formats and keys this loader does not read."""
     comps: Dict[str, Dict[str, Dict[str, np.ndarray]]] = {}
     alphas: Dict[str, Dict[str, float]] = {}
     for raw, arr in sd.items():
@@ -162,6 +145,56 @@ def load_lora(path, templates: Mapping[str, Mapping], *, skip: Iterable[str] = (
             if not m:
                 raise WeightsError(f"{path}: {raw!r} is not a LoRA key this loader knows")
             alphas.setdefault(comp, {})[m.group(1)] = float(np.asarray(arr, np.float64).reshape(-1)[0])
+    return comps, alphas
+
+
+def _adapter_kernels(path: Path, comp: str, mod: str, ab: Mapping[str, np.ndarray], kshape: Mapping[str, tuple]):
+    """(flax path of the adapted kernel, down, up in flax layout, rank) of adapter ``comp.mod``,
+    checked against the network's kernel shapes ``kshape``."""
+    cands = [mod, mod.removeprefix("text_model."), "text_model." + mod]
+    fp = next(("/".join(torch_key_to_flax_path(c + ".weight")[:-1]) for c in cands
+               if "/".join(torch_key_to_flax_path(c + ".weight")[:-1]) in kshape), None)
+    if fp is None:
+        raise WeightsError(f"{path}: adapter {comp}.{mod} targets a module this {comp} does not have")
+    a, b = np.asarray(ab["down"], np.float32), np.asarray(ab["up"], np.float32)
+    r = a.shape[0]
+    want = kshape[fp]
+    if a.ndim == 2 and b.ndim == 2:
+        down, up = a.T, b.T
+    elif a.ndim == 4 and b.ndim == 4:
+        down, up = np.transpose(a, (2, 3, 1, 0)), b[:, :, 0, 0].T
+    else:
+        raise WeightsError(f"{path}: adapter {comp}.{mod} has down {a.shape} / up {b.shape}")
+    if len(want) == 2 and down.ndim == 4 and down.shape[:2] == (1, 1):
+        down = down[0, 0]
+    if len(want) == 4 and down.ndim == 2 and want[:2] == (1, 1):
+        down = down[None, None]
+    if down.shape[:-1] + up.shape[1:] != want or up.shape[0] != r:
+        raise WeightsError(f"{path}: adapter {comp}.{mod} (down {a.shape}, up {b.shape}) does not fit "
+                           f"the kernel {want} at {fp}")
+    return fp, down, up, r
+
+
+def load_lora(path, templates: Mapping[str, Mapping], *, skip: Iterable[str] = ()) -> Dict[str, LoRA]:
+    """Read a diffusers/PEFT LoRA safetensors file into one :class:`LoRA` per component.
+
+    Args:
+      path: the ``.safetensors`` file (or a folder holding ``pytorch_lora_weights.safetensors``).
+      templates: component prefix (``'unet'``, ``'text_encoder'``, ``'text_encoder_2'``) -> that
+        network's Flax params (arrays or ShapeDtypeStructs), used to place and check every adapter.
+      skip: component prefixes present in the file to ignore on purpose.
+
+    Raises:
+      WeightsError naming the key and the file for unknown formats (kohya, DoRA, LoRA biases),
+      adapters on modules the network lacks, wrong shapes and components not in ``templates``.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "pytorch_lora_weights.safetensors"
+    if not path.is_file():
+        raise WeightsError(f"LoRA file {path} does not exist")
+    sd, meta = _read_with_metadata(path)
+    comps, alphas = _adapters_by_component(path, sd, set(skip))
     out: Dict[str, LoRA] = {}
     for comp, mods in comps.items():
         if comp not in templates:
@@ -173,27 +206,7 @@ def load_lora(path, templates: Mapping[str, Mapping], *, skip: Iterable[str] = (
         for mod, ab in mods.items():
             if set(ab) != {"down", "up"}:
                 raise WeightsError(f"{path}: adapter {comp}.{mod} lacks its {'up' if 'down' in ab else 'down'} matrix")
-            cands = [mod, mod.removeprefix("text_model."), "text_model." + mod]
-            fp = next(("/".join(torch_key_to_flax_path(c + ".weight")[:-1]) for c in cands
-                       if "/".join(torch_key_to_flax_path(c + ".weight")[:-1]) in kshape), None)
-            if fp is None:
-                raise WeightsError(f"{path}: adapter {comp}.{mod} targets a module this {comp} does not have")
-            a, b = np.asarray(ab["down"], np.float32), np.asarray(ab["up"], np.float32)
-            r = a.shape[0]
-            want = kshape[fp]
-            if a.ndim == 2 and b.ndim == 2:
-                down, up = a.T, b.T
-            elif a.ndim == 4 and b.ndim == 4:
-                down, up = np.transpose(a, (2, 3, 1, 0)), b[:, :, 0, 0].T
-            else:
-                raise WeightsError(f"{path}: adapter {comp}.{mod} has down {a.shape} / up {b.shape}")
-            if len(want) == 2 and down.ndim == 4 and down.shape[:2] == (1, 1):
-                down = down[0, 0]
-            if len(want) == 4 and down.ndim == 2 and want[:2] == (1, 1):
-                down = down[None, None]
-            if down.shape[:-1] + up.shape[1:] != want or up.shape[0] != r:
-                raise WeightsError(f"{path}: adapter {comp}.{mod} (down {a.shape}, up {b.shape}) does not fit "
-                                   f"the kernel {want} at {fp}")
+            fp, down, up, r = _adapter_kernels(path, comp, mod, ab, kshape)
             if cmeta:
                 rank = _pattern_value(mod, cmeta.get("rank_pattern"), cmeta.get("r", r))
                 alpha = _pattern_value(mod, cmeta.get("alpha_pattern"), cmeta.get("lora_alpha", rank))

@@ -90,28 +90,8 @@ class UNetConfig:
 
     @classmethod
     def from_dict(cls, d: Dict[str, Any], source: str = "<config>", controlnet: bool = False) -> "UNetConfig":
-        for k, default in _UNSUPPORTED.items():
-            if d.get(k, default) != default:
-                raise ConfigError(f"{source}: {k}={d[k]!r} is not supported by sculptjax's UNet "
-                                  f"(only {default!r})")
-        aet = d.get("addition_embed_type")
-        if aet not in (None, "text_time"):
-            raise ConfigError(f"{source}: addition_embed_type={aet!r} is not supported (None or 'text_time')")
-        down_types = tuple(d.get("down_block_types", ("CrossAttnDownBlock2D",) * 3 + ("DownBlock2D",)))
+        aet, down_types, up_types, mid_type = _block_types(d, source, controlnet)
         n = len(down_types)
-        up_types = () if controlnet else tuple(d.get("up_block_types", ("UpBlock2D",) + ("CrossAttnUpBlock2D",) * 3))
-        if not controlnet:
-            if len(up_types) != n:
-                raise ConfigError(f"{source}: {len(up_types)} up blocks for {n} down blocks")
-        for t in down_types:
-            if t not in _DOWN:
-                raise ConfigError(f"{source}: unknown down block type {t!r} (known: {sorted(_DOWN)})")
-        for t in up_types:
-            if t not in _UP:
-                raise ConfigError(f"{source}: unknown up block type {t!r} (known: {sorted(_UP)})")
-        mid_type = d.get("mid_block_type", "UNetMidBlock2DCrossAttn")
-        if mid_type not in _MID:
-            raise ConfigError(f"{source}: unknown mid block type {mid_type!r} (known: {sorted(k for k in _MID if k)})")
         boc = tuple(d.get("block_out_channels", (320, 640, 1280, 1280)))
         if len(boc) != n:
             raise ConfigError(f"{source}: {len(boc)} block_out_channels for {n} down blocks")
@@ -136,13 +116,10 @@ class UNetConfig:
                       skip_time_act=bool(d.get("resnet_skip_time_act", False)))
         out_scale = float(d.get("resnet_out_scale_factor", 1.0))
 
-        def tl(v, layers):
-            return tuple(v) if isinstance(v, tuple) else (int(v),) * layers
-
         down = []
         for i, t in enumerate(down_types):
             down.append(BlockSpec(cross=_DOWN[t], num_layers=lpb[i], out_channels=boc[i],
-                                  transformer_layers=tl(tlpb[i], lpb[i]), heads=heads[i],
+                                  transformer_layers=_layer_counts(tlpb[i], lpb[i]), heads=heads[i],
                                   resample=i < n - 1, only_cross_attention=bool(oca[i]),
                                   output_scale_factor=out_scale,
                                   downsample_padding=int(d.get("downsample_padding", 1)), **common))
@@ -152,21 +129,11 @@ class UNetConfig:
             if groups is None:
                 mid_common["groups"] = min(boc[-1] // 4, 32)
             mid = BlockSpec(cross=_MID[mid_type], num_layers=1, out_channels=boc[-1],
-                            transformer_layers=tl(tlpb[-1], 1), heads=heads[-1],
+                            transformer_layers=_layer_counts(tlpb[-1], 1), heads=heads[-1],
                             only_cross_attention=mid_oca,
                             output_scale_factor=float(d.get("mid_block_scale_factor", 1.0)), **mid_common)
-        up = []
-        rboc, rheads, rlpb = boc[::-1], heads[::-1], lpb[::-1]
         rtl = tuple(rev_tlpb) if rev_tlpb is not None else tlpb[::-1]
-        roca = oca[::-1]
-        for i, t in enumerate(up_types):
-            out_c, in_c = rboc[i], rboc[min(i + 1, n - 1)]
-            layers = rlpb[i] + 1
-            skip = tuple(in_c if j == layers - 1 else out_c for j in range(layers))
-            up.append(BlockSpec(cross=_UP[t], num_layers=layers, out_channels=out_c,
-                                transformer_layers=tl(rtl[i] if not isinstance(rtl[i], list) else tuple(rtl[i]), layers),
-                                heads=rheads[i], resample=i < n - 1, skip_channels=skip,
-                                only_cross_attention=bool(roca[i]), output_scale_factor=out_scale, **common))
+        up = _up_blocks(up_types, boc, heads, lpb, rtl, oca, out_scale, common)
         if aet == "text_time" and (d.get("addition_time_embed_dim") is None
                                    or d.get("projection_class_embeddings_input_dim") is None):
             raise ConfigError(f"{source}: addition_embed_type='text_time' needs addition_time_embed_dim and "
@@ -187,3 +154,55 @@ class UNetConfig:
                                                                    (16, 32, 96, 256))),
                    global_pool_conditions=bool(d.get("global_pool_conditions", False)),
                    bgr_conditioning=order == "bgr", source=source)
+
+
+def _block_types(d: Dict[str, Any], source: str, controlnet: bool):
+    """(addition_embed_type, down, up and mid block types) of a config dict, checked against what
+    the UNet implements; ControlNets have no up blocks."""
+    for k, default in _UNSUPPORTED.items():
+        if d.get(k, default) != default:
+            raise ConfigError(f"{source}: {k}={d[k]!r} is not supported by sculptjax's UNet "
+                              f"(only {default!r})")
+    aet = d.get("addition_embed_type")
+    if aet not in (None, "text_time"):
+        raise ConfigError(f"{source}: addition_embed_type={aet!r} is not supported (None or 'text_time')")
+    down_types = tuple(d.get("down_block_types", ("CrossAttnDownBlock2D",) * 3 + ("DownBlock2D",)))
+    n = len(down_types)
+    up_types = () if controlnet else tuple(d.get("up_block_types", ("UpBlock2D",) + ("CrossAttnUpBlock2D",) * 3))
+    if not controlnet:
+        if len(up_types) != n:
+            raise ConfigError(f"{source}: {len(up_types)} up blocks for {n} down blocks")
+    for t in down_types:
+        if t not in _DOWN:
+            raise ConfigError(f"{source}: unknown down block type {t!r} (known: {sorted(_DOWN)})")
+    for t in up_types:
+        if t not in _UP:
+            raise ConfigError(f"{source}: unknown up block type {t!r} (known: {sorted(_UP)})")
+    mid_type = d.get("mid_block_type", "UNetMidBlock2DCrossAttn")
+    if mid_type not in _MID:
+        raise ConfigError(f"{source}: unknown mid block type {mid_type!r} (known: {sorted(k for k in _MID if k)})")
+    return aet, down_types, up_types, mid_type
+
+
+def _layer_counts(v, layers: int) -> tuple:
+    """Transformer layers per resnet layer: a tuple as given, or an int repeated ``layers`` times."""
+    return tuple(v) if isinstance(v, tuple) else (int(v),) * layers
+
+
+def _up_blocks(up_types, boc, heads, lpb, rtl, oca, out_scale: float, common: dict) -> list:
+    """BlockSpecs of the up path: blocks mirror the down path (reversed channels, heads and
+    layer counts; ``rtl`` the transformer layers in up order), one more layer each for the skip."""
+    n = len(boc)
+    rboc, rheads, rlpb, roca = boc[::-1], heads[::-1], lpb[::-1], oca[::-1]
+    up = []
+    for i, t in enumerate(up_types):
+        out_c, in_c = rboc[i], rboc[min(i + 1, n - 1)]
+        layers = rlpb[i] + 1
+        skip = tuple(in_c if j == layers - 1 else out_c for j in range(layers))
+        up.append(BlockSpec(cross=_UP[t], num_layers=layers, out_channels=out_c,
+                            transformer_layers=_layer_counts(rtl[i] if not isinstance(rtl[i], list) else tuple(rtl[i]),
+                                                             layers),
+                            heads=rheads[i], resample=i < n - 1, skip_channels=skip,
+                            only_cross_attention=bool(roca[i]), output_scale_factor=out_scale, **common))
+    return up
+

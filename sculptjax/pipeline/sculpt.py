@@ -21,6 +21,7 @@ from typing import Dict, Optional, Sequence
 import numpy as np
 from rich.console import Console
 
+from sculptjax.config import config_to_dict
 from sculptjax.errors import ConfigError, InputError, MissingWeightsError
 from sculptjax.io.atomic import atomic_path, ensure_writable_dir
 from sculptjax.io.images import load_image, load_mask, load_masked_image, save_image
@@ -231,6 +232,13 @@ def _check_metric_weights(cfg):
                                   "cache; set evaluate.enabled=false to skip the metrics)")
 
 
+def _check_case_files(**paths) -> None:
+    names = {"edit": "edit spec"}
+    for what, p in paths.items():
+        if p is not None and not Path(p).is_file():
+            raise InputError(f"{names.get(what, what)} file {p} does not exist")
+
+
 # ----------------------------------------------------------------------------------- driver
 def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=None, mesh=None,
            skeleton=None, background=None, category: str = "", console: Console | None = None,
@@ -244,14 +252,9 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
     """
     console = console or Console(stderr=True)
     run_dir = ensure_writable_dir(run_dir)
-    for what, p in (("image", image), ("edit spec", edit), ("mask", mask), ("mesh", mesh),
-                    ("skeleton", skeleton), ("background", background)):
-        if p is not None and not Path(p).is_file():
-            raise InputError(f"{what} file {p} does not exist")
+    _check_case_files(image=image, edit=edit, mask=mask, mesh=mesh, skeleton=skeleton, background=background)
     case = {"class": class_name, "category": category}
     out = SculptResult(Path(run_dir))
-    from sculptjax.config import config_to_dict
-
     c = config_to_dict(cfg)
     files = out.files
 

@@ -1,4 +1,4 @@
-"""The implementations behind ``apply_edits``: one function per edit-spec op (private module)."""
+"""The implementations behind ``apply_edits``: one function per edit-spec op, on an edit ``State``."""
 
 from __future__ import annotations
 
