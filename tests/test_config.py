@@ -53,3 +53,12 @@ def test_hash_is_stable_and_sensitive():
     b.inner.tau_f = 0.21
     assert config_hash(a) != config_hash(b)
     assert config_to_dict(a)["inner"]["layers"] == ["up_blocks.0"]
+
+
+def test_packaged_config_dir_holds_the_edit_specs_and_names_a_missing_folder():
+    from sculptjax.config import packaged_config_dir
+
+    d = packaged_config_dir("edits")
+    assert {"pose.yaml", "rotation.yaml", "drag.yaml"} <= {p.name for p in d.iterdir()}
+    with pytest.raises(ConfigError, match="configs/no_such_folder"):
+        packaged_config_dir("no_such_folder")

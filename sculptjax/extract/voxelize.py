@@ -165,7 +165,7 @@ def mesh_sdf_grid(mesh: Mesh, bbox, resolution=128, *, beta: float = 0.0, coarse
         resolution: points per axis (int or 3-tuple).
         beta: the density width the grid will be used with (widens the exact band by 2 beta).
         coarse_factor: step of the coarsest level in fine cells, a power of 2 (1 = exact everywhere).
-        sign: "pseudonormal" (exact for closed oriented meshes, ~3x faster), "winding_number"
+        sign: "pseudonormal" (exact for closed oriented meshes, faster), "winding_number"
             (fast generalised winding number: robust to holes), or "auto" (the first when the
             mesh is closed and consistently oriented, else the second).
     Returns:

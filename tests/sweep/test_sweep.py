@@ -157,3 +157,25 @@ def test_unwritable_run_root(tmp_path):
     blocker.write_text("x")
     with pytest.raises(InputError):
         run_sweep(spec, run_fn=FAKE, run_root=blocker / "runs")
+
+
+def test_run_function_companions_validate_and_group_runs(tmp_path):
+    """The runner validates and groups only through the run function's companions."""
+    grouped = "tests.sweep.fake_runs:grouped_run"
+    spec = load_sweep(_make_sweep(tmp_path, group_size=4))
+    results = run_sweep(spec, run_fn=grouped)
+    assert len(results) == 9
+    groups = sorted(int(p.read_text()) for p in (tmp_path / "runs").glob("*/group.txt"))
+    assert groups == [2, 2, 2]  # per case its two tau_f runs, in one call; the coarse run alone
+    # the failing case's group fails as a whole and is redone run by run: each records its error
+    assert [r["case"] for r in results if r["status"] == "failed"] == ["c_fail"] * 3
+    for d in ("bad", "plain"):
+        (tmp_path / d).mkdir()
+    bad = load_sweep(_make_sweep(tmp_path / "bad", run_root=str(tmp_path / "bad_runs")), ["bad=1"])
+    with pytest.raises(ConfigError, match="bad is not a key"):
+        run_sweep(bad, run_fn=grouped)
+    assert not list((tmp_path / "bad_runs").glob("*/result.json"))
+    # without companions nothing is grouped: the same sweep writes no group file
+    run_sweep(load_sweep(_make_sweep(tmp_path / "plain", group_size=4, run_root=str(tmp_path / "plain_runs"))),
+              run_fn=FAKE)
+    assert not list((tmp_path / "plain_runs").glob("*/group.txt"))
