@@ -1,0 +1,33 @@
+"""The import rules of docs/architecture.md, read from the source: the library never imports
+``commands/`` (nor ``demo/``, outside the demo and the commands), and no module imports a private
+name (``_x``) from another module."""
+
+import ast
+from pathlib import Path
+
+PKG = Path(__file__).resolve().parents[1] / "sculptjax"
+
+
+def _imports(path: Path):
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            yield node.lineno, node.module, [a.name for a in node.names]
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                yield node.lineno, a.name, []
+
+
+def test_no_upward_imports_and_no_private_names_across_modules():
+    bad = []
+    for path in sorted(PKG.rglob("*.py")):
+        rel = path.relative_to(PKG.parent).as_posix()
+        top = rel.split("/")[1]
+        for line, module, names in _imports(path):
+            where = f"{rel}:{line}"
+            if module.startswith("sculptjax.commands") and top not in ("commands", "cli.py"):
+                bad.append(f"{where} imports {module}")
+            if module.startswith("sculptjax.demo") and top not in ("demo", "commands", "cli.py"):
+                bad.append(f"{where} imports {module}")
+            bad += [f"{where} imports the private {n} from {module}" for n in names
+                    if n.startswith("_") and not n.startswith("__")]
+    assert not bad, "\n".join(bad)
