@@ -1,5 +1,6 @@
 # The pipeline's defaults (sculptjax/pipeline/config.py holds the schema; every key is optional).
 seed: 0
+devices: 0              # local devices one run uses (0: all of the default backend); not part of any stage hash
 mask:
   method: auto          # given mask, else the image's alpha, else a clean-background segmentation
 recenter:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from sculptjax.diffusion.enhance_models import SDXL_FOLDERS, find_enhance_weights
+from sculptjax.pipeline.enhance_models import SDXL_FOLDERS, find_enhance_weights
 
 
 def add_parser(sub) -> None:
@@ -32,6 +32,7 @@ def add_parser(sub) -> None:
     p.add_argument("--azimuth", type=float, default=None, help="mesh azimuth of the edit (view suffix rule)")
     p.add_argument("--ablation", default="ours", help="baseline / ablation name (default: ours)")
     p.add_argument("--config", default=None, help="YAML file of EnhanceConfig")
+    p.add_argument("--devices", type=int, default=0, help="local devices to split the work across (0: all)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="EnhanceConfig overrides")
     p.set_defaults(func=run)
@@ -59,6 +60,7 @@ def run(args) -> int:
     from sculptjax.diffusion.enhance import ABLATIONS, EnhanceConfig
     from sculptjax.errors import ConfigError
     from sculptjax.io.atomic import atomic_path, ensure_writable_dir
+    from sculptjax.sharding import make_mesh
 
     if args.ablation not in ABLATIONS:
         raise ConfigError(f"--ablation {args.ablation!r} is not one of {sorted(ABLATIONS)}")
@@ -78,11 +80,12 @@ def run(args) -> int:
         pmask = (palpha if palpha is not None else prgb[..., 0]).astype(np.float32)
     background = _load(args.background, "--background")[0] if args.background else None
     found = find_enhance_weights(args.weights, cfg)
+    mesh = make_mesh(args.devices)
     out = ensure_writable_dir(args.out)
 
     from sculptjax.diffusion.dreambooth import DreamBoothConfig, load_dreambooth_lora, save_dreambooth_lora
-    from sculptjax.diffusion.enhance_models import load_enhance_weights, train_photo_lora
-    from sculptjax.diffusion.enhance_photo import enhance_photo
+    from sculptjax.pipeline.enhance_models import load_enhance_weights, train_photo_lora
+    from sculptjax.pipeline.enhance_images import enhance_photo
     from sculptjax.io.images import save_image
 
     t0 = time.perf_counter()
@@ -91,12 +94,13 @@ def run(args) -> int:
     if args.lora:
         lora = load_dreambooth_lora(args.lora, base.unet.params)
     elif args.train_lora:
-        lora = train_photo_lora(base, photo, cfg, DreamBoothConfig(seed=cfg.seed))
+        lora = train_photo_lora(base, photo, cfg, DreamBoothConfig(seed=cfg.seed), devices=mesh)
         save_dreambooth_lora(Path(out) / "lora" / "pytorch_lora_weights.safetensors", lora)
     if cfg.mode == "dreambooth" and lora is None:
         raise ConfigError("--ablation dreambooth needs a LoRA: pass --lora FILE or --train-lora")
     res = enhance_photo(base, photo=photo, coarse=coarse, control_depth=depth, mask=mask, cfg=cfg,
-                        controlnet=controlnet, refiner=refiner, lora=lora, photo_mask=pmask, background=background)
+                        controlnet=controlnet, refiner=refiner, lora=lora, photo_mask=pmask, background=background,
+                        devices=mesh)
     save_image(Path(out) / "enhanced.png", res.image)
     save_image(Path(out) / "background.png", res.background)
     report = {"prompt": res.prompt, "negative_prompt": res.negative_prompt, "ablation": args.ablation,

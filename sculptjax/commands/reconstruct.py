@@ -20,6 +20,7 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in OUT")
     p.add_argument("--no-export", action="store_true", help="skip the mesh export")
+    p.add_argument("--devices", type=int, default=0, help="local devices to split the rays across (0: all)")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
                    help="config overrides right after IMAGE, e.g. steps=500 guidance.guidance_scale=5")
     p.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE", dest="set_overrides",
@@ -74,7 +75,7 @@ def run(args) -> int:
                                      sds=cfg.guidance.sds_config())
     with atomic_path(out / "config.yaml") as tmp:
         tmp.write_text(config_to_yaml(cfg))
-    state, history = train_guided(cfg, rgb, mask, guidance, out_dir=out, resume=args.resume)
+    state, history = train_guided(cfg, rgb, mask, guidance, out_dir=out, resume=args.resume, devices=args.devices)
     with atomic_path(out / "losses.json") as tmp:
         tmp.write_text(json.dumps(history))
     console.print(f"trained {int(state.step)} steps; checkpoints in {out / 'checkpoints'}")

@@ -23,6 +23,8 @@ def add_parser(sub) -> None:
     p.add_argument("--category", default="", help="SculptingBench category, for the metrics table")
     p.add_argument("--config", default=None, help="pipeline YAML (default: schema defaults)")
     p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--devices", type=int, default=None, help="local devices one run uses (0: all; the same as "
+                                                             "the override devices=N)")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. enhance.params.tau_f=0.3")
     p.set_defaults(func=run)
 
@@ -32,7 +34,8 @@ def run(args) -> int:
 
     from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
 
-    cfg = load_pipeline_config(args.config, args.overrides)
+    extra = [] if args.devices is None else [f"devices={args.devices}"]
+    cfg = load_pipeline_config(args.config, list(args.overrides) + extra)
     console = Console(stderr=True)
     console.print(f"sculpt -> {args.out}")
     res = sculpt(args.image, class_name=args.class_name, edit=args.edit, cfg=cfg, run_dir=args.out,

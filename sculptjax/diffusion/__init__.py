@@ -21,10 +21,6 @@ from sculptjax.diffusion.enhance import (ABLATIONS, OFFICIAL_NEGATIVE_PROMPT, En
                                          EnhanceModels, EnhanceResult, ablation_config, enhance_latents,
                                          inversion_prompt, instance_prompt, sdxl_control_fn, sdxl_unet_fn,
                                          select_injection_plan, view_of_azimuth, view_prompts)
-from sculptjax.diffusion.enhance_models import (SDXL_FOLDERS, EnhanceWeights, find_enhance_weights,
-                                                load_enhance_weights, train_photo_lora)
-from sculptjax.diffusion.enhance_photo import (TRACED_KNOBS, EnhancedImage, enhance_photo, enhance_photo_grid,
-                                               image_latent)
 from sculptjax.diffusion.schedules import (ScheduleConfig, alphas_cumprod_from_config, betas_from_config,
                                            discrete_timesteps, load_schedule_config)
 
@@ -53,8 +49,5 @@ __all__ = [
     # the enhancement stage (paper sec. 3.3)
     "EnhanceConfig", "ABLATIONS", "ablation_config", "OFFICIAL_NEGATIVE_PROMPT", "view_of_azimuth", "view_prompts",
     "instance_prompt", "inversion_prompt", "sdxl_unet_fn", "sdxl_control_fn", "select_injection_plan",
-    "EnhanceModels", "EnhanceConds", "EnhanceResult", "enhance_latents", "EnhancedImage", "enhance_photo",
-    "enhance_photo_grid", "TRACED_KNOBS", "image_latent",
-    # the enhancement's model folders, loading, the photo's LoRA
-    "SDXL_FOLDERS", "EnhanceWeights", "find_enhance_weights", "load_enhance_weights", "train_photo_lora",
+    "EnhanceModels", "EnhanceConds", "EnhanceResult", "enhance_latents",
 ]

@@ -8,7 +8,11 @@ Notation (DreamBooth eq. 1-2, DDPM epsilon-prediction loss):
     L(phi)    = || eps_{theta + LoRA(phi)}(z_t, t, c_inst) - n ||^2
                 + lambda_prior || eps(z^cls_t, t, c_cls) - n' ||^2    (prior preservation, optional)
 
-Only the LoRA tree phi is trained (optax AdamW), the UNet params theta stay frozen. Defaults are
+Only the LoRA tree phi is trained (optax AdamW), the UNet params theta stay frozen. An optimizer
+step averages the gradients of ``grad_accumulation`` micro-batches of one image each; those are
+data-parallel over the devices of ``devices`` (``sculptjax.sharding``: each device runs its share
+in sequence, the compiler sums the gradients across devices, parameters are replicated), padded
+with zero-weight micro-batches to a multiple of the device count. Defaults are
 the authors' reply in their tracker: 500 steps, lr 1e-4, rank 4, batch 1 with 4 accumulation
 steps (the paper says 800 steps at lr 1e-5). ``remat`` and ``compute_dtype='bfloat16'`` rebuild the
 UNet with activation checkpointing and bf16 compute (frozen params cast to bf16, LoRA and
@@ -26,11 +30,13 @@ import jax
 import jax.numpy as jnp
 import optax
 from jax import lax
+from jax.sharding import PartitionSpec
 from jaxtyping import Array, Float
 
 from sculptjax.diffusion.ddim import add_noise
 from sculptjax.errors import ConfigError, InputError
 from sculptjax.models.lora import ATTENTION_TARGETS, LoRA, init_lora, load_lora, merge_lora, save_lora
+from sculptjax.sharding import DATA_AXIS, DeviceSpec, make_mesh, padded_size
 
 __all__ = ["DreamBoothConfig", "DreamBoothResult", "denoising_loss", "train_dreambooth", "save_dreambooth_lora",
            "load_dreambooth_lora"]
@@ -79,11 +85,13 @@ def denoising_loss(module, params, lora: LoRA, z0: Float[Array, "B h w C"], cond
 def train_dreambooth(module, params, instance_latent: Float[Array, "h w C"], instance_cond: dict,
                      alphas_cumprod: Float[Array, "T"], cfg: DreamBoothConfig, key: jax.Array, *,
                      class_latents: Optional[Float[Array, "K h w C"]] = None, class_cond: Optional[dict] = None,
-                     lora: Optional[LoRA] = None) -> DreamBoothResult:
+                     lora: Optional[LoRA] = None, devices: DeviceSpec = None) -> DreamBoothResult:
     """Fine-tune LoRA adapters of a UNet (module, params) on one image; returns the adapters and losses.
 
     ``instance_cond`` / ``class_cond``: conditioning dicts (``sdxl_conditioning`` layout) with leading
-    axis 1. ``class_latents``: K prior-preservation images (one is drawn per micro-step), or None.
+    axis 1. ``class_latents``: K prior-preservation images (one is drawn per micro-batch), or None.
+    ``devices``: the micro-batches' devices (``sculptjax.sharding.make_mesh``; default all local).
+    Micro-batch j of step s draws from key j of ``split(key_loop, steps · grad_accumulation)``.
     """
     if instance_latent.ndim != 3:
         raise InputError(f"train_dreambooth: instance latent must be (h, w, C), got {instance_latent.shape}")
@@ -94,37 +102,68 @@ def train_dreambooth(module, params, instance_latent: Float[Array, "h w C"], ins
     frozen = jax.tree_util.tree_map(lambda a: a.astype(dt), params)
     k_init, k_loop = jax.random.split(key)
     lora = init_lora(k_init, params, cfg.rank, cfg.alpha, cfg.targets) if lora is None else lora
-    opt = optax.MultiSteps(optax.adamw(cfg.learning_rate, weight_decay=cfg.weight_decay),
-                           every_k_schedule=cfg.grad_accumulation)
-    opt_state = opt.init(lora.weights)
+    opt = optax.adamw(cfg.learning_rate, weight_decay=cfg.weight_decay)
     T = alphas_cumprod.shape[0]
-    z_inst = instance_latent[None].astype(jnp.float32)
     lam = jnp.float32(cfg.prior_loss_weight)
 
-    def loss_fn(weights, k):
+    def loss_fn(weights, data, k):
         lr = LoRA(weights, lora.scales)
+        z_inst = data["z"][None].astype(jnp.float32)
         k1, k2, k3, k4, k5 = jax.random.split(k, 5)
         t = jax.random.randint(k1, (1,), 0, T)
-        loss = denoising_loss(mod, frozen, lr, z_inst, instance_cond, t, jax.random.normal(k2, z_inst.shape),
-                              alphas_cumprod)
+        loss = denoising_loss(mod, data["frozen"], lr, z_inst, data["cond"], t, jax.random.normal(k2, z_inst.shape),
+                              data["ac"])
         if class_latents is not None:
-            j = jax.random.randint(k3, (), 0, class_latents.shape[0])
-            zc = lax.dynamic_index_in_dim(class_latents, j, keepdims=True).astype(jnp.float32)
+            j = jax.random.randint(k3, (), 0, data["cls"].shape[0])
+            zc = lax.dynamic_index_in_dim(data["cls"], j, keepdims=True).astype(jnp.float32)
             tc = jax.random.randint(k4, (1,), 0, T)
-            loss = loss + lam * denoising_loss(mod, frozen, lr, zc, class_cond, tc,
-                                               jax.random.normal(k5, zc.shape), alphas_cumprod)
+            loss = loss + lam * denoising_loss(mod, data["frozen"], lr, zc, data["cls_cond"], tc,
+                                               jax.random.normal(k5, zc.shape), data["ac"])
         return loss
 
-    def micro(carry, k):
+    grads_fn = _data_parallel_grads(loss_fn, make_mesh(devices), cfg.grad_accumulation)
+    data = {"frozen": frozen, "z": instance_latent, "cond": instance_cond, "ac": alphas_cumprod,
+            "cls": class_latents, "cls_cond": class_cond}
+
+    def step(carry, keys):
         weights, st = carry
-        loss, g = jax.value_and_grad(loss_fn)(weights, k)
+        loss, g = grads_fn(weights, data, keys)
         with jax.numpy_dtype_promotion("standard"):  # optax's bias correction mixes float and int32
             upd, st = opt.update(g, st, weights)
         return (optax.apply_updates(weights, upd), st), loss
 
-    n_micro = cfg.steps * cfg.grad_accumulation
-    (weights, _), losses = lax.scan(micro, (lora.weights, opt_state), jax.random.split(k_loop, n_micro))
-    return DreamBoothResult(LoRA(weights, lora.scales), losses.reshape(cfg.steps, cfg.grad_accumulation).mean(1))
+    keys = jax.random.split(k_loop, cfg.steps * cfg.grad_accumulation)
+    keys = keys.reshape((cfg.steps, cfg.grad_accumulation) + keys.shape[1:])
+    (weights, _), losses = lax.scan(step, (lora.weights, opt.init(lora.weights)), keys)
+    return DreamBoothResult(LoRA(weights, lora.scales), losses)
+
+
+def _data_parallel_grads(loss_fn, mesh, n_micro: int):
+    """(mean loss, mean gradient) of ``loss_fn(weights, data, key)`` over n_micro keys, the keys
+    split across ``mesh`` (each device scans its share; padding keys weigh 0), data replicated."""
+    n = padded_size(n_micro, mesh)
+    weight = (jnp.arange(n) < n_micro).astype(jnp.float32) / n_micro
+
+    def local(weights, data, keys, w):
+        def micro(acc, kw):
+            k, wk = kw
+            loss, g = jax.value_and_grad(loss_fn)(weights, data, k)
+            return jax.tree_util.tree_map(lambda a, b: a + wk * b, acc, g), wk * loss
+
+        zero = jax.tree_util.tree_map(jnp.zeros_like, weights)
+        g, losses = lax.scan(micro, zero, (keys, w))
+        return lax.psum(jnp.sum(losses), DATA_AXIS), lax.psum(g, DATA_AXIS)
+
+    whole, split = PartitionSpec(), PartitionSpec(DATA_AXIS)
+    sharded = jax.shard_map(local, mesh=mesh, in_specs=(whole, whole, split, split), out_specs=(whole, whole),
+                            check_vma=False)
+
+    def grads(weights, data, keys):
+        if n > n_micro:
+            keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], n - n_micro, axis=0)])
+        return sharded(weights, data, keys, weight)
+
+    return grads
 
 
 def save_dreambooth_lora(path, lora: LoRA) -> None:

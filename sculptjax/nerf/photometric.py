@@ -8,6 +8,8 @@ views). Each step draws ``rays_per_step`` random pixels of all training views an
 with Adam and an exponentially decaying learning rate. Steps run in jit-compiled ``lax.scan``
 blocks of ``scan_chunk`` steps; between blocks the occupancy grid is refreshed (Instant-NGP), so
 samples concentrate in occupied space. Step s uses the key ``fold_in(key, s)``: deterministic.
+On several devices (``devices``, ``sculptjax.sharding``) each step's rays are split across them,
+the field and Adam state replicated.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from sculptjax.nerf.sampling import OccupancyGrid, occupancy_grid_init, occupanc
 from sculptjax.nerf.train import (TrainState, check_finite, init_train_state, make_optimizer,
                                   optimizer_update, progress_bar)
 from sculptjax.nerf.volume_render import camera_rays, render_image, render_rays
+from sculptjax.sharding import DeviceSpec, constrain_batch, make_mesh, replicate
 
 __all__ = ["check_views", "train_photometric", "render_eval", "psnr"]
 
@@ -68,13 +71,14 @@ def psnr(a, b) -> float:
     return float("inf") if mse == 0 else -10.0 * np.log10(mse)
 
 
-def _make_block(cfg: PhotometricConfig, optimizer, n_steps: int):
+def _make_block(cfg: PhotometricConfig, optimizer, n_steps: int, mesh=None):
     fcfg = cfg.field.field_config()
     rcfg = cfg.render_config(True)
     bg = jnp.asarray(cfg.background, jnp.float32)
     b = cfg.rays_per_step
 
     def loss_fn(params, o, d, rgb, m, key, grid):
+        o, d, rgb, m = constrain_batch((o, d, rgb, m), mesh)
         out = render_rays(params, fcfg, rcfg, o, d, key, bg, grid)
         terms = {"rgb": rgb_loss(out["rgb"], rgb, m, bg), "mask": mask_loss(out["opacity"], m)}
         return terms["rgb"] + jnp.float32(cfg.mask_weight) * terms["mask"], terms
@@ -98,11 +102,12 @@ def _make_block(cfg: PhotometricConfig, optimizer, n_steps: int):
 
 
 def train_photometric(cfg: PhotometricConfig, images, masks, cameras: Sequence[Camera], *,
-                      progress: bool = True, state: Optional[TrainState] = None):
+                      progress: bool = True, state: Optional[TrainState] = None, devices: DeviceSpec = None):
     """Fit a field to posed views. Returns (TrainState, OccupancyGrid or None, history).
 
     images (N, H, W, 3) in [0, 1], masks (N, H, W) in [0, 1], cameras: N Cameras.
     history: a list of {'step', 'rgb', 'mask', 'total', 'seconds'} (means over each block).
+    devices: the devices the rays are split across (``sculptjax.sharding.make_mesh``; default all local).
     """
     cfg.validate()
     fcfg = cfg.field.field_config()
@@ -115,6 +120,8 @@ def train_photometric(cfg: PhotometricConfig, images, masks, cameras: Sequence[C
     if state is None:
         state = init_train_state(jax.random.PRNGKey(cfg.seed), fcfg, opt)
     grid = occupancy_grid_init(cfg.occupancy_resolution) if cfg.occupancy_resolution > 0 else None
+    mesh = make_mesh(devices)
+    state, data, grid = replicate((state, data, grid), mesh)
     density_fn = lambda p, x: field_apply(p, x, fcfg)[0]
     upd = jax.jit(lambda g, k, p: occupancy_grid_update(g, k, lambda x: density_fn(p, x), fcfg.radius,
                                                         threshold=cfg.occupancy_threshold))
@@ -130,7 +137,7 @@ def train_photometric(cfg: PhotometricConfig, images, masks, cameras: Sequence[C
             s = int(state.step)
             n = min(cfg.scan_chunk, cfg.steps - s)
             if n not in blocks:
-                blocks[n] = _make_block(cfg, opt, n)
+                blocks[n] = _make_block(cfg, opt, n, mesh)
             state, terms = blocks[n](state, data, grid)
             means = {k: float(jnp.mean(v)) for k, v in terms.items()}
             finite = np.all([np.isfinite(np.asarray(v)) for v in terms.values()], axis=0)

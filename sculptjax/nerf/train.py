@@ -12,11 +12,14 @@ jit-compiled step (shapes are static per phase; loss weights, the step and keys 
 State (``TrainState``): params, Adam state, step, PRNG key. The key of step s is
 ``fold_in(state.key, s)``, so a run resumed from an orbax checkpoint continues bit-identically.
 A NaN guard stops the run with a NumericalError naming the step and the loss terms that went bad.
+On several devices (``devices``, ``sculptjax.sharding``) the rays of every rendered chunk are split
+across them; parameters, optimizer state, the reference and the prior are replicated.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from pathlib import Path
 from typing import Callable, Dict, Optional, Sequence
 
@@ -35,6 +38,7 @@ from sculptjax.nerf.losses import (LossWeights, mask_loss, normal_smooth_2d_loss
                                    opaque_loss, orientation_loss, rgb_loss, sparsity_loss, weighted_total)
 from sculptjax.nerf.sds import ViewBatch
 from sculptjax.nerf.volume_render import camera_rays, render_rays_chunked
+from sculptjax.sharding import DeviceSpec, make_mesh, replicate, replicated
 
 __all__ = ["TrainState", "make_optimizer", "optimizer_update", "init_train_state", "save_checkpoint", "restore_checkpoint",
            "latest_checkpoint", "check_finite", "Phase", "phases", "phase_at", "make_guided_step",
@@ -154,21 +158,24 @@ def phase_at(step: int, ph: Sequence[Phase]) -> Phase:
 
 
 # ------------------------------------------------------------------ the step
-def _render_views(params, fcfg, rcfg, cameras: Camera, key, bg):
+def _render_views(params, fcfg, rcfg, cameras: Camera, key, bg, mesh=None):
     """Render B cameras (a batched Camera) fully: dict of (B, H·W, ...) arrays and ray dirs.
 
     The rays of all views go through one chunked, rematerialised render (``render_rays_chunked``).
     """
     o, d = jax.vmap(camera_rays)(cameras)                       # (B, H·W, 3) each
     b, n = o.shape[:2]
-    out = render_rays_chunked(params, fcfg, rcfg, o.reshape(-1, 3), d.reshape(-1, 3), key, bg)
+    out = render_rays_chunked(params, fcfg, rcfg, o.reshape(-1, 3), d.reshape(-1, 3), key, bg, mesh=mesh)
     out = {k: v.reshape((b, n) + v.shape[1:]) for k, v in out.items()}
     out["dirs"] = d
     return out
 
 
-def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer) -> Callable:
+def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer, devices: DeviceSpec = None) -> Callable:
     """``step(state, ref, guidance, weights) -> (state, losses)`` for one phase, jit-compiled.
+
+    devices: the devices the rays are split across (``sculptjax.sharding.make_mesh``; default all
+    local); every argument and output is replicated over them.
 
     ref: dict with 'rgb' (H, W, 3), 'mask' (H, W) at the phase's reference resolution and
     'camera' (Camera); guidance: the prior (a pytree callable, see ``train_guided``);
@@ -178,12 +185,13 @@ def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer) -> Callabl
     rcfg = cfg.render_config(True)
     bg = jnp.asarray(cfg.background, jnp.float32)
     v = cfg.random_views
+    mesh = make_mesh(devices)
 
     def loss_fn(params, ref, guidance, weights, key, step):
         k_ref, k_cam, k_rand, k_g = jax.random.split(key, 4)
         # (a) the reference view
         o, d = camera_rays(ref["camera"])
-        out = render_rays_chunked(params, fcfg, rcfg, o, d, k_ref, bg)
+        out = render_rays_chunked(params, fcfg, rcfg, o, d, k_ref, bg, mesh=mesh)
         h = ref["camera"].height
         terms = {
             "rgb": rgb_loss(out["rgb"], ref["rgb"].reshape(-1, 3), ref["mask"].reshape(-1), bg),
@@ -197,7 +205,7 @@ def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer) -> Callabl
         cams, (ele, azi, dist) = sample_spherical_cameras(
             k_cam, phase.batch, elevation_range=tuple(v.elevation_range), azimuth_range=tuple(v.azimuth_range),
             distance_range=tuple(v.distance_range), fovy_range=tuple(v.fovy_range), width=phase.rand_resolution)
-        ro = _render_views(params, fcfg, rcfg, cams, k_rand, bg)
+        ro = _render_views(params, fcfg, rcfg, cams, k_rand, bg, mesh)
         r = phase.rand_resolution
         images = ro["rgb"].reshape(phase.batch, r, r, 3)
         terms["sds"] = guidance(images, ViewBatch(ele, azi, dist), k_g, step)
@@ -211,7 +219,7 @@ def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer) -> Callabl
         total = weighted_total(terms, weights)
         return total, terms
 
-    @jax.jit
+    @functools.partial(jax.jit, in_shardings=replicated(mesh), out_shardings=replicated(mesh))
     def step(state: TrainState, ref, guidance, weights):
         key = jax.random.fold_in(state.key, state.step)
         (total, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(
@@ -246,13 +254,14 @@ def _as_pytree_callable(guidance):
 
 
 def train_guided(cfg: ReconstructConfig, image, mask, guidance, *, out_dir=None, resume: bool = False,
-                 steps: Optional[int] = None, progress: bool = True, callback=None):
+                 steps: Optional[int] = None, progress: bool = True, callback=None, devices: DeviceSpec = None):
     """Run the guided reconstruction; returns (final TrainState, list of per-step loss dicts).
 
     ``guidance(images, views, key, step) -> loss`` (protocol of ``sculptjax.nerf.sds``); pass a
     pytree callable (e.g. ``Zero123Guidance``) so that its weights are jit arguments, or any plain
     function. With ``out_dir``, orbax checkpoints go to ``out_dir/checkpoints`` every
     ``cfg.checkpoint_every`` steps and at the end; ``resume=True`` continues from the latest one.
+    ``devices``: see ``make_guided_step``.
     """
     cfg.validate()
     image = np.asarray(image, np.float32)
@@ -267,7 +276,8 @@ def train_guided(cfg: ReconstructConfig, image, mask, guidance, *, out_dir=None,
     ckpt_dir = Path(out_dir) / "checkpoints" if out_dir is not None else None
     if resume and ckpt_dir is not None and latest_checkpoint(ckpt_dir) is not None:
         state = restore_checkpoint(latest_checkpoint(ckpt_dir), state)
-    guidance = _as_pytree_callable(guidance)
+    mesh = make_mesh(devices)
+    state, guidance = replicate((state, _as_pytree_callable(guidance)), mesh)
     weights = cfg.loss.weights().as_arrays()
     ph = phases(cfg)
     steps_fns: Dict[Phase, Callable] = {}
@@ -282,7 +292,7 @@ def train_guided(cfg: ReconstructConfig, image, mask, guidance, *, out_dir=None,
         for s in range(start, total_steps):
             p = phase_at(s, ph)
             if p not in steps_fns:
-                steps_fns[p] = make_guided_step(cfg, p, opt)
+                steps_fns[p] = make_guided_step(cfg, p, opt, mesh)
             if p.ref_resolution not in refs:
                 refs[p.ref_resolution] = prepare_reference(image, mask, cfg, p.ref_resolution)
             state, terms = steps_fns[p](state, refs[p.ref_resolution], guidance, weights)

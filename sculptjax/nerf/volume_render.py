@@ -24,6 +24,7 @@ from sculptjax.errors import ConfigError
 from sculptjax.nerf.field import FieldConfig, field_apply, field_with_normals
 from sculptjax.nerf.sampling import (OccupancyGrid, importance_edges, occupied_edges, ray_aabb,
                                      stratified_edges)
+from sculptjax.sharding import constrain_batch
 
 __all__ = ["RenderConfig", "composite", "render_rays", "render_rays_chunked", "render_image", "camera_rays"]
 
@@ -110,7 +111,7 @@ def render_rays(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Ar
 def render_rays_chunked(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Array, "R 3"],
                         dirs: Float[Array, "R 3"], key, background: Float[Array, "3"],
                         grid: Optional[OccupancyGrid] = None,
-                        outputs: Optional[Sequence[str]] = None) -> Dict[str, Array]:
+                        outputs: Optional[Sequence[str]] = None, mesh=None) -> Dict[str, Array]:
     """``render_rays`` over ``rcfg.chunk`` rays at a time, each chunk under ``jax.checkpoint``.
 
     Same outputs as ``render_rays`` (R leading), or only the keys in ``outputs`` (the per-sample
@@ -119,7 +120,8 @@ def render_rays_chunked(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: 
     one chunk's graph (second order through the hash grid included) plus the per-ray outputs,
     whatever the number of rays: the official run renders 128²-512² reference views with 512
     samples per ray, which unchunked needs ~265 GB for a 128² step. Chunk c draws its jitter from
-    ``fold_in(key, c)``.
+    ``fold_in(key, c)``. With a device ``mesh`` (``sculptjax.sharding``) each chunk's rays are split
+    across its devices and the field parameters replicated; the draws do not depend on the split.
     """
     n = origins.shape[0]
     c = min(rcfg.chunk, n)
@@ -130,6 +132,7 @@ def render_rays_chunked(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: 
 
     @jax.checkpoint
     def one(p, oo, dd, kk):
+        oo, dd = constrain_batch((oo, dd), mesh)
         r = render_rays(p, fcfg, rcfg, oo, dd, kk, background, grid)
         return r if outputs is None else {k: r[k] for k in outputs}
 

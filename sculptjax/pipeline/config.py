@@ -104,7 +104,11 @@ class EvaluateConfig:
 
 @dataclass
 class PipelineConfig:
+    """devices: how many local devices of the default backend one run uses (0: all; see
+    ``sculptjax.sharding``); it changes where the work runs, not its result, so no stage hashes it."""
+
     seed: int = 0
+    devices: int = 0
     stop_after: Optional[str] = None
     mask: MaskConfig = field(default_factory=MaskConfig)
     recenter: RecenterConfig = field(default_factory=RecenterConfig)

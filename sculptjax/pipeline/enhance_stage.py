@@ -1,6 +1,6 @@
 """The pipeline's enhance stage: the run's EnhanceConfig, its models and images, the stage itself.
 
-The stage runs Algorithm 1 (``diffusion.enhance_photo``) at ``cfg.enhance.size`` on the photo, the
+The stage runs Algorithm 1 (``pipeline.enhance_photo``) at ``cfg.enhance.size`` on the photo, the
 coarse render, its control depth and masks, and resizes the result back to the photo's size; the
 'coarse' method writes the coarse render (Table 1's first row); a sweep group passes the image it
 computed in one vmapped call (``pipeline.group``).
@@ -28,9 +28,9 @@ def stage_enhance(cfg, case, files, enhanced=None):
             coarse, _ = load_image(files["coarse"])
             return {"enhanced": save_image(d / "enhanced.png", coarse)}, {"method": "coarse"}
         kwargs, params, size = enhance_inputs(cfg, case, files, d)
-        from sculptjax.diffusion.enhance_photo import enhance_photo
+        from sculptjax.pipeline.enhance_images import enhance_photo
 
-        res = enhance_photo(cfg=params, **kwargs)
+        res = enhance_photo(cfg=params, devices=cfg.devices, **kwargs)
         img = res.image if res.image.shape[:2] == size else resize_image(res.image, size[::-1])
         return {"enhanced": save_image(d / "enhanced.png", img)}, {"method": cfg.enhance.method, "prompt": res.prompt}
     return fn
@@ -38,7 +38,7 @@ def stage_enhance(cfg, case, files, enhanced=None):
 
 def enhance_weights(cfg, params):
     """The model folders the enhancement needs; MissingWeightsError (before the stage) if absent."""
-    from sculptjax.diffusion.enhance_models import find_enhance_weights
+    from sculptjax.pipeline.enhance_models import find_enhance_weights
 
     return find_enhance_weights(cfg.enhance.weights, params)
 
@@ -60,7 +60,7 @@ def enhance_inputs(cfg: PipelineConfig, case: dict, files: Dict[str, str], d: Pa
     from PIL import Image
 
     from sculptjax.diffusion.dreambooth import DreamBoothConfig, load_dreambooth_lora, save_dreambooth_lora
-    from sculptjax.diffusion.enhance_models import load_enhance_weights, train_photo_lora
+    from sculptjax.pipeline.enhance_models import load_enhance_weights, train_photo_lora
 
     params = enhance_params(cfg, case)
     models = load_enhance_weights(enhance_weights(cfg, params))
@@ -75,7 +75,7 @@ def enhance_inputs(cfg: PipelineConfig, case: dict, files: Dict[str, str], d: Pa
         lora = load_dreambooth_lora(cfg.enhance.lora, models.base.unet.params)
     elif cfg.enhance.train_lora:
         lora = train_photo_lora(models.base, rs(photo), params,
-                                DreamBoothConfig(seed=params.seed, steps=cfg.enhance.lora_steps))
+                                DreamBoothConfig(seed=params.seed, steps=cfg.enhance.lora_steps), devices=cfg.devices)
         save_dreambooth_lora(d / "lora" / "pytorch_lora_weights.safetensors", lora)
     kwargs = dict(base=models.base, controlnet=models.controlnet, refiner=models.refiner, lora=lora,
                   photo=rs(photo), coarse=rs(load_image(files["coarse"])[0]),

@@ -2,7 +2,8 @@
 
 The runs of a group agree on every stage before the enhancement, so those stages run once, in the
 first run's folder, and are copied into the others' (their stage records re-pointed at the copies).
-One ``enhance_photo_grid`` call then enhances for every knob setting, and each run finishes through
+One ``enhance_photo_grid`` call then enhances for every knob setting (the settings split across the
+run's devices), and each run finishes through
 ``sculpt`` with its image given. Its enhance stage gets the hash a run of its own would get, so a
 later plain re-run of any of them finds the stage cached.
 """
@@ -18,7 +19,7 @@ from typing import List, Optional, Sequence
 from rich.console import Console
 
 from sculptjax.config import config_hash, config_to_dict
-from sculptjax.diffusion.enhance_photo import TRACED_KNOBS
+from sculptjax.pipeline.enhance_fn import TRACED_KNOBS
 from sculptjax.pipeline.enhance_stage import enhance_inputs, enhance_params, resize_image
 from sculptjax.pipeline.sculpt import STAGES, load_pipeline_config, sculpt
 
@@ -78,13 +79,13 @@ def sculpt_group(case: dict, overrides: Sequence[Sequence[str]], base: Optional[
     for d in run_dirs[1:]:
         d.mkdir(parents=True, exist_ok=True)
         _copy_stages(run_dirs[0], d, _BEFORE_ENHANCE)
-    from sculptjax.diffusion.enhance_photo import enhance_photo_grid
+    from sculptjax.pipeline.enhance_images import enhance_photo_grid
 
     case_d = {"class": case["class"], "category": case.get("category", "")}
     (run_dirs[0] / "enhance").mkdir(exist_ok=True)
     kwargs, params, size = enhance_inputs(cfgs[0], case_d, first.files, run_dirs[0] / "enhance")
     knobs = {k: [float(getattr(enhance_params(c, case_d), k)) for c in cfgs] for k in TRACED_KNOBS}
-    images = enhance_photo_grid(knobs=knobs, cfg=params, **kwargs)
+    images = enhance_photo_grid(knobs=knobs, cfg=params, devices=cfgs[0].devices, **kwargs)
     out = []
     for c, d, im in zip(cfgs, run_dirs, images):
         img = im.image if im.image.shape[:2] == tuple(size) else resize_image(im.image, tuple(size)[::-1])

@@ -117,7 +117,7 @@ def _stage_reconstruct(cfg, case_mesh, recenter_files):
         guidance = load_zero123_guidance(cfg.reconstruct.guidance, rgb, m, elevation=r.elevation,
                                          azimuth=r.azimuth, distance=r.distance,
                                          guidance_scale=rcfg.guidance.guidance_scale, sds=rcfg.guidance.sds_config())
-        state, history = train_guided(rcfg, rgb, m, guidance, out_dir=d, resume=True)
+        state, history = train_guided(rcfg, rgb, m, guidance, out_dir=d, resume=True, devices=cfg.devices)
         from sculptjax.pipeline.logging import write_losses
 
         write_losses(d, "reconstruct", history)

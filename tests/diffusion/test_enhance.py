@@ -76,7 +76,7 @@ def _models():
 
 def test_enhance_end_to_end_blend_in_is_exact(rng):
     from sculptjax.diffusion.blend import latent_mask
-    from sculptjax.diffusion.enhance_photo import enhance_photo, image_latent
+    from sculptjax.pipeline.enhance_images import enhance_photo, image_latent
 
     base, refiner, controlnet = _models()
     H = W = 64
@@ -94,13 +94,14 @@ def test_enhance_end_to_end_blend_in_is_exact(rng):
     # outside the dilated mask the final latent is the background's latent exactly: re-encode the
     # same way and check through the latent path (the decode of identical latents is identical)
     from sculptjax.diffusion.enhance import EnhanceModels, enhance_latents, sdxl_control_fn, sdxl_unet_fn
-    from sculptjax.diffusion.enhance_photo import _conds, _refiner_eps
     from sculptjax.diffusion.schedules import ScheduleConfig
+    from sculptjax.models.pipeline import unet_eps_fn
+    from sculptjax.pipeline.enhance_images import prompt_conds
 
-    conds, _, _ = _conds(enc, TS.fake_encoder(1), cfg, (H, W))
+    conds, _, _ = prompt_conds(enc, TS.fake_encoder(1), cfg, (H, W))
     models = EnhanceModels(sdxl_unet_fn(base.unet), sdxl_control_fn(controlnet), base.unet.module.site_names(),
                            ScheduleConfig.from_dict(base.scheduler_config),
-                           _refiner_eps(refiner.unet.module, refiner.unet.params),
+                           unet_eps_fn(refiner.unet),
                            ScheduleConfig.from_dict(refiner.scheduler_config))
     z0, bg = image_latent(base.vae, coarse), image_latent(base.vae, out.background)
     img = jnp.asarray(np.repeat(depth[None, ..., None], 3, -1))
@@ -117,7 +118,7 @@ def test_enhance_end_to_end_blend_in_is_exact(rng):
 
 
 def test_enhance_input_errors(rng):
-    from sculptjax.diffusion.enhance_photo import enhance_photo
+    from sculptjax.pipeline.enhance_images import enhance_photo
 
     base, _, _ = _models()
     img = np.zeros((64, 64, 3), np.float32)
@@ -185,9 +186,8 @@ def test_refiner_handoff_matches_euler_sampler_and_blends(key):
 
 
 def test_knob_grid_is_one_compiled_vmapped_call_equal_to_single_runs(rng, monkeypatch):
-    import importlib
-
-    EP = importlib.import_module("sculptjax.diffusion.enhance_photo")  # the package re-exports a function of that name
+    import sculptjax.pipeline.enhance_fn as EF
+    from sculptjax.pipeline.enhance_images import enhance_photo, enhance_photo_grid
 
     base, _, controlnet = _models()
     H = W = 64
@@ -199,18 +199,21 @@ def test_knob_grid_is_one_compiled_vmapped_call_equal_to_single_runs(rng, monkey
     kw = dict(photo=photo, coarse=coarse, control_depth=depth, mask=mask, controlnet=controlnet,
               encode=TS.fake_encoder(0))
     traces = []
-    monkeypatch.setattr(EP, "_COMPILED", {})  # no compilation of an earlier test
-    real = EP.enhance_latents
-    monkeypatch.setattr(EP, "enhance_latents", lambda *a, **k: traces.append(1) or real(*a, **k))
+    real = EF.enhance_latents
+    monkeypatch.setattr(EF, "enhance_latents", lambda *a, **k: traces.append(1) or real(*a, **k))
+    fn = EF.make_enhance_fn(base, cfg, controlnet=controlnet)
     taus = [0.0, 0.4, 1.0]
-    grid = EP.enhance_photo_grid(base, knobs={"tau_f": taus, "guidance_scale": [5.0, 3.0, 5.0]}, cfg=cfg, **kw)
+    grid = enhance_photo_grid(base, knobs={"tau_f": taus, "guidance_scale": [5.0, 3.0, 5.0]}, cfg=cfg,
+                              enhance_fn=fn, **kw)
     assert len(traces) == 1 and len(grid) == 3  # one trace (one compilation) for the whole grid
     for k, (t, g) in enumerate(zip(taus, [5.0, 3.0, 5.0])):
-        single = EP.enhance_photo(base, cfg=dataclasses.replace(cfg, tau_f=t, guidance_scale=g), **kw)
+        single = enhance_photo(base, cfg=dataclasses.replace(cfg, tau_f=t, guidance_scale=g), enhance_fn=fn, **kw)
         np.testing.assert_allclose(grid[k].image, single.image, atol=1e-4)  # vmapped matmuls round differently
     assert len(traces) == 2  # the three single runs share one compilation (another seed would too)
-    EP.enhance_photo(base, cfg=dataclasses.replace(cfg, seed=7, class_name="cat"), **kw)
+    enhance_photo(base, cfg=dataclasses.replace(cfg, seed=7, class_name="cat"), enhance_fn=fn, **kw)
     assert len(traces) == 2
+    with pytest.raises(ConfigError, match="num_inference_steps"):  # the program is for 6 steps
+        enhance_photo(base, cfg=dataclasses.replace(cfg, num_inference_steps=3), enhance_fn=fn, **kw)
     assert np.abs(grid[0].image - grid[2].image).max() > 1e-4  # the knob matters
     with pytest.raises(InputError, match="traced knobs"):
-        EP.enhance_photo_grid(base, knobs={"num_inference_steps": [2]}, cfg=cfg, **kw)
+        enhance_photo_grid(base, knobs={"num_inference_steps": [2]}, cfg=cfg, enhance_fn=fn, **kw)

@@ -129,7 +129,7 @@ def test_sweep_over_traced_knobs_is_one_vmapped_enhancement(cases, tiny_weights,
     from sculptjax.pipeline.group import sculpt_group
     from sculptjax.sweep import load_sweep, run_sweep, save_case_manifest
 
-    EP = importlib.import_module("sculptjax.diffusion.enhance_photo")  # the package re-exports a function so named
+    EP = importlib.import_module("sculptjax.pipeline.enhance_images")
     w = tiny_weights
     ov = [f"enhance.weights={w}", "enhance.size=32", "enhance.params.num_inference_steps=4",
           "enhance.params.use_refiner=false", "enhance.params.mask_dilation=3", "evaluate.enabled=false"]

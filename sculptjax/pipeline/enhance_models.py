@@ -66,15 +66,16 @@ def load_enhance_weights(found: Dict[str, Path]) -> EnhanceWeights:
     return EnhanceWeights(base, controlnet, refiner)
 
 
-def train_photo_lora(base, photo: np.ndarray, cfg, dcfg):
+def train_photo_lora(base, photo: np.ndarray, cfg, dcfg, devices=None):
     """The one-shot DreamBooth LoRA of the paper on one photo (H, W, 3) in [0, 1]: the prompt
-    "a photo of <rare token> <class>" of ``cfg`` (EnhanceConfig), the training of ``dcfg``."""
+    "a photo of <rare token> <class>" of ``cfg`` (EnhanceConfig), the training of ``dcfg``, its
+    micro-batches split across ``devices`` (``sculptjax.sharding.make_mesh``; default all local)."""
     import jax
     import jax.numpy as jnp
 
     from sculptjax.diffusion.dreambooth import train_dreambooth
     from sculptjax.diffusion.enhance import instance_prompt
-    from sculptjax.diffusion.enhance_photo import image_latent
+    from sculptjax.pipeline.enhance_images import image_latent
     from sculptjax.diffusion.schedules import ScheduleConfig, alphas_cumprod_from_config
     from sculptjax.models.pipeline import encode_prompt_sdxl, sdxl_conditioning, sdxl_time_ids
 
@@ -83,4 +84,4 @@ def train_photo_lora(base, photo: np.ndarray, cfg, dcfg):
     cond, _ = sdxl_conditioning(emb, sdxl_time_ids(photo.shape[:2]))
     ac = jnp.asarray(alphas_cumprod_from_config(ScheduleConfig.from_dict(base.scheduler_config or {})))
     return train_dreambooth(base.unet.module, base.unet.params, z, cond, ac, dcfg,
-                            jax.random.PRNGKey(dcfg.seed)).lora
+                            jax.random.PRNGKey(dcfg.seed), devices=devices).lora

@@ -8,26 +8,19 @@ background inpainting fills; default the edited mask) or a ready background.
 
 from __future__ import annotations
 
-import dataclasses
-import json
 from typing import Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sculptjax.diffusion.enhance import (EnhanceConds, EnhanceConfig, EnhanceModels, enhance_latents,
-                                         instance_prompt, inversion_prompt, sdxl_control_fn, sdxl_unet_fn,
-                                         view_prompts)
+from sculptjax.diffusion.enhance import EnhanceConds, EnhanceConfig, instance_prompt, inversion_prompt, view_prompts
 from sculptjax.diffusion.inpaint import inpaint_background
-from sculptjax.diffusion.schedules import ScheduleConfig
 from sculptjax.errors import InputError
-from sculptjax.models.pipeline import Component
+from sculptjax.pipeline.enhance_fn import TRACED_KNOBS, EnhanceFn, make_enhance_fn, run_enhance_fn
+from sculptjax.sharding import DeviceSpec
 
-__all__ = ["EnhancedImage", "enhance_photo", "enhance_photo_grid", "image_latent", "TRACED_KNOBS"]
-
-TRACED_KNOBS = ("tau_f", "tau_A", "guidance_scale", "controlnet_scale")
-"""EnhanceConfig fields that are traced: a grid over them runs as one compiled, vmapped call."""
+__all__ = ["EnhancedImage", "enhance_photo", "enhance_photo_grid", "image_latent", "prompt_conds"]
 
 
 class EnhancedImage(NamedTuple):
@@ -48,7 +41,9 @@ def image_latent(vae, x):
     return to_diffusion_latent(vae.module.cfg, post.mean)[0]
 
 
-def _conds(encode, refiner_encode, cfg: EnhanceConfig, size):
+def prompt_conds(encode, refiner_encode, cfg: EnhanceConfig, size):
+    """(EnhanceConds, target prompt, negative prompt) of ``cfg`` at image size (H, W); the refiner's
+    conditioning only when ``refiner_encode`` is given. ``encode(prompt, negative, cfg_on)``."""
     from sculptjax.models.pipeline import sdxl_conditioning, sdxl_refiner_time_ids, sdxl_time_ids
 
     prompt, negative = instance_prompt(cfg.class_name, cfg.rare_token), cfg.negative_prompt
@@ -66,7 +61,8 @@ def _conds(encode, refiner_encode, cfg: EnhanceConfig, size):
 
 
 def enhance_photo_grid(base, *, knobs, **kwargs):
-    """``enhance_photo`` for K settings of the traced knobs at once: one compilation, one vmapped call.
+    """``enhance_photo`` for K settings of the traced knobs at once: one compiled, vmapped call whose
+    knob axis is split across the devices of ``enhance_fn`` (or of ``devices``).
 
     knobs: {name: K values} for names in ``TRACED_KNOBS`` (missing names take ``cfg``'s value).
     Returns a list of K EnhancedImage, in the order of the values.
@@ -83,16 +79,18 @@ def enhance_photo_grid(base, *, knobs, **kwargs):
 
 def enhance_photo(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, controlnet=None, refiner=None,
                   lora=None, photo_mask=None, background=None, encode: Optional[Callable] = None,
-                  refiner_encode: Optional[Callable] = None) -> EnhancedImage:
+                  refiner_encode: Optional[Callable] = None, enhance_fn: Optional[EnhanceFn] = None,
+                  devices: DeviceSpec = None) -> EnhancedImage:
     """Run Algorithm 1 on images with loaded models (see ``_enhance`` for the arguments)."""
     return _enhance(base, photo=photo, coarse=coarse, control_depth=control_depth, mask=mask, cfg=cfg,
                     controlnet=controlnet, refiner=refiner, lora=lora, photo_mask=photo_mask, background=background,
-                    encode=encode, refiner_encode=refiner_encode)[0]
+                    encode=encode, refiner_encode=refiner_encode, enhance_fn=enhance_fn, devices=devices)[0]
 
 
 def _enhance(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, controlnet=None, refiner=None,
              lora=None, photo_mask=None, background=None, encode: Optional[Callable] = None,
-             refiner_encode: Optional[Callable] = None, knob_grid=None):
+             refiner_encode: Optional[Callable] = None, enhance_fn: Optional[EnhanceFn] = None,
+             devices: DeviceSpec = None, knob_grid=None):
     """Run Algorithm 1 on images with loaded models; a list of EnhancedImage (one per knob setting).
 
     Args:
@@ -101,6 +99,8 @@ def _enhance(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, co
         lora: DreamBooth adapters (``sculptjax.models.lora.LoRA``) merged into the base UNet, or None.
         encode(prompt, negative, cfg_on) -> SDXLPromptEmbeds; default ``encode_prompt_sdxl(base, ...)``
             (``refiner_encode`` likewise for the refiner).
+        enhance_fn: the program of ``make_enhance_fn`` for these models and ``cfg``'s settings; keep
+            it to reuse its compilation across calls. Default: built here on ``devices``.
     """
     from sculptjax.models.lora import merge_lora
     from sculptjax.models.pipeline import encode_prompt_sdxl
@@ -129,21 +129,18 @@ def _enhance(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, co
         background = inpaint_background(photo, mask if photo_mask is None else photo_mask,
                                         method=cfg.inpaint_method, dilation=cfg.mask_dilation)
     background = np.asarray(background, np.float32)
-    conds, prompt, negative = _conds(encode, refiner_encode if cfg.use_refiner else None, cfg, (H, W))
+    conds, prompt, negative = prompt_conds(encode, refiner_encode if cfg.use_refiner else None, cfg, (H, W))
     unet_params = base.unet.params if lora is None else merge_lora(base.unet.params, lora)
-    sched_cfg = ScheduleConfig.from_dict(base.scheduler_config or {}, source=f"{base.folder}/scheduler")
-    r_cfg = None
-    if refiner is not None:
-        r_cfg = ScheduleConfig.from_dict(refiner.scheduler_config or {}, source=f"{refiner.folder}/scheduler")
     z0, bg = image_latent(base.vae, coarse), image_latent(base.vae, background)
     grid = knob_grid or {k: [float(getattr(cfg, k))] for k in TRACED_KNOBS}
-    grid = {k: jnp.asarray(grid.get(k, [float(getattr(cfg, k))] * len(next(iter(grid.values())))), jnp.float32)
-            for k in TRACED_KNOBS}
-    run = _compiled_enhance(base.unet.module, None if controlnet is None else controlnet.module,
-                            None if refiner is None else refiner.unet.module, sched_cfg, r_cfg, cfg)
-    zs = run(unet_params, None if controlnet is None else controlnet.params,
-             None if refiner is None else refiner.unet.params, z0, bg, jnp.asarray(depth)[None], jnp.asarray(mask),
-             conds, jax.random.PRNGKey(cfg.seed), grid)
+    k = len(next(iter(grid.values())))
+    grid = {name: jnp.asarray(grid.get(name, [float(getattr(cfg, name))] * k), jnp.float32) for name in TRACED_KNOBS}
+    if enhance_fn is None:
+        enhance_fn = make_enhance_fn(base, cfg, controlnet=controlnet, refiner=refiner, devices=devices)
+    params = (unet_params, None if controlnet is None else controlnet.params,
+              None if refiner is None else refiner.unet.params)
+    inputs = (z0, bg, jnp.asarray(depth)[None], jnp.asarray(mask), conds, jax.random.PRNGKey(cfg.seed))
+    zs = run_enhance_fn(enhance_fn, cfg, params, inputs, grid)
     out = []
     for z in zs:
         img = vae_decode(base.vae.module, base.vae.params, from_diffusion_latent(base.vae.module.cfg, z[None]))[0]
@@ -151,47 +148,3 @@ def _enhance(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, co
         out.append(EnhancedImage(image, background, prompt, negative))
     return out
 
-
-_COMPILED: dict = {}
-# EnhanceConfig fields that only shape the prompts, the background or the key, never the traced program
-_OUTSIDE_LATENTS = ("class_name", "rare_token", "negative_prompt", "azimuth", "view_suffix", "inpaint_method", "seed")
-
-
-def _compiled_enhance(unet_module, control_module, refiner_module, sched_cfg, r_cfg, cfg: EnhanceConfig):
-    """The jitted, knob-vmapped ``enhance_latents`` for these modules and static settings.
-
-    Kept between calls, so a second image, seed or knob value with the same models and shapes
-    reuses the compilation. Keyed by the modules' identities (held in the entry, so an id is
-    never reused while cached) and the config without its traced knobs.
-    """
-    static = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in TRACED_KNOBS + _OUTSIDE_LATENTS}
-    key = (id(unet_module), id(control_module), id(refiner_module), sched_cfg, r_cfg,
-           json.dumps(static, sort_keys=True, default=str))
-    hit = _COMPILED.get(key)
-    if hit is not None:
-        return hit[1]
-    sites = unet_module.site_names()
-
-    @jax.jit
-    def run(up, cp, rp, z0, bg, img, m, conds, key, grid):
-        # params are arguments, not closed-over constants: one compilation, no constant folding of GBs
-        models = EnhanceModels(
-            sdxl_unet_fn(Component(unet_module, up)),
-            None if control_module is None else sdxl_control_fn(Component(control_module, cp)), sites, sched_cfg,
-            None if refiner_module is None else _refiner_eps(refiner_module, rp), r_cfg)
-
-        def one(knobs):  # the traced knobs of one setting
-            return enhance_latents(models, conds, cfg, z0, img, m, bg, key, **knobs).latent
-
-        return jax.vmap(one)(grid)
-
-    if len(_COMPILED) >= 4:  # a few model sets at most: each entry pins its modules
-        _COMPILED.pop(next(iter(_COMPILED)))
-    _COMPILED[key] = ((unet_module, control_module, refiner_module), run)
-    return run
-
-
-def _refiner_eps(module, params):
-    from sculptjax.models.pipeline import Component, unet_eps_fn
-
-    return unet_eps_fn(Component(module, params))

@@ -1,0 +1,106 @@
+"""The compiled enhancement program: ``enhance_latents`` over a grid of traced knobs, sharded.
+
+``make_enhance_fn`` builds it once for the loaded modules, the schedules and the settings that fix
+the program (every EnhanceConfig field but the traced knobs and those that only shape prompts,
+background or key); the caller keeps it and passes it to ``enhance_photo`` / ``enhance_photo_grid``,
+so another image, seed or knob value reuses the compilation.
+
+Sharding (``sculptjax.sharding``): the knob axis K of the grid is split across the mesh's devices
+(``shard_map``: each device vmaps its K / D settings), every parameter, latent, image and
+conditioning is replicated. K must be a multiple of D; ``run_enhance_fn`` pads and drops.
+The inversion does not depend on the knobs, so under vmap it runs once per device, not per setting.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, NamedTuple
+
+import jax
+from jax.sharding import Mesh, PartitionSpec
+
+from sculptjax.diffusion.enhance import EnhanceConfig, EnhanceModels, enhance_latents, sdxl_control_fn, sdxl_unet_fn
+from sculptjax.diffusion.schedules import ScheduleConfig
+from sculptjax.errors import ConfigError
+from sculptjax.models.pipeline import Component, unet_eps_fn
+from sculptjax.sharding import (DATA_AXIS, DeviceSpec, batch_sharding, make_mesh, pad_batch, padded_size,
+                                replicate, replicated, shard_batch, unpad_batch)
+
+__all__ = ["TRACED_KNOBS", "EnhanceFn", "make_enhance_fn", "run_enhance_fn", "program_settings"]
+
+TRACED_KNOBS = ("tau_f", "tau_A", "guidance_scale", "controlnet_scale")
+"""EnhanceConfig fields that are traced: a grid over them runs as one compiled, vmapped call."""
+
+# EnhanceConfig fields that only shape the prompts, the background or the key, never the program
+_OUTSIDE_PROGRAM = ("class_name", "rare_token", "negative_prompt", "azimuth", "view_suffix", "inpaint_method", "seed")
+
+
+class EnhanceFn(NamedTuple):
+    """A compiled enhancement program and what it was built for.
+
+    ``run(unet_params, control_params, refiner_params, z0, bg_latent, control_image, mask, conds, key,
+    grid) -> latents (K, h, w, C)``: a ``jax.jit`` function; ``grid`` maps each of ``TRACED_KNOBS`` to
+    (K,) float32 values, K a multiple of the mesh's device count. ``settings``: the
+    ``program_settings`` of the config it was built for; ``mesh``: the device mesh it runs on.
+    """
+
+    run: Callable
+    settings: dict
+    mesh: Mesh
+
+
+def program_settings(cfg: EnhanceConfig) -> dict:
+    """The EnhanceConfig fields that fix the compiled program (not traced, not prompt-only)."""
+    return {k: v for k, v in dataclasses.asdict(cfg).items() if k not in TRACED_KNOBS + _OUTSIDE_PROGRAM}
+
+
+def make_enhance_fn(base, cfg: EnhanceConfig, *, controlnet=None, refiner=None,
+                    devices: DeviceSpec = None) -> EnhanceFn:
+    """Build the jitted, knob-vmapped, knob-sharded ``enhance_latents`` for these models.
+
+    base: the SDXL ``Pipeline``; controlnet / refiner: a ControlNet ``Component`` and the refiner
+    ``Pipeline``, or None. devices: see ``sculptjax.sharding.make_mesh`` (default every local device).
+    Parameters are arguments of ``run``, not constants, so a LoRA-merged tree reuses the program.
+    """
+    sched = ScheduleConfig.from_dict(base.scheduler_config or {}, source=f"{base.folder}/scheduler")
+    r_sched = None
+    if refiner is not None:
+        r_sched = ScheduleConfig.from_dict(refiner.scheduler_config or {}, source=f"{refiner.folder}/scheduler")
+    unet_module = base.unet.module
+    control_module = None if controlnet is None else controlnet.module
+    refiner_module = None if refiner is None else refiner.unet.module
+    sites = unet_module.site_names()
+    mesh = make_mesh(devices)
+
+    def local(up, cp, rp, z0, bg, img, m, conds, key, grid):
+        models = EnhanceModels(
+            sdxl_unet_fn(Component(unet_module, up)),
+            None if control_module is None else sdxl_control_fn(Component(control_module, cp)), sites, sched,
+            None if refiner_module is None else unet_eps_fn(Component(refiner_module, rp)), r_sched)
+
+        def one(knobs):  # the traced knobs of one setting
+            return enhance_latents(models, conds, cfg, z0, img, m, bg, key, **knobs).latent
+
+        return jax.vmap(one)(grid)
+
+    whole, split = PartitionSpec(), PartitionSpec(DATA_AXIS)
+    sharded = jax.shard_map(local, mesh=mesh, in_specs=(whole,) * 9 + (split,), out_specs=split, check_vma=False)
+    rep, bat = replicated(mesh), batch_sharding(mesh)
+    run = jax.jit(sharded, in_shardings=(rep,) * 9 + (bat,), out_shardings=bat)
+    return EnhanceFn(run, program_settings(cfg), mesh)
+
+
+def run_enhance_fn(fn: EnhanceFn, cfg: EnhanceConfig, params: tuple, inputs: tuple, grid: dict) -> Any:
+    """``fn.run`` on a grid of any size K: pads K to the device count, places the arguments on the
+    mesh, drops the padding. params: (unet, controlnet, refiner) trees (None where absent);
+    inputs: (z0, bg_latent, control_image, mask, conds, key). Returns latents (K, h, w, C)."""
+    if program_settings(cfg) != fn.settings:
+        diff = sorted(k for k, v in program_settings(cfg).items() if fn.settings.get(k) != v)
+        raise ConfigError(f"enhance: the EnhanceFn was made for other settings ({', '.join(diff)} differ); "
+                          "build one for this config with make_enhance_fn(base, cfg, ...)")
+    k = len(next(iter(grid.values())))
+    n = padded_size(k, fn.mesh)
+    placed = replicate(tuple(params) + tuple(inputs), fn.mesh)
+    zs = fn.run(*placed, shard_batch(pad_batch(grid, n), fn.mesh))
+    return unpad_batch(zs, k)
+

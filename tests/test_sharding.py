@@ -1,0 +1,79 @@
+"""The device mesh and shardings: padding rules and device selection on one device here, and the
+three sharded stages on 4 forced host devices (one subprocess, ``multi_device_checks.py``)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sculptjax.errors import ConfigError
+from sculptjax.sharding import (DATA_AXIS, batch_sharding, device_count, make_mesh, pad_batch, padded_size,
+                                replicated, select_devices, unpad_batch)
+
+
+def test_pad_and_drop_round_trip():
+    mesh = make_mesh(1)
+    assert mesh.axis_names == (DATA_AXIS,) and device_count(mesh) == 1 and padded_size(5, mesh) == 5
+    tree = {"a": jnp.arange(6.0), "b": jnp.arange(12.0).reshape(6, 2)}
+    padded = pad_batch(tree, 8)
+    assert padded["a"].shape == (8,) and padded["b"].shape == (8, 2)
+    np.testing.assert_array_equal(np.asarray(padded["b"][6:]), np.repeat(np.asarray(tree["b"][-1:]), 2, 0))
+    back = unpad_batch(padded, 6)
+    for k in tree:
+        np.testing.assert_array_equal(np.asarray(back[k]), np.asarray(tree[k]))
+
+
+def test_device_selection_and_errors():
+    n = len(jax.local_devices())
+    assert select_devices(None) == jax.local_devices() == select_devices(0)
+    assert select_devices(1) == jax.local_devices()[:1]
+    mesh = make_mesh(1)
+    assert make_mesh(mesh) is mesh and select_devices(mesh) == list(mesh.devices.flat)
+    assert replicated(mesh).is_fully_replicated
+    assert batch_sharding(mesh).spec == jax.sharding.PartitionSpec(DATA_AXIS)
+    with pytest.raises(ConfigError, match=f"has {n} local"):
+        make_mesh(n + 1)
+    with pytest.raises(ConfigError, match="empty"):
+        make_mesh([])
+    with pytest.raises(ConfigError, match="one axis"):
+        make_mesh(jax.sharding.Mesh(np.array(jax.local_devices()[:1]).reshape(1, 1), ("x", "y")))
+
+
+@pytest.fixture(scope="module")
+def four_devices():
+    """The measurements of ``multi_device_checks.py`` on 4 forced host devices."""
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", HF_HUB_OFFLINE="1",
+               PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1])] + sys.path))
+    r = subprocess.run([sys.executable, str(Path(__file__).with_name("multi_device_checks.py"))], env=env,
+                       capture_output=True, text=True, timeout=1500)
+    assert r.returncode == 0, r.stderr[-4000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_enhancement_grid_on_four_devices_equals_one(four_devices):
+    m = four_devices
+    assert m["devices"] == 4 and m["grid_images"] == [6, 32, 32, 3]
+    assert m["grid_latent_rel"] <= 1e-5, m  # the sharded program's output
+    assert m["grid_image_abs"] <= 1e-4, m  # after the VAE decoder, which amplifies rounding
+    assert m["grid_knobs_matter"] > 1e-3  # the comparison is between different images per setting
+    assert m["grid_inputs_split"] and m["params_replicated"] and m["output_split"] and m["result_split"]
+    assert m["result_sharding_devices"] == 4
+
+
+def test_dreambooth_step_on_four_devices_equals_one(four_devices):
+    m = four_devices
+    assert m["dreambooth_loss_rel"] <= 1e-5, m
+    assert m["dreambooth_weights_abs"] <= 1e-6, m
+    assert m["dreambooth_moved"] > 1e-4  # the step changed the adapters
+
+
+def test_nerf_steps_on_two_devices_equal_one(four_devices):
+    m = four_devices
+    assert m["nerf_steps"] == 20 and m["nerf_loss_falls"]
+    assert m["nerf_loss_rel"] <= 1e-4, m
