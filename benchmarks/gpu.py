@@ -17,15 +17,14 @@ medians after a warm-up call; "first" includes compilation.
     python -m benchmarks.gpu --smoke            # tiny configs, in one process, on the CPU (a test runs it)
 
 On the GPU machine. Its image has JAX (CUDA), flax, optax, orbax, torch and transformers, but not
-trimesh and OpenEXR (``sculptjax.io`` imports them), omegaconf and antlr4 (``sculptjax.config``), nor
-diffusers and importlib_metadata (the diffusers rows only). Carry them as wheels. Here, once, in the
-repository root:
+trimesh and OpenEXR (``sculptjax.io`` imports them), omegaconf (``sculptjax.config``), nor diffusers
+and importlib_metadata (the diffusers rows only). Carry them as wheels (about 9 MB). Here, once, in
+the repository root:
 
     echo /.whl/ >> .git/info/exclude
     python3 -m pip download --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \\
         --platform manylinux_2_28_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \\
-        -d .whl trimesh==5.2.5 OpenEXR==3.5.3 omegaconf==2.4.0 antlr4-python3-runtime==4.9.3 \\
-        diffusers==0.43.0 importlib_metadata==10.2.0
+        -d .whl trimesh==5.2.5 OpenEXR==3.5.3 omegaconf==2.4.0 diffusers==0.43.0 importlib_metadata==10.2.0
 
 then run, carrying ``.whl``:
 
@@ -186,7 +185,8 @@ def _nerf(smoke):
         box[0], terms = step(box[0], ref, guidance, w)
         jax.block_until_ready(terms["total"])
     med, first = _median_s(run, 1 if smoke else 20)
-    return dict(s=med, first_s=first, rate=1.0 / med, what=f"NeRF step, default config phase 0 (ref {p.ref_resolution}², "
+    return dict(s=med, first_s=first, rate=1.0 / med,
+                what=f"NeRF step, default config phase 0 (ref {p.ref_resolution}², "
                 f"{p.batch}x{p.rand_resolution}² random views, {cfg.num_samples} samples), analytic prior")
 
 
@@ -197,9 +197,11 @@ def _grid(smoke):
 
     d = len(jax.devices())
     steps = 1 if smoke else 2
-    r = grid_rows(not smoke, 2 * d, 8 if smoke else 128, steps, device_counts=[d])[0]
+    # the smoke check leaves the ControlNet out here: the step row above compiles that program already
+    r = grid_rows(not smoke, 2 * d, 8 if smoke else 128, steps, device_counts=[d], with_control=not smoke)[0]
     return dict(s=r["s"], first_s=r["first_s"], temp_mib=r["temp_mib"],
-                what=f"enhance grid K={2 * d} on {d} device(s), {'64' if smoke else '1024'}², {steps} steps, fp32")
+                what=f"enhance grid K={2 * d} on {d} device(s), {'64' if smoke else '1024'}², {steps} steps, fp32"
+                + ("" if smoke else ", with ControlNet"))
 
 
 def run_row(name: str, smoke: bool) -> dict:

@@ -26,8 +26,10 @@ import time
 FORCE = "--xla_force_host_platform_device_count=4"
 
 
-def grid_rows(full: bool, grid: int, latent: int, steps: int, device_counts=None, dtype: str = "float32"):
-    """One dict per device count: devices, K, argument / output / temporary MiB per device, seconds."""
+def grid_rows(full: bool, grid: int, latent: int, steps: int, device_counts=None, dtype: str = "float32",
+              with_control: bool = True):
+    """One dict per device count: devices, K, argument / output / temporary MiB per device, seconds.
+    ``with_control``: with the depth ControlNet (False: the UNet alone, a smaller program)."""
     import jax
     import jax.numpy as jnp
 
@@ -39,9 +41,10 @@ def grid_rows(full: bool, grid: int, latent: int, steps: int, device_counts=None
 
     dt = jnp.bfloat16 if dtype == "bfloat16" else jnp.float32
     ucfg, ccfg = (SDXL_BASE, SDXL_CONTROLNET) if full else (TINY, TINY_CONTROLNET)
-    unet, control = random_unet(ucfg, dt), random_controlnet(ccfg, dt)
+    unet, control = random_unet(ucfg, dt), random_controlnet(ccfg, dt) if with_control else None
     base = random_base(unet)
-    cfg = EnhanceConfig(num_inference_steps=steps, use_refiner=False, mask_dilation=5)
+    cfg = EnhanceConfig(num_inference_steps=steps, use_refiner=False, mask_dilation=5,
+                        use_depth_control=with_control)
     inputs = random_program_inputs(ucfg, latent) + (jax.random.PRNGKey(0),)
     n = len(jax.devices())
     counts = device_counts or [d for d in (1, 2, 4, 8, 16) if d <= n]
@@ -50,7 +53,7 @@ def grid_rows(full: bool, grid: int, latent: int, steps: int, device_counts=None
     rows = []
     for d in counts:
         fn = make_enhance_fn(base, cfg, controlnet=control, devices=d)
-        params = (unet.params, control.params, None)
+        params = (unet.params, None if control is None else control.params, None)
         pad = pad_batch(knobs, padded_size(grid, fn.mesh))
         lowered = fn.run.lower(*params, *inputs, pad)
         mem = lowered.compile().memory_analysis()

@@ -39,7 +39,7 @@ def enhancement_grid(out):
     import tiny_sdxl as TS
     from sculptjax.diffusion.enhance import EnhanceConfig
     from sculptjax.pipeline import enhance_photo_grid, make_enhance_fn, prompt_conds, run_enhance_fn
-    from sculptjax.sharding import batch_sharding, pad_batch, replicated
+    from sculptjax.sharding import batch_sharding, pad_batch, replicate, replicated, shard_batch
 
     base = _tiny_base()
     rng = np.random.default_rng(0)
@@ -62,8 +62,8 @@ def enhancement_grid(out):
         fn = make_enhance_fn(base, cfg, devices=d)
         images[d] = np.stack([r.image for r in enhance_photo_grid(base, knobs=knobs, cfg=cfg, enhance_fn=fn, **kw)])
         latents[d] = np.asarray(run_enhance_fn(fn, cfg, params, inputs, grid))
-    # the program compiled for 4 devices: what it asks of its inputs and what it returns
-    args = params + inputs + (pad_batch(grid, 8),)
+    # the program compiled for 4 devices (the one just run: the compilation is cached) and its shardings
+    args = replicate(params + inputs, fn.mesh) + (shard_batch(pad_batch(grid, 8), fn.mesh),)
     compiled = fn.run.lower(*args).compile()
     ins, outs = compiled.input_shardings[0], compiled.output_shardings
     rep, bat = replicated(fn.mesh), batch_sharding(fn.mesh)

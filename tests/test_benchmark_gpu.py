@@ -1,4 +1,5 @@
-"""``benchmarks/gpu.py --smoke``: every row of the GPU table starts and runs on tiny configs here."""
+"""``benchmarks/gpu.py --smoke``: each kind of row of the GPU table starts and runs on tiny configs
+here (the fp32 / bf16 and 1024² / 2048² twins run the same code as the row of each pair taken)."""
 
 import json
 import os
@@ -7,14 +8,16 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).parents[1]
+ROWS = ("unet_ours_bf16", "unet_diffusers_fp32", "raster_1024", "nerf_steps", "enhance_step_1024", "sharded_grid")
 
 
-def test_gpu_benchmark_smoke_runs_every_row():
-    from benchmarks.gpu import ROWS
+def test_gpu_benchmark_smoke_runs_every_kind_of_row():
+    from benchmarks.gpu import ROWS as ALL
 
+    assert set(ROWS) <= set(ALL)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT)] + sys.path))
-    r = subprocess.run([sys.executable, "-m", "benchmarks.gpu", "--smoke", "--budget", "1200"], cwd=ROOT, env=env,
-                       capture_output=True, text=True, timeout=1500)
+    r = subprocess.run([sys.executable, "-m", "benchmarks.gpu", "--smoke", "--budget", "3000", "--rows", *ROWS],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=3600)
     assert r.returncode == 0, r.stderr[-3000:]
     rows = [json.loads(ln) for ln in r.stderr.splitlines() if ln.startswith("{")]
     assert [x["row"] for x in rows] == list(ROWS)

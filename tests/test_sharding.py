@@ -45,6 +45,19 @@ def test_device_selection_and_errors():
         make_mesh(jax.sharding.Mesh(np.array(jax.local_devices()[:1]).reshape(1, 1), ("x", "y")))
 
 
+def test_cli_rejects_more_devices_than_present(tmp_path):
+    n = len(jax.local_devices())
+    img = tmp_path / "p.png"
+    from PIL import Image
+
+    Image.fromarray(np.zeros((64, 64, 3), np.uint8)).save(img)
+    r = subprocess.run([sys.executable, "-m", "sculptjax.cli", "enhance", "--input", str(img), "--coarse", str(img),
+                        "--depth", str(img), "--mask", str(img), "--class", "dog", "--devices", str(n + 3),
+                        "--out", str(tmp_path / "out")], capture_output=True, text=True)
+    assert r.returncode == 2 and f"devices={n + 3}" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.fixture(scope="module")
 def four_devices():
     """The measurements of ``multi_device_checks.py`` on 4 forced host devices."""

@@ -79,8 +79,8 @@ def run(args) -> int:
         prgb, palpha = _load(args.photo_mask, "--photo-mask")
         pmask = (palpha if palpha is not None else prgb[..., 0]).astype(np.float32)
     background = _load(args.background, "--background")[0] if args.background else None
-    found = find_enhance_weights(args.weights, cfg)
     mesh = make_mesh(args.devices)
+    found = find_enhance_weights(args.weights, cfg)
     out = ensure_writable_dir(args.out)
 
     from sculptjax.diffusion.dreambooth import DreamBoothConfig, load_dreambooth_lora, save_dreambooth_lora

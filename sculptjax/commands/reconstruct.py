@@ -64,9 +64,11 @@ def run(args) -> int:
     from sculptjax.nerf.config import ReconstructConfig
     from sculptjax.nerf.train import train_guided
     from sculptjax.nerf.zero123 import load_zero123_guidance
+    from sculptjax.sharding import make_mesh
 
     console = Console(stderr=True)
     cfg = load_config(ReconstructConfig, args.config, list(args.overrides) + list(args.set_overrides)).validate()
+    mesh = make_mesh(args.devices)
     rgb, mask = load_input(args.image, args.mask)
     out = ensure_writable_dir(args.out)
     r = cfg.reference
@@ -75,7 +77,7 @@ def run(args) -> int:
                                      sds=cfg.guidance.sds_config())
     with atomic_path(out / "config.yaml") as tmp:
         tmp.write_text(config_to_yaml(cfg))
-    state, history = train_guided(cfg, rgb, mask, guidance, out_dir=out, resume=args.resume, devices=args.devices)
+    state, history = train_guided(cfg, rgb, mask, guidance, out_dir=out, resume=args.resume, devices=mesh)
     with atomic_path(out / "losses.json") as tmp:
         tmp.write_text(json.dumps(history))
     console.print(f"trained {int(state.step)} steps; checkpoints in {out / 'checkpoints'}")

@@ -3,7 +3,8 @@ the composed ``sculpt`` and traced-knob groups."""
 
 from sculptjax.pipeline.config import PipelineConfig
 from sculptjax.pipeline.enhance_fn import TRACED_KNOBS, EnhanceFn, make_enhance_fn, program_settings, run_enhance_fn
-from sculptjax.pipeline.enhance_images import EnhancedImage, enhance_photo, enhance_photo_grid, image_latent, prompt_conds
+from sculptjax.pipeline.enhance_images import (EnhancedImage, enhance_photo, enhance_photo_grid, image_latent,
+                                               prompt_conds)
 from sculptjax.pipeline.enhance_models import (SDXL_FOLDERS, EnhanceWeights, find_enhance_weights,
                                                load_enhance_weights, train_photo_lora)
 from sculptjax.pipeline.group import GROUPED_KEYS, sculpt_group, traced_group_key
