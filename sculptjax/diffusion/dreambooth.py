@@ -11,7 +11,7 @@ Notation (DreamBooth eq. 1-2, DDPM epsilon-prediction loss):
 Only the LoRA tree phi is trained (optax AdamW), the UNet params theta stay frozen. An optimizer
 step averages the gradients of ``grad_accumulation`` micro-batches of one image each; those are
 data-parallel over the devices of ``devices`` (``sculptjax.sharding``: each device runs its share
-in sequence, the compiler sums the gradients across devices, parameters are replicated), padded
+in sequence, a ``psum`` adds the gradients across devices, parameters are replicated), padded
 with zero-weight micro-batches to a multiple of the device count. Defaults are
 the authors' reply in their tracker: 500 steps, lr 1e-4, rank 4, batch 1 with 4 accumulation
 steps (the paper says 800 steps at lr 1e-5). ``remat`` and ``compute_dtype='bfloat16'`` rebuild the

@@ -9,6 +9,10 @@ Sharding (``sculptjax.sharding``): the knob axis K of the grid is split across t
 (``shard_map``: each device vmaps its K / D settings), every parameter, latent, image and
 conditioning is replicated. K must be a multiple of D; ``run_enhance_fn`` pads and drops.
 The inversion does not depend on the knobs, so under vmap it runs once per device, not per setting.
+Replicated parameters cost each device one copy (float32: SDXL base 9.6 GiB, depth ControlNet
+4.7 GiB, refiner 8.5 GiB); splitting the grid only divides the activations. A fully-sharded
+parameter layout (weights split along their own axes, gathered layer by layer) would be needed
+only where one copy and one setting's activations do not fit a device; it is not implemented.
 """
 
 from __future__ import annotations
