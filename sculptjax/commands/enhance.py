@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from sculptjax.cli_options import finite_float
-from sculptjax.diffusion.enhance_models import SDXL_FOLDERS, find_enhance_weights
+from sculptjax.cli_options import finite_float, positive_int
+from sculptjax.pipeline.enhance_models import SDXL_FOLDERS, find_enhance_weights
 
 
 def add_parser(sub) -> None:
@@ -33,6 +33,7 @@ def add_parser(sub) -> None:
     p.add_argument("--azimuth", type=finite_float(), default=None, help="mesh azimuth of the edit (view suffix rule)")
     p.add_argument("--ablation", default="ours", help="baseline / ablation name (default: ours)")
     p.add_argument("--config", default=None, help="YAML file of EnhanceConfig")
+    p.add_argument("--devices", type=positive_int(0), default=0, help="local devices to split the work across (0: all)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="EnhanceConfig overrides")
     p.set_defaults(func=run)
@@ -60,6 +61,7 @@ def run(args) -> int:
     from sculptjax.diffusion.enhance import ABLATIONS, EnhanceConfig
     from sculptjax.errors import ConfigError
     from sculptjax.io.atomic import atomic_output_set, atomic_path, check_output_dir
+    from sculptjax.sharding import make_mesh
 
     if args.ablation not in ABLATIONS:
         raise ConfigError(f"--ablation {args.ablation!r} is not one of {sorted(ABLATIONS)}")
@@ -80,12 +82,13 @@ def run(args) -> int:
         prgb, palpha = _load(args.photo_mask, "--photo-mask")
         pmask = (palpha if palpha is not None else prgb[..., 0]).astype(np.float32)
     background = _load(args.background, "--background")[0] if args.background else None
+    mesh = make_mesh(args.devices)
     found = find_enhance_weights(args.weights, cfg)
     out = check_output_dir(args.out)
 
     from sculptjax.diffusion.dreambooth import DreamBoothConfig, load_dreambooth_lora, save_dreambooth_lora
-    from sculptjax.diffusion.enhance_models import load_enhance_weights, train_photo_lora
-    from sculptjax.diffusion.enhance_photo import enhance_photo
+    from sculptjax.pipeline.enhance_models import load_enhance_weights, train_photo_lora
+    from sculptjax.pipeline.enhance_images import enhance_photo
     from sculptjax.io.images import save_image
 
     t0 = time.perf_counter()
@@ -95,11 +98,13 @@ def run(args) -> int:
         if args.lora:
             lora = load_dreambooth_lora(args.lora, base.unet.params)
         elif args.train_lora:
-            lora = train_photo_lora(base, photo, cfg, DreamBoothConfig(seed=cfg.seed))
+            lora = train_photo_lora(base, photo, cfg, DreamBoothConfig(seed=cfg.seed), devices=mesh)
             save_dreambooth_lora(stage / "lora" / "pytorch_lora_weights.safetensors", lora)
+        if cfg.mode == "dreambooth" and lora is None:
+            raise ConfigError("--ablation dreambooth needs a LoRA: pass --lora FILE or --train-lora")
         res = enhance_photo(base, photo=photo, coarse=coarse, control_depth=depth, mask=mask, cfg=cfg,
                             controlnet=controlnet, refiner=refiner, lora=lora, photo_mask=pmask,
-                            background=background)
+                            background=background, devices=mesh)
         save_image(stage / "enhanced.png", res.image)
         save_image(stage / "background.png", res.background)
         report = {"prompt": res.prompt, "negative_prompt": res.negative_prompt, "ablation": args.ablation,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from sculptjax.cli_options import positive_int
 
 
 def add_parser(sub) -> None:
@@ -20,6 +21,7 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in OUT")
     p.add_argument("--no-export", action="store_true", help="skip the mesh export")
+    p.add_argument("--devices", type=positive_int(0), default=0, help="local devices to split the rays across (0: all)")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
                    help="config overrides right after IMAGE, e.g. steps=500 guidance.guidance_scale=5")
     p.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE", dest="set_overrides",
@@ -39,9 +41,11 @@ def run(args) -> int:
     from sculptjax.nerf.config import ReconstructConfig
     from sculptjax.nerf.train import train_guided
     from sculptjax.nerf.zero123 import load_zero123_guidance
+    from sculptjax.sharding import make_mesh
 
     console = Console(stderr=True)
     cfg = load_config(ReconstructConfig, args.config, list(args.overrides) + list(args.set_overrides)).validate()
+    mesh = make_mesh(args.devices)
     rgb, mask = load_masked_image(args.image, args.mask)
     check_output_dir(args.out)
     r = cfg.reference
@@ -51,7 +55,7 @@ def run(args) -> int:
     out = ensure_writable_dir(args.out)
     with atomic_path(out / "config.yaml") as tmp:
         tmp.write_text(config_to_yaml(cfg))
-    state, history = train_guided(cfg, rgb, mask, guidance, out_dir=out, resume=args.resume)
+    state, history = train_guided(cfg, rgb, mask, guidance, out_dir=out, resume=args.resume, devices=mesh)
     with atomic_path(out / "losses.json") as tmp:
         tmp.write_text(json.dumps(history))
     console.print(f"trained {int(state.step)} steps; checkpoints in {out / 'checkpoints'}")

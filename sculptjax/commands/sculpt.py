@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from sculptjax.cli_options import positive_int
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
@@ -26,6 +28,8 @@ def add_parser(sub) -> None:
     p.add_argument("--category", default="", help="SculptingBench category, for the metrics table")
     p.add_argument("--config", default=None, help="pipeline YAML (default: schema defaults)")
     p.add_argument("--out", required=True, help="run folder")
+    p.add_argument("--devices", type=positive_int(0), default=None, help="local devices one run uses (0: all; the same as "
+                                                             "the override devices=N)")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. enhance.params.tau_f=0.3")
     p.set_defaults(func=run)
 
@@ -36,7 +40,8 @@ def run(args) -> int:
     from sculptjax.commands.segment import parse_numbers
     from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
 
-    cfg = load_pipeline_config(args.config, args.overrides)
+    extra = [] if args.devices is None else [f"devices={args.devices}"]
+    cfg = load_pipeline_config(args.config, list(args.overrides) + extra)
     for key in ("point", "box"):
         v = parse_numbers(getattr(args, key), 2 if key == "point" else 4, f"--{key}")
         if v is not None:
