@@ -30,8 +30,14 @@ demo: $(STAMP)
 
 # One pytest worker per core (pytest-xdist); a module's tests stay on one worker (module fixtures).
 TEST_WORKERS ?= auto
+TEST_DIST ?= loadscope
+# Local runs keep XLA's compiled programs in JAX's persistent compilation cache (.cache/jax), so a
+# second `make test` skips most compilation; CI (CI=true) runs clean, without it.
+ifneq ($(CI),true)
+TEST_CACHE := JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.cache/jax JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.2
+endif
 test: $(STAMP_TEST)
-	HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadscope tests
+	HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 $(TEST_CACHE) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist $(TEST_DIST) tests
 
 # The peers of the benchmarks: pyrender on OSMesa and Mitsuba 3 (llvm_ad_rgb needs libllvm19).
 bench-deps: $(STAMP_TEST)
@@ -50,4 +56,4 @@ bench: bench-deps
 	HF_HUB_OFFLINE=1 $(BIN)/python -m benchmarks.enhance
 
 clean:
-	rm -rf $(VENV) $(DEMO_OUT)
+	rm -rf $(VENV) $(DEMO_OUT) .cache/jax

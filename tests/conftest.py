@@ -1,4 +1,5 @@
-"""Shared test fixtures: seeded PRNG keys, strict dtype promotion, offline Hugging Face."""
+"""Shared test fixtures: seeded PRNG keys, strict dtype promotion, offline Hugging Face, and the
+built-in cases (written once per session: several pipeline and sweep modules read them)."""
 
 import os
 
@@ -13,6 +14,14 @@ import pytest  # noqa: E402
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 
+def pytest_collection_modifyitems(config, items):
+    """Modules marked ``slow`` first, each module's tests kept together and in order: with xdist's
+    ``--dist loadscope`` the long modules then start at once and the short ones fill in at the end,
+    so the workers finish together."""
+    first = {item.module for item in items if item.get_closest_marker("slow") is not None}
+    items.sort(key=lambda item: item.module not in first)  # a stable sort keeps the order within each
+
+
 @pytest.fixture
 def key():
     """A fixed PRNG key: tests are deterministic."""
@@ -23,3 +32,11 @@ def key():
 def rng():
     """A fixed numpy Generator."""
     return np.random.default_rng(0)
+
+
+@pytest.fixture(scope="session")
+def builtin_cases(tmp_path_factory):
+    """Manifest of the built-in cases at 64² (photo, mask, background, mesh per category); read-only."""
+    from sculptjax.sweep.builtin import write_builtin_cases
+
+    return write_builtin_cases(tmp_path_factory.mktemp("builtin_cases"), size=64)

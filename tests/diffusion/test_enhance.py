@@ -2,6 +2,7 @@
 (UNet, depth ControlNet, VAE, refiner built with diffusers) with blend-in exactness, and the CLI."""
 
 import dataclasses
+import functools
 from pathlib import Path
 
 import jax
@@ -46,7 +47,9 @@ def test_ablations_and_injection_layer_selection():
         EnhanceConfig(tau_f=1.5)
 
 
+@functools.lru_cache(maxsize=None)
 def _models():
+    """(base, refiner, controlnet) tiny pipelines, built once for the module's tests."""
     from sculptjax.models.pipeline import Component, Pipeline
 
     _, _, (um, up) = TS.tiny_unet(micro=True)

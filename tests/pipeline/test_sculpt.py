@@ -12,7 +12,6 @@ from PIL import Image
 from sculptjax.errors import MissingWeightsError
 from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
 from sculptjax.pipeline.stages import read_stage_log
-from sculptjax.sweep.builtin import write_builtin_cases
 from sculptjax.sweep.cases import load_case_manifest
 
 TESTS = Path(__file__).resolve().parents[1]
@@ -26,9 +25,8 @@ def _load(name, path):
 
 
 @pytest.fixture(scope="module")
-def cases(tmp_path_factory):
-    d = tmp_path_factory.mktemp("cases")
-    return {c.category: c for c in load_case_manifest(write_builtin_cases(d, size=64))}
+def cases(builtin_cases):
+    return {c.category: c for c in load_case_manifest(builtin_cases)}
 
 
 def _run(case, run_dir, overrides):

@@ -7,13 +7,12 @@ from pathlib import Path
 import yaml
 
 from sculptjax.sweep import load_case_manifest, load_sweep, run_sweep, save_case_manifest
-from sculptjax.sweep.builtin import write_builtin_cases
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def test_coarse_sweep_over_builtin_cases(tmp_path):
-    cases = load_case_manifest(write_builtin_cases(tmp_path / "cases", size=64))
+def test_coarse_sweep_over_builtin_cases(builtin_cases, tmp_path):
+    cases = load_case_manifest(builtin_cases)
     subset = [c for c in cases if c.category in ("rotation", "translation")]
     manifest = save_case_manifest(subset, tmp_path / "subset.yaml")
     d = yaml.safe_load((REPO / "configs" / "sweeps" / "coarse_smoke.yaml").read_text())
@@ -29,12 +28,12 @@ def test_coarse_sweep_over_builtin_cases(tmp_path):
         assert (run / "render" / "coarse.png").is_file() and (run / "sheet.png").is_file()
 
 
-def test_unknown_override_fails_before_any_run(tmp_path):
+def test_unknown_override_fails_before_any_run(builtin_cases, tmp_path):
     import pytest
 
     from sculptjax.errors import ConfigError
 
-    cases = load_case_manifest(write_builtin_cases(tmp_path / "cases", size=64))
+    cases = load_case_manifest(builtin_cases)
     manifest = save_case_manifest(cases[:1], tmp_path / "one.yaml")
     d = {"name": "bad", "base": str(REPO / "configs" / "pipeline" / "default.yaml"), "cases": str(manifest),
          "runs": [{"method": "typo", "overrides": ["enhance.params.tau_g=0.3"]}], "run_root": str(tmp_path / "runs")}
@@ -44,13 +43,13 @@ def test_unknown_override_fails_before_any_run(tmp_path):
     assert not list((tmp_path / "runs").glob("*/result.json"))
 
 
-def test_traced_knob_groups_and_a_failing_group_records_each_run(tmp_path):
+def test_traced_knob_groups_and_a_failing_group_records_each_run(builtin_cases, tmp_path):
     """group_runs batches runs differing only in traced knobs (at most group_size); a group that
     fails (here: no SDXL folders) is redone run by run, each recording its own error."""
     from sculptjax.sweep.runner import group_runs
     from sculptjax.sweep.spec import expand_runs
 
-    cases = load_case_manifest(write_builtin_cases(tmp_path / "cases", size=64))
+    cases = load_case_manifest(builtin_cases)
     manifest = save_case_manifest([c for c in cases if c.category == "rotation"], tmp_path / "one.yaml")
     d = {"name": "taus", "base": str(REPO / "configs" / "pipeline" / "default.yaml"), "cases": str(manifest),
          "run_root": str(tmp_path / "runs"), "overrides": ["evaluate.enabled=false"],
