@@ -14,6 +14,8 @@ from sculptjax.errors import ConfigError, MissingWeightsError
 from sculptjax.models.pipeline import (encode_prompt_sdxl, load_pipeline, sdxl_conditioning, sdxl_time_ids,
                                        unet_eps_fn)
 
+pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+
 CORPUS = ["a photo of a cat sitting on a red chair", "an astronaut riding a horse on the moon",
           "the clay creature raises its left arm, highly detailed", "blurry, low quality, deformed"] * 10
 

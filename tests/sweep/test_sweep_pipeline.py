@@ -4,9 +4,12 @@ import csv
 import io
 from pathlib import Path
 
+import pytest
 import yaml
 
 from sculptjax.sweep import load_case_manifest, load_sweep, run_sweep, save_case_manifest
+
+pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
 
 REPO = Path(__file__).resolve().parents[2]
 
