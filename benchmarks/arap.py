@@ -1,6 +1,6 @@
 """ARAP: sculptjax (optimistix fixed point, host SuperLU) vs libigl, side by side in one run.
 
-Workload (issue 4): ``trimesh.creation.icosphere(subdivisions=5)`` (10,242 vertices), 20 handles
+Workload: ``trimesh.creation.icosphere(subdivisions=5)`` (10,242 vertices), 20 handles
 (seeded), targets = rest + a smooth displacement, precompute + 10 iterations from the rest shape
 with handles snapped (libigl's start). Both energies are evaluated with the same spokes-and-rims
 function. Run: ``python -m benchmarks.arap [--repeats 7]``.

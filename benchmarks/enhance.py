@@ -3,7 +3,7 @@ sampler, sculptjax (JAX) side by side with a diffusers reference (torch, conv2 h
 processors) in one run. Medians after warm-up (the step variants timed in turn, round after round);
 ratios printed as a table.
 
-Goal (issue 9): a PnP step costs at most 1.6x a plain DDIM step (three streams batched in one call,
+Goal: a PnP step costs at most 1.6x a plain DDIM step (three streams batched in one call,
 versus CFG's two). Rows:
   pnp step         [source, uncond, cond] in one UNet call, injection on (official layer sets)
   ddim step        plain CFG DDIM step, [uncond, cond]

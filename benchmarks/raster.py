@@ -17,7 +17,7 @@ hits all of them alike), each timed call right after SETTLE untimed calls of the
 spinning after they return (embree's, Mitsuba's, llvmpipe's), and on 2 cores whatever ran next
 was timed against them; ours measured 42 ms right after embree, 33 after Mitsuba, 25 after
 itself at 512^2, and pyrender 32.8 after us against 29.9 after itself. One untimed call is not
-enough after embree (512^2, tenth session): ours 30.9 / 20.1 / 17.3 ms after 1 / 3 / 6 untimed
+enough after embree (512^2): ours 30.9 / 20.1 / 17.3 ms after 1 / 3 / 6 untimed
 calls of itself, pyrender 31.6 / 26.4 / 26.9; 3 brings both to what they measure in a loop. The table shows medians
 in milliseconds and each peer's time divided by ours (> 1: we are faster). Peers that are not
 installed are reported and skipped. Finally it shows the compile counter of ``render`` while

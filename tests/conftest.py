@@ -1,5 +1,5 @@
 """Shared test fixtures: seeded PRNG keys, strict dtype promotion, offline Hugging Face, and the
-built-in cases (written once per session: several pipeline and sweep modules read them)."""
+built-in cases (written once per pytest session: several pipeline and sweep modules read them)."""
 
 import os
 

@@ -50,7 +50,7 @@ def test_inject_every_step_copies_source(setup):
     p, sched, c_src, c_un, c_tgt, x_T, img = setup
     eps_fn = controlled_eps_fn(S.make_unet_fn(p), S.make_control_fn(p), img, 0.5)
     src = _source_trajectory(eps_fn, sched, x_T, c_src)
-    # Same prompt everywhere (the statement) and a *different* target prompt: with every
+    # The same prompt in every stream, and a *different* target prompt: with every
     # site injected at every step the target output depends on the source stream only.
     for conds in [(c_src, c_src, c_src), (c_src, c_un, c_tgt)]:
         cond = make_pnp_cond(*conds)

@@ -92,9 +92,9 @@ def _random_triangles(rng, trial):
 def test_coverage_does_not_depend_on_the_path_a_triangle_takes():
     # With a plan of one triangle per level nearly every triangle spills to the full-screen
     # path, which must cover exactly the pixels the window levels cover (else a triangle's edge
-    # pixels change with the plan). On the fifth and eighth sets of
-    # this stream the rasterizer as it stood before the seventh session gave 3 and 1 differing
-    # pixels; both paths now evaluate the same stepped edge functions.
+    # pixels change with the plan). The fifth and eighth sets of this stream are the ones where
+    # two paths that evaluate the edge functions differently disagreed (3 and 1 pixels); both
+    # paths step the same edge functions from each triangle's first pixel.
     rng = np.random.default_rng(1)
     sets = [_random_triangles(rng, trial) for trial in range(8)]
     for trial in (4, 7):

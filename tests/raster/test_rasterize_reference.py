@@ -1,6 +1,6 @@
 """Triangle ids and depth against an independent renderer: embree ray casting through trimesh.
 
-Criterion (issue 3): ids and depth agree on >= 99.9 % of the pixels whose centre is not within one
+Criterion: ids and depth agree on >= 99.9 % of the pixels whose centre is not within one
 pixel of an edge of the triangle either renderer sees there; relative depth error <= 1e-4; on a
 sphere, the demo asset and a mesh of >= 100k triangles, at several cameras including ones where
 geometry crosses the near plane (and one where the camera sits inside the mesh).
