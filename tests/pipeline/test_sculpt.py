@@ -54,15 +54,16 @@ def test_stops_before_enhance_without_weights_and_keeps_outputs(cases, tmp_path)
 
 def test_rerun_is_cached_and_a_changed_edit_reruns_downstream(cases, tmp_path):
     ov = ["enhance.method=coarse", "evaluate.enabled=false"]
-    _run(cases["translation"], tmp_path, ov)
-    _run(cases["translation"], tmp_path, ov)
+    # the case of the test before: its render program is compiled already
+    _run(cases["rotation"], tmp_path, ov)
+    _run(cases["rotation"], tmp_path, ov)
     log = read_stage_log(tmp_path)
     assert all(s == "cached" for s in _last_run(log, 7).values())
     coarse = tmp_path / "render" / "coarse.png"
     enhanced = tmp_path / "enhance" / "enhanced.png"
     assert coarse.read_bytes() == enhanced.read_bytes()  # 'coarse' is Table 1's coarse-rendering row
     # A different render shading changes the render and everything after it, nothing before.
-    _run(cases["translation"], tmp_path, ov + ["render.shading=official"])
+    _run(cases["rotation"], tmp_path, ov + ["render.shading=official"])
     last = _last_run(read_stage_log(tmp_path), 7)
     assert [last[s] for s in ("mask", "recenter", "reconstruct", "edit", "inpaint")] == ["cached"] * 5
     assert last["render"] == "ran" and last["enhance"] == "ran"
