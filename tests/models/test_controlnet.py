@@ -12,6 +12,8 @@ from sculptjax.errors import InputError
 from sculptjax.models.load_unet import load_controlnet, load_unet
 from test_unet_common import SDXL_SMALL, nchw, nhwc, perturb_, rel_err, sdxl_inputs, torch_added
 
+pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):

@@ -19,6 +19,8 @@ from sculptjax.models.load_unet import load_unet
 from sculptjax.models.lora import init_lora, load_lora, merge_lora, save_lora
 from test_unet_common import SDXL_SMALL, nchw, nhwc, perturb_, rel_err, sdxl_inputs, torch_added
 
+pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+
 
 def _torch_eps(tm, x, t, ctx, added):
     with torch.no_grad():

@@ -20,6 +20,8 @@ CASES = {
     "sdxl_odd": (SDXL_TINY, 2, 10, 14),  # odd latent sizes: upsample to the skip's size
 }
 
+pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+
 
 @pytest.fixture(scope="module")
 def saved(tmp_path_factory):

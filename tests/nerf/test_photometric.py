@@ -2,11 +2,14 @@
 by exact ray-sphere intersection (independent of the volume renderer)."""
 
 import numpy as np
+import pytest
 
 from sculptjax.core.camera import Camera
 from sculptjax.nerf.config import FieldSchema, PhotometricConfig
 from sculptjax.nerf.photometric import psnr, render_eval, train_photometric
 from sculptjax.nerf.volume_render import camera_rays
+
+pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
 
 R = 0.5
 

@@ -17,6 +17,8 @@ from sculptjax.raster import raster_plan, rasterize, interpolate
 
 from tests.raster.reference import compare
 
+pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+
 
 def _bumpy_sphere(count=160):
     m = trimesh.creation.uv_sphere(radius=1.0, count=[count, count])
