@@ -32,9 +32,10 @@ demo: $(STAMP)
 TEST_WORKERS ?= auto
 TEST_DIST ?= loadscope
 # Local runs keep XLA's compiled programs in JAX's persistent compilation cache (.cache/jax), so a
-# second `make test` skips most compilation; CI (CI=true) runs clean, without it.
+# second `make test` skips compilation (every program is kept: most test programs compile in
+# well under a second); CI (CI=true) runs clean, without it.
 ifneq ($(CI),true)
-TEST_CACHE := JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.cache/jax JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.2
+TEST_CACHE := JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.cache/jax JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
 endif
 test: $(STAMP_TEST)
 	HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 $(TEST_CACHE) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist $(TEST_DIST) tests
