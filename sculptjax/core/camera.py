@@ -1,4 +1,4 @@
-"""Pinhole cameras with the conventions of DESIGN.md.
+"""Pinhole cameras with the conventions of docs/architecture.md.
 
 World: right-handed, z up. ``Camera.from_spherical(e, a, d, fovy)`` sits at
 ``d · (cos e cos a, cos e sin a, sin e)`` (degrees; azimuth 0 on +x, turning toward +y), looks at

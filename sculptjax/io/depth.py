@@ -1,6 +1,6 @@
 """Depth maps as float32 EXR, bit-exact (ZIP compression is lossless; inf and NaN survive).
 
-Depth is camera-space z (positive), 0 where nothing is hit (DESIGN.md). The channel is "Z".
+Depth is camera-space z (positive), 0 where nothing is hit (docs/architecture.md). The channel is "Z".
 """
 
 from __future__ import annotations
