@@ -2,6 +2,7 @@
 (UNet, depth ControlNet, VAE, refiner built with diffusers) with blend-in exactness, and the CLI."""
 
 import dataclasses
+import functools
 from pathlib import Path
 
 import jax
@@ -13,6 +14,8 @@ import tiny_sdxl as TS
 from sculptjax.diffusion.enhance import (ABLATIONS, OFFICIAL_NEGATIVE_PROMPT, EnhanceConfig, ablation_config,
                                          select_injection_plan, view_of_azimuth, view_prompts)
 from sculptjax.errors import ConfigError, InputError
+
+pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
 
 
 @pytest.mark.parametrize("az,view", [(0, "front"), (44.9, "front"), (-44.9, "front"), (45, "side"), (90, "side"),
@@ -46,7 +49,9 @@ def test_ablations_and_injection_layer_selection():
         EnhanceConfig(tau_f=1.5)
 
 
+@functools.lru_cache(maxsize=None)
 def _models():
+    """(base, refiner, controlnet) tiny pipelines, built once for the module's tests."""
     from sculptjax.models.pipeline import Component, Pipeline
 
     _, _, (um, up) = TS.tiny_unet(micro=True)

@@ -12,8 +12,9 @@ from PIL import Image
 from sculptjax.errors import MissingWeightsError
 from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
 from sculptjax.pipeline.stages import read_stage_log
-from sculptjax.demo.builtin_cases import write_builtin_cases
 from sculptjax.sweep.cases import load_case_manifest
+
+pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
 
 TESTS = Path(__file__).resolve().parents[1]
 
@@ -26,9 +27,8 @@ def _load(name, path):
 
 
 @pytest.fixture(scope="module")
-def cases(tmp_path_factory):
-    d = tmp_path_factory.mktemp("cases")
-    return {c.category: c for c in load_case_manifest(write_builtin_cases(d, size=64))}
+def cases(builtin_cases):
+    return {c.category: c for c in load_case_manifest(builtin_cases)}
 
 
 def _run(case, run_dir, overrides):
@@ -54,15 +54,16 @@ def test_stops_before_enhance_without_weights_and_keeps_outputs(cases, tmp_path)
 
 def test_rerun_is_cached_and_a_changed_edit_reruns_downstream(cases, tmp_path):
     ov = ["enhance.method=coarse", "evaluate.enabled=false"]
-    _run(cases["translation"], tmp_path, ov)
-    _run(cases["translation"], tmp_path, ov)
+    # the case of the test before: its render program is compiled already
+    _run(cases["rotation"], tmp_path, ov)
+    _run(cases["rotation"], tmp_path, ov)
     log = read_stage_log(tmp_path)
     assert all(s == "cached" for s in _last_run(log, 7).values())
     coarse = tmp_path / "render" / "coarse.png"
     enhanced = tmp_path / "enhance" / "enhanced.png"
     assert coarse.read_bytes() == enhanced.read_bytes()  # 'coarse' is Table 1's coarse-rendering row
     # A different render shading changes the render and everything after it, nothing before.
-    _run(cases["translation"], tmp_path, ov + ["render.shading=albedo"])
+    _run(cases["rotation"], tmp_path, ov + ["render.shading=albedo"])
     last = _last_run(read_stage_log(tmp_path), 7)
     assert [last[s] for s in ("mask", "recenter", "reconstruct", "edit", "inpaint")] == ["cached"] * 5
     assert last["render"] == "ran" and last["enhance"] == "ran"
