@@ -8,7 +8,8 @@ from sculptjax.models.dpt import DPTConfig, DPTForDepthEstimation, load_midas  #
 
 # --- VAE, CLIP text encoders, tokenizer, whole pipelines and SDXL conditioning ---
 from sculptjax.models.vae import (AutoencoderKL, DiagonalGaussian, VAEConfig, from_diffusion_latent,  # noqa: E402
-                                  load_vae, to_diffusion_latent, vae_decode, vae_encode, vae_tiled_decode)
+                                  load_vae, to_diffusion_latent, vae_decode, vae_encode)
+from sculptjax.models.vae_tiling import vae_tiled_decode  # noqa: E402
 from sculptjax.models.clip_text import (CLIPTextConfig, CLIPTextEncoder, CLIPTextOutput,  # noqa: E402
                                         clip_text_forward, load_text_encoder)
 from sculptjax.models.tokenizer import CLIPTokenizer, load_tokenizer  # noqa: E402

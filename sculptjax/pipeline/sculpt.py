@@ -259,10 +259,8 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
                         category=category)
     run_dir = ensure_writable_dir(run_dir)
     console.print(f"sculpt -> {run_dir}")
-    case = {"class": class_name, "category": category}
-    out = SculptResult(Path(run_dir))
-    c = config_to_dict(cfg)
-    files = out.files
+    case, out = {"class": class_name, "category": category}, SculptResult(Path(run_dir))
+    c, files = config_to_dict(cfg), out.files
 
     def stage(name, inputs, fn):
         res = run_stage(run_dir, name, inputs, fn)

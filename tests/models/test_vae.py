@@ -10,8 +10,8 @@ import torch
 from diffusers import AutoencoderKL as TorchVAE
 
 from sculptjax.errors import ConfigError, MissingWeightsError, WeightsError
-from sculptjax.models.vae import (from_diffusion_latent, load_vae, to_diffusion_latent, vae_decode, vae_encode,
-                                  vae_tiled_decode)
+from sculptjax.models.vae import from_diffusion_latent, load_vae, to_diffusion_latent, vae_decode, vae_encode
+from sculptjax.models.vae_tiling import vae_tiled_decode
 
 
 def _rel(a, b):
