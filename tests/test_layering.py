@@ -31,3 +31,26 @@ def test_no_upward_imports_and_no_private_names_across_modules():
             bad += [f"{where} imports the private {n} from {module}" for n in names
                     if n.startswith("_") and not n.startswith("__")]
     assert not bad, "\n".join(bad)
+
+
+def _package(path: Path) -> str:
+    rel = path.relative_to(PKG).parts
+    return rel[0].removesuffix(".py")
+
+
+def test_packages_form_no_import_cycle():
+    """The package map is a hierarchy: no chain of imports (lazy ones too) leads a package back to
+    itself, e.g. demo -> sweep -> demo."""
+    import networkx as nx
+
+    graph = nx.DiGraph()
+    for path in sorted(PKG.rglob("*.py")):
+        src = _package(path)
+        for line, module, _ in _imports(path):
+            parts = module.split(".")
+            if parts[0] == "sculptjax" and len(parts) > 1 and parts[1] != src:
+                graph.add_edge(src, parts[1], where=f"{path.relative_to(PKG.parent).as_posix()}:{line}")
+    cycles = list(nx.simple_cycles(graph))
+    assert not cycles, "\n".join(
+        " -> ".join(f"{c[i]} ({graph.edges[c[i], c[(i + 1) % len(c)]]['where']})" for i in range(len(c)))
+        for c in cycles)
