@@ -27,6 +27,8 @@ import time
 
 import numpy as np
 
+from benchmarks.random_models import SDXL_BASE  # the real SDXL base UNet config
+
 TINY = dict(
     block_out_channels=(32, 64, 128), layers_per_block=2,
     down_block_types=("DownBlock2D", "CrossAttnDownBlock2D", "CrossAttnDownBlock2D"),
@@ -34,16 +36,6 @@ TINY = dict(
     transformer_layers_per_block=(1, 2, 2), attention_head_dim=(1, 2, 4), use_linear_projection=True,
     addition_embed_type="text_time", addition_time_embed_dim=32, projection_class_embeddings_input_dim=256 + 6 * 32,
     cross_attention_dim=256, norm_num_groups=32,
-)
-# stabilityai/stable-diffusion-xl-base-1.0 unet/config.json (computation-relevant keys)
-SDXL_BASE = dict(
-    act_fn="silu", addition_embed_type="text_time", addition_time_embed_dim=256, attention_head_dim=[5, 10, 20],
-    block_out_channels=[320, 640, 1280], cross_attention_dim=2048,
-    down_block_types=["DownBlock2D", "CrossAttnDownBlock2D", "CrossAttnDownBlock2D"], flip_sin_to_cos=True,
-    freq_shift=0, in_channels=4, layers_per_block=2, mid_block_type="UNetMidBlock2DCrossAttn", norm_eps=1e-5,
-    norm_num_groups=32, out_channels=4, projection_class_embeddings_input_dim=2816, sample_size=128,
-    transformer_layers_per_block=[1, 2, 10], up_block_types=["CrossAttnUpBlock2D", "CrossAttnUpBlock2D", "UpBlock2D"],
-    use_linear_projection=True,
 )
 
 
