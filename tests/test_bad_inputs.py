@@ -185,6 +185,21 @@ CLI_CASES = [
     # demo
     ("demo-size-small", "demo --out {out} --size 5", "--size"),
     ("demo-unknown-stage", "demo --out {out} --stages rendr", "rendr"),
+    # rig
+    ("rig-missing-mesh", "rig {d}/nothing.obj --out {out}.json", "nothing.obj"),
+    ("rig-template", "rig {d}/mesh.obj --out {out}.json --template dog", "--template"),
+    ("rig-zero-area", "rig {d}/flat.obj --out {out}.json", "flat.obj"),
+    ("rig-out-not-json", "rig {d}/mesh.obj --out {out}", ".json"),
+    # segment
+    ("segment-missing-image", "segment {d}/nothing.png --out {out}", "nothing.png"),
+    ("segment-text-image", "segment {d}/text.png --out {out}", "text.png"),
+    ("segment-point-one-number", "segment {d}/img.png --point 3 --out {out}", "--point"),
+    ("segment-box-text", "segment {d}/img.png --box a,b,c,d --out {out}", "--box"),
+    # editor: checked before the server starts
+    ("editor-missing-mesh", "editor {d}/nothing.obj --out {out}", "nothing.obj"),
+    ("editor-zero-area", "editor {d}/flat.obj --out {out}", "flat.obj"),
+    ("editor-missing-edit", "editor {d}/mesh.obj --edit {d}/nothing.yaml --out {out}", "nothing.yaml"),
+    ("editor-port", "editor {d}/mesh.obj --port 70000 --out {out}", "--port"),
 ]
 
 

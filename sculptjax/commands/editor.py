@@ -55,14 +55,14 @@ def run(args) -> int:
     from sculptjax.deform import auto_rig
     from sculptjax.editor import EditorApp, initial_state, load_edit_text, load_inputs
     from sculptjax.errors import InputError
-    from sculptjax.io.atomic import ensure_writable_dir
+    from sculptjax.io.atomic import check_output_dir, ensure_writable_dir
 
     if not 16 <= args.size <= 2048:
         raise InputError(f"--size must be in 16..2048, got {args.size}")
     if not 1 <= args.port <= 65535:
         raise InputError(f"--port must be in 1..65535, got {args.port}")
     inputs = load_inputs(args.input, args.skeleton)
-    out = ensure_writable_dir(args.out)
+    check_output_dir(args.out)
     state = initial_state(inputs.mesh, inputs.skeleton, source=str(inputs.mesh_path))
     if args.edit is not None:
         from pathlib import Path
@@ -74,6 +74,7 @@ def run(args) -> int:
         if state.error is not None:
             raise InputError(state.error)
     check_port_free(args.host, args.port)
+    out = ensure_writable_dir(args.out)  # only once every input is known good
     print(f"sculptjax editor: {inputs.mesh_path} ({inputs.mesh.num_faces} faces), "
           f"skeleton: {inputs.skeleton_path or 'none'}; preparing the first render ...", flush=True)
     app = EditorApp(state, out, size=args.size)

@@ -189,8 +189,11 @@ def _parse_camera(cam_node, cam, source: str) -> Dict[str, float]:
     return {k: float(v) for k, v in cam.items()}
 
 
-def parse_edit_spec(text: str, source: str = "<edit spec>", base_dir=None) -> EditSpec:
-    """Parse YAML text into an EditSpec; every error names ``source:line``."""
+def parse_edit_spec(text: str, source: str = "<edit spec>", base_dir=None, *, allow_empty: bool = False) -> EditSpec:
+    """Parse YAML text into an EditSpec; every error names ``source:line``.
+
+    A spec must list at least one edit (a spec that does nothing is a user error);
+    ``allow_empty`` accepts ``edits: []``, the editor's document before its first edit."""
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
         if root is not None:
@@ -218,7 +221,7 @@ def parse_edit_spec(text: str, source: str = "<edit spec>", base_dir=None) -> Ed
         if "camera" in data:
             cam_node = next(vn for kn, vn in root.value if kn.value == "camera")
             camera = _parse_camera(cam_node, data["camera"], source)
-    if not isinstance(ops_data, list) or not ops_data:
+    if not isinstance(ops_data, list) or (not ops_data and not allow_empty):
         line = ops_node.start_mark.line + 1
         raise ConfigError(f"{source}:{line}: edits must be a non-empty list of operations like "
                           "{op: rotate, degrees: 42}")

@@ -260,7 +260,7 @@ def _absolute_files(edit: Dict[str, Any], base_dir) -> Dict[str, Any]:
 def load_edit_text(state: EditorState, text: str, source: str = "<edit spec>", base_dir=None) -> EditorState:
     """Replace the edit list (and camera) by an edit-spec YAML; errors carry ``source:line``.
     File names inside it are relative to ``base_dir`` (the spec's folder)."""
-    spec = parse_edit_spec(text, source=source)
+    spec = parse_edit_spec(text, source=source, allow_empty=True)
     sk = state.doc.skeleton
     for op in spec.ops:
         if op.op == "pose":

@@ -89,4 +89,4 @@ def spec_text(doc: Document, skeleton_file: Optional[str] = None) -> str:
 
 def document_spec(doc: Document, source: str = "<editor>") -> EditSpec:
     """The document as a parsed EditSpec, exactly what ``load_edit_spec`` gives for its export."""
-    return parse_edit_spec(spec_text(doc), source=source)
+    return parse_edit_spec(spec_text(doc), source=source, allow_empty=True)

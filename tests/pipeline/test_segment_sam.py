@@ -117,7 +117,7 @@ def test_sculpt_mask_stage_records_the_method(folder, tmp_path, no_cache):
     img, _ = _photo()
     path, edit = tmp_path / "photo.png", tmp_path / "edit.yaml"
     Image.fromarray((img * 255).astype(np.uint8)).save(path)
-    edit.write_text("ops: []\n")  # never read: the run stops after the mask
+    edit.write_text("edits: [{op: rotate, degrees: 42}]\n")  # applied never: the run stops after the mask
     for overrides, want in (([f"mask.weights={folder}", "mask.point=[50,25]"], "sam"), ([], "classical")):
         run = tmp_path / want
         cfg = load_pipeline_config(None, ["stop_after=mask"] + overrides)

@@ -148,7 +148,9 @@ def test_cli_render_writes_outputs(tmp_path):
     assert np.all(depth[mask] > 2.4) and np.all(depth[~mask] == 0)
     assert (out / "rgb.png").exists() and (out / "control_depth.png").exists()
     assert main(["render", str(tmp_path / "missing.obj"), "--out", str(out)]) == 2
-    assert main(["render", str(path), "--size", "0", "--out", str(out)]) == 2
+    with pytest.raises(SystemExit) as e:  # an option out of range is argparse's one-line error
+        main(["render", str(path), "--size", "0", "--out", str(out)])
+    assert e.value.code == 2
 
 
 def test_demo_stage_render(tmp_path):
