@@ -6,7 +6,7 @@ from sculptjax.pipeline.config import PipelineConfig
 from sculptjax.pipeline.enhance_fn import TRACED_KNOBS, EnhanceFn, make_enhance_fn, program_settings, run_enhance_fn
 from sculptjax.pipeline.enhance_images import (EnhancedImage, enhance_photo, enhance_photo_grid, image_latent,
                                                prompt_conds)
-from sculptjax.pipeline.enhance_models import (SDXL_FOLDERS, EnhanceWeights, find_enhance_weights,
+from sculptjax.pipeline.enhance_models import (SDXL_FOLDERS, EnhanceCache, EnhanceWeights, find_enhance_weights,
                                                load_enhance_weights, train_photo_lora)
 from sculptjax.pipeline.group import GROUPED_KEYS, sculpt_group, traced_group_key
 from sculptjax.pipeline.recenter import Recenter, apply_recenter, photo_camera, recenter_params
@@ -20,7 +20,7 @@ __all__ = [
     "EnhancedImage", "enhance_photo", "enhance_photo_grid", "image_latent", "prompt_conds", "TRACED_KNOBS",
     "EnhanceFn", "make_enhance_fn", "run_enhance_fn", "program_settings",
     # the enhancement's model folders, loading, the photo's LoRA
-    "SDXL_FOLDERS", "EnhanceWeights", "find_enhance_weights", "load_enhance_weights", "train_photo_lora",
+    "SDXL_FOLDERS", "EnhanceWeights", "EnhanceCache", "find_enhance_weights", "load_enhance_weights", "train_photo_lora",
     # object masks and recentring
     "segment", "segment_clean_background", "find_sam", "object_mask",
     "Recenter", "apply_recenter", "photo_camera", "recenter_params",

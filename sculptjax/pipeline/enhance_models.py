@@ -13,7 +13,8 @@ import numpy as np
 
 from sculptjax.errors import MissingWeightsError
 
-__all__ = ["SDXL_FOLDERS", "EnhanceWeights", "find_enhance_weights", "load_enhance_weights", "train_photo_lora"]
+__all__ = ["SDXL_FOLDERS", "EnhanceWeights", "EnhanceCache", "find_enhance_weights", "load_enhance_weights",
+           "train_photo_lora"]
 
 SDXL_FOLDERS = {
     "base": ("stable-diffusion-xl-base-1.0", "stabilityai/stable-diffusion-xl-base-1.0", "SDXL base pipeline"),
@@ -64,6 +65,44 @@ def load_enhance_weights(found: Dict[str, Path]) -> EnhanceWeights:
     controlnet = Component(*load_controlnet(found["controlnet"])) if "controlnet" in found else None
     refiner = load_pipeline(found["refiner"]) if "refiner" in found else None
     return EnhanceWeights(base, controlnet, refiner)
+
+
+class EnhanceCache:
+    """Loaded enhancement models and their compiled programs, kept by the caller across runs.
+
+    Pass one to ``sculpt(..., enhance_cache=...)`` (or ``sculpt_group``) for several runs in one
+    process: each set of model folders is loaded once and each program (``make_enhance_fn``, one per
+    ``program_settings`` and device count) built once, so a run with another traced knob
+    (``tau_f``, ...), photo or seed neither reloads the weights nor recompiles. Folders are read
+    when first asked for: make a new cache after changing their files.
+    """
+
+    def __init__(self):
+        self._weights: Dict[tuple, EnhanceWeights] = {}
+        self._fns: Dict[tuple, object] = {}
+
+    def weights(self, found: Dict[str, Path]) -> EnhanceWeights:
+        """``load_enhance_weights(found)``, loaded on the first call for these folders."""
+        key = self._folders(found)
+        if key not in self._weights:
+            self._weights[key] = load_enhance_weights(found)
+        return self._weights[key]
+
+    def enhance_fn(self, found: Dict[str, Path], cfg, devices=None):
+        """The ``EnhanceFn`` of the models in ``found`` for ``cfg`` (an EnhanceConfig) on ``devices``."""
+        import json
+
+        from sculptjax.pipeline.enhance_fn import make_enhance_fn, program_settings
+
+        key = (self._folders(found), json.dumps(program_settings(cfg), sort_keys=True, default=str), repr(devices))
+        if key not in self._fns:
+            m = self.weights(found)
+            self._fns[key] = make_enhance_fn(m.base, cfg, controlnet=m.controlnet, refiner=m.refiner, devices=devices)
+        return self._fns[key]
+
+    @staticmethod
+    def _folders(found: Dict[str, Path]) -> tuple:
+        return tuple(sorted((k, str(Path(v).resolve())) for k, v in found.items()))
 
 
 def train_photo_lora(base, photo: np.ndarray, cfg, dcfg, devices=None):

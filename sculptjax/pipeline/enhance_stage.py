@@ -19,7 +19,8 @@ from sculptjax.pipeline.config import PipelineConfig
 __all__ = ["stage_enhance", "enhance_weights", "enhance_params", "enhance_inputs", "resize_image"]
 
 
-def stage_enhance(cfg, case, files, enhanced=None):
+def stage_enhance(cfg, case, files, enhanced=None, cache=None):
+    """The stage function; ``cache`` (an ``EnhanceCache``, or None) keeps the models and program."""
     def fn(d: Path):
         if enhanced is not None:  # computed by a grouped (vmapped) call of the sweep runner
             return {"enhanced": save_image(d / "enhanced.png", enhanced)}, {"method": cfg.enhance.method,
@@ -27,10 +28,11 @@ def stage_enhance(cfg, case, files, enhanced=None):
         if cfg.enhance.method == "coarse":
             coarse, _ = load_image(files["coarse"])
             return {"enhanced": save_image(d / "enhanced.png", coarse)}, {"method": "coarse"}
-        kwargs, params, size = enhance_inputs(cfg, case, files, d)
+        kwargs, params, size = enhance_inputs(cfg, case, files, d, cache)
         from sculptjax.pipeline.enhance_images import enhance_photo
 
-        res = enhance_photo(cfg=params, devices=cfg.devices, **kwargs)
+        fn_ = None if cache is None else cache.enhance_fn(enhance_weights(cfg, params), params, cfg.devices)
+        res = enhance_photo(cfg=params, devices=cfg.devices, enhance_fn=fn_, **kwargs)
         img = res.image if res.image.shape[:2] == size else resize_image(res.image, size[::-1])
         return {"enhanced": save_image(d / "enhanced.png", img)}, {"method": cfg.enhance.method, "prompt": res.prompt}
     return fn
@@ -54,16 +56,18 @@ def enhance_params(cfg: PipelineConfig, case: dict):
     return dataclasses.replace(p, **over)
 
 
-def enhance_inputs(cfg: PipelineConfig, case: dict, files: Dict[str, str], d: Path):
-    """Load the models and the stage's images at ``cfg.enhance.size``: (keyword arguments of
-    ``enhance_photo`` but ``cfg``, the run's EnhanceConfig, the photo's (H, W))."""
+def enhance_inputs(cfg: PipelineConfig, case: dict, files: Dict[str, str], d: Path, cache=None):
+    """Load the models (or take them from ``cache``, an ``EnhanceCache``) and the stage's images at
+    ``cfg.enhance.size``: (keyword arguments of ``enhance_photo`` but ``cfg``, the run's
+    EnhanceConfig, the photo's (H, W))."""
     from PIL import Image
 
     from sculptjax.diffusion.dreambooth import DreamBoothConfig, load_dreambooth_lora, save_dreambooth_lora
     from sculptjax.pipeline.enhance_models import load_enhance_weights, train_photo_lora
 
     params = enhance_params(cfg, case)
-    models = load_enhance_weights(enhance_weights(cfg, params))
+    found = enhance_weights(cfg, params)
+    models = load_enhance_weights(found) if cache is None else cache.weights(found)
     photo, _ = load_image(files["image"])
     S = cfg.enhance.size
 

@@ -20,7 +20,7 @@ from rich.console import Console
 
 from sculptjax.config import config_hash, config_to_dict
 from sculptjax.pipeline.enhance_fn import TRACED_KNOBS
-from sculptjax.pipeline.enhance_stage import enhance_inputs, enhance_params, resize_image
+from sculptjax.pipeline.enhance_stage import enhance_inputs, enhance_params, enhance_weights, resize_image
 from sculptjax.pipeline.sculpt import STAGES, load_pipeline_config, sculpt
 
 __all__ = ["traced_group_key", "sculpt_group", "GROUPED_KEYS"]
@@ -60,11 +60,13 @@ def _copy_stages(src: Path, dst: Path, names) -> None:
         (dst / name / "stage.json").write_text(json.dumps(d, indent=1, default=str))
 
 
-def sculpt_group(case: dict, overrides: Sequence[Sequence[str]], base: Optional[str], run_dirs) -> List[dict]:
+def sculpt_group(case: dict, overrides: Sequence[Sequence[str]], base: Optional[str], run_dirs,
+                 enhance_cache=None) -> List[dict]:
     """Run the pipeline for runs differing only in traced knobs; their metrics, in order.
 
     ``case``: a case dict (``Case.to_dict()``); ``overrides[i]`` and ``run_dirs[i]``: run i's
-    overrides on ``base`` and folder. Raises ValueError when the runs are not one group.
+    overrides on ``base`` and folder; ``enhance_cache``: see ``sculpt``.
+    Raises ValueError when the runs are not one group.
     """
     cfgs = [load_pipeline_config(base, o) for o in overrides]
     keys = {_group_key(case, c) for c in cfgs}
@@ -83,9 +85,11 @@ def sculpt_group(case: dict, overrides: Sequence[Sequence[str]], base: Optional[
 
     case_d = {"class": case["class"], "category": case.get("category", "")}
     (run_dirs[0] / "enhance").mkdir(exist_ok=True)
-    kwargs, params, size = enhance_inputs(cfgs[0], case_d, first.files, run_dirs[0] / "enhance")
+    kwargs, params, size = enhance_inputs(cfgs[0], case_d, first.files, run_dirs[0] / "enhance", enhance_cache)
     knobs = {k: [float(getattr(enhance_params(c, case_d), k)) for c in cfgs] for k in TRACED_KNOBS}
-    images = enhance_photo_grid(knobs=knobs, cfg=params, devices=cfgs[0].devices, **kwargs)
+    fn = None if enhance_cache is None else enhance_cache.enhance_fn(enhance_weights(cfgs[0], params), params,
+                                                                     cfgs[0].devices)
+    images = enhance_photo_grid(knobs=knobs, cfg=params, devices=cfgs[0].devices, enhance_fn=fn, **kwargs)
     out = []
     for c, d, im in zip(cfgs, run_dirs, images):
         img = im.image if im.image.shape[:2] == tuple(size) else resize_image(im.image, tuple(size)[::-1])

@@ -246,12 +246,14 @@ def check_sculpt_inputs(image, edit, *, mask=None, mesh=None, skeleton=None, bac
 
 def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=None, mesh=None,
            skeleton=None, background=None, category: str = "", console: Console | None = None,
-           enhanced: Optional[np.ndarray] = None) -> SculptResult:
+           enhanced: Optional[np.ndarray] = None, enhance_cache=None) -> SculptResult:
     """Run the pipeline on one photo into ``run_dir``; cached stages are skipped.
 
     ``enhanced`` (H, W, 3), when given, is what the enhance stage writes instead of running the
     models: the sweep runner computes it for a group of runs in one vmapped call
     (``pipeline.group``); it must be what ``cfg`` would produce, as the stage's hash says so.
+    ``enhance_cache`` (an ``EnhanceCache``), when given, keeps the enhancement's loaded models and
+    compiled program for the caller's next runs (another tau, photo or seed: no reload, no recompile).
     Raises MissingWeightsError when a stage's weights are missing (after writing what was done).
     """
     console = console or Console(stderr=True)
@@ -307,7 +309,7 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
         if cfg.enhance.method != "coarse" and enhanced is None:
             enhance_weights(cfg, enhance_params(cfg, case))  # stop *before* the stage
         en = stage("enhance", {"render": rd.digest, "photo": m.digest, "case": case, "cfg": c["enhance"]},
-                   stage_enhance(cfg, case, files, enhanced))
+                   stage_enhance(cfg, case, files, enhanced, enhance_cache))
         files.update(en.files)
         if done("enhance") or not cfg.evaluate.enabled:
             return out

@@ -10,6 +10,7 @@ import pytest
 from PIL import Image
 
 from sculptjax.errors import MissingWeightsError
+from sculptjax.pipeline.enhance_models import EnhanceCache
 from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
 from sculptjax.pipeline.stages import read_stage_log
 from sculptjax.sweep.cases import load_case_manifest
@@ -31,11 +32,18 @@ def cases(builtin_cases):
     return {c.category: c for c in load_case_manifest(builtin_cases)}
 
 
-def _run(case, run_dir, overrides):
+@pytest.fixture(scope="module")
+def enhance_cache():
+    """One EnhanceCache for the module: the tiny models are loaded and their one-setting program
+    compiled once, by the first enhanced run; later runs with other traced knobs reuse both."""
+    return EnhanceCache()
+
+
+def _run(case, run_dir, overrides, cache=None):
     cfg = load_pipeline_config(None, overrides)
     return sculpt(case.image, class_name=case.class_name, edit=case.edit, cfg=cfg, run_dir=run_dir,
                   mask=case.mask, mesh=case.mesh, skeleton=case.skeleton, background=case.background,
-                  category=case.category)
+                  category=case.category, enhance_cache=cache)
 
 
 def _last_run(log, stages):
@@ -88,19 +96,20 @@ def tiny_weights(tmp_path_factory):
     return root
 
 
-def test_full_pipeline_with_tiny_models_and_tau_change_reruns_only_enhancement(cases, tiny_weights, tmp_path):
+def test_full_pipeline_with_tiny_models_and_tau_change_reruns_only_enhancement(cases, tiny_weights, enhance_cache,
+                                                                               tmp_path):
     w = tiny_weights
     ov = [f"enhance.weights={w}", "enhance.size=32", "enhance.params.num_inference_steps=4",
           "enhance.params.use_refiner=false", "enhance.params.mask_dilation=3",
           f"evaluate.dino={w / 'dino'}", f"evaluate.clip={w / 'clip'}", f"evaluate.midas={w / 'midas'}"]
-    res = _run(cases["pose"], tmp_path, ov)
+    res = _run(cases["pose"], tmp_path, ov, enhance_cache)
     assert set(res.metrics) == {"dino", "clip_i", "d_rmse"}
     assert all(np.isfinite(v) for v in res.metrics.values())
     assert -1.0 <= res.metrics["dino"] <= 1.0 and res.metrics["d_rmse"] >= 0.0
     first = _last_run(read_stage_log(tmp_path), 8)
     assert set(first.values()) == {"ran"}
     enhanced = (tmp_path / "enhance" / "enhanced.png").read_bytes()
-    _run(cases["pose"], tmp_path, ov + ["enhance.params.tau_f=0.6"])
+    _run(cases["pose"], tmp_path, ov + ["enhance.params.tau_f=0.6"], enhance_cache)  # tau_f is traced: no recompile
     second = _last_run(read_stage_log(tmp_path), 8)
     before = ("mask", "recenter", "reconstruct", "edit", "inpaint", "render")
     assert [second[s] for s in before] == ["cached"] * len(before)
@@ -120,7 +129,8 @@ def _run_metrics(run_dir):
     return json.loads((run_dir / "evaluate" / "metrics.json").read_text())
 
 
-def test_sweep_over_traced_knobs_is_one_vmapped_enhancement(cases, tiny_weights, tmp_path, monkeypatch):
+def test_sweep_over_traced_knobs_is_one_vmapped_enhancement(cases, tiny_weights, enhance_cache, tmp_path,
+                                                            monkeypatch):
     """A tau grid runs as one enhance_photo_grid call whose images equal separate runs', and a plain
     re-run of a grouped run finds its enhance stage cached (the same hash)."""
     import importlib
@@ -155,9 +165,9 @@ def test_sweep_over_traced_knobs_is_one_vmapped_enhancement(cases, tiny_weights,
         assert rec["summary"]["grouped"] and Path(rec["files"]["enhanced"]).parent == d / "enhance"
         a = np.asarray(Image.open(d / "enhance" / "enhanced.png"), np.float32)
         images.append(a)
-        if k == 1:  # the run away from the defaults, on its own (one more compilation: batch 1)
+        if k == 1:  # the run away from the defaults, on its own (the cache's batch-1 program)
             separate = tmp_path / "separate" / r["run_id"]
-            _run(cases["rotation"], separate, list(r["overrides"]))
+            _run(cases["rotation"], separate, list(r["overrides"]), enhance_cache)
             b = np.asarray(Image.open(separate / "enhance" / "enhanced.png"), np.float32)
             assert np.abs(a - b).max() <= 1.0  # vmapped matmuls round differently: one 8-bit level at most
         _run(cases["rotation"], d, list(r["overrides"]))
