@@ -80,14 +80,21 @@ def test_rerun_is_cached_and_a_changed_edit_reruns_downstream(cases, tmp_path):
 @pytest.fixture(scope="module")
 def tiny_weights(tmp_path_factory):
     """DIR/stable-diffusion-xl-base-1.0 (tiny SDXL pipeline), DIR/controlnet-depth-sdxl-1.0, and tiny
-    DINO / CLIP / MiDaS folders, all random, saved by diffusers / transformers."""
-    from diffusers import ControlNetModel
+    DINO / CLIP / MiDaS folders, all random, saved by diffusers / transformers.
+
+    The UNet is the loader tests' tiny one with one layer per block: the runs test plumbing, and each
+    layer costs compile time in every enhancement program (the inversion, PnP and ControlNet all
+    trace it); the injection sites (up_blocks.0 resnets, up_blocks attn1) are still there."""
+    from diffusers import ControlNetModel, UNet2DConditionModel
 
     root = tmp_path_factory.mktemp("weights")
     loader = _load("_tiny_sdxl_builder", TESTS / "models" / "test_pipeline_loader.py")
     pipe = loader.build_tiny_sdxl(root / "stable-diffusion-xl-base-1.0")
+    unet = UNet2DConditionModel.from_config({**pipe.unet.config, "layers_per_block": 1,
+                                              "transformer_layers_per_block": 1})
+    unet.save_pretrained(root / "stable-diffusion-xl-base-1.0" / "unet")
     # the tiny VAE downsamples by 2, so the condition embedding must too (two levels: one stride-2 conv)
-    cn = ControlNetModel.from_unet(pipe.unet, conditioning_embedding_out_channels=(8, 16))
+    cn = ControlNetModel.from_unet(unet, conditioning_embedding_out_channels=(8, 16))
     cn.save_pretrained(root / "controlnet-depth-sdxl-1.0")
     h = _load("_tiny_metric_helpers", TESTS / "metrics" / "helpers.py")
     h.vit_folder(root / "dino")
