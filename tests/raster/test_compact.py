@@ -1,6 +1,8 @@
 """Compaction of the candidate triangles (plan.compact): same image as without it, overflow runs
 further passes and never drops a triangle, gradients agree, the candidate test is a superset."""
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -41,34 +43,56 @@ def test_plan_compacts_only_where_it_pays(bumpy, views):
     assert raster_plan(views, f, RES, cull_backfaces=True, compact=False).compact == 0
 
 
-def test_compacted_fragments_equal_uncompacted(bumpy, views):
+@partial(jax.jit, static_argnames=("plan",))
+def _fragments_and_gradient(pos, faces, attr, plan):
+    """Culled fragments (with derivatives) of every view and the gradient with respect to pos of
+    a loss on the attributes interpolated with them: one program per plan."""
+    def loss(p):
+        frags = rasterize(p, faces, RES, plan=plan, cull_backfaces=True, derivatives=True)
+        return jnp.sum(interpolate(attr, frags, faces) ** 2), frags
+
+    grad, frags = jax.grad(loss, has_aux=True)(pos)
+    return frags, grad
+
+
+@pytest.fixture(scope="module")
+def compacted(bumpy, views):
+    """Fragments and gradients of the views without compaction, with the measured compaction
+    capacity and with one far too small (two or three passes per view), computed once: the
+    fragment and the gradient tests compare the same three runs."""
     v, f = bumpy
     plan = raster_plan(views, f, RES, cull_backfaces=True)
-    tight = plan._replace(compact=int(0.3 * plan.compact))  # two or three passes per view
-    ref = rasterize(views, f, RES, plan=plan._replace(compact=0), cull_backfaces=True, derivatives=True)
-    for p in (plan, tight):
-        got = rasterize(views, f, RES, plan=p, cull_backfaces=True, derivatives=True)
+    attr = jnp.asarray(np.random.default_rng(0).random((v.shape[0], 2)), jnp.float32)
+    plans = {"off": plan._replace(compact=0), "measured": plan,
+             "tight": plan._replace(compact=int(0.3 * plan.compact))}
+    return {k: _fragments_and_gradient(views, f, attr, p) for k, p in plans.items()}
+
+
+def test_compacted_fragments_equal_uncompacted(compacted):
+    ref = compacted["off"][0]
+    for name in ("measured", "tight"):
+        got = compacted[name][0]
         np.testing.assert_array_equal(np.asarray(got.tri_id), np.asarray(ref.tri_id))
         np.testing.assert_array_equal(np.asarray(got.zw), np.asarray(ref.zw))
         np.testing.assert_allclose(np.asarray(got.bary), np.asarray(ref.bary), atol=1e-6)
         np.testing.assert_allclose(np.asarray(got.bary_db), np.asarray(ref.bary_db), rtol=1e-4,
                                    atol=1e-6 * float(np.abs(np.asarray(ref.bary_db)).max()))
     assert int(ref.spilled.max()) == 0
-    assert int(rasterize(views, f, RES, plan=tight, cull_backfaces=True).spilled.min()) > 0
+    assert int(compacted["tight"][0].spilled.min()) > 0
 
 
-def test_compaction_overflow_keeps_gradients(bumpy, views):
-    v, f = bumpy
-    plan = raster_plan(views, f, RES, cull_backfaces=True)
-    attr = jnp.asarray(np.random.default_rng(0).random((v.shape[0], 2)), jnp.float32)
+def test_compaction_overflow_keeps_gradients(compacted):
+    ref = np.asarray(compacted["off"][1])
+    for name in ("measured", "tight"):
+        g = np.asarray(compacted[name][1])
+        np.testing.assert_allclose(g, ref, rtol=1e-4, atol=1e-5 * float(np.abs(ref).max()))
 
-    def loss(p, pl):
-        return jnp.sum(interpolate(attr, rasterize(p, f, RES, plan=pl, cull_backfaces=True), f) ** 2)
 
-    ref = jax.grad(loss)(views[0], plan._replace(compact=0))
-    for p in (plan, plan._replace(compact=int(0.3 * plan.compact))):
-        g = jax.grad(loss)(views[0], p)
-        np.testing.assert_allclose(np.asarray(g), np.asarray(ref), rtol=1e-4, atol=1e-5 * float(jnp.abs(ref).max()))
+@partial(jax.jit, static_argnames=("cull",))
+def _valid_and_candidates(pos, faces, cull):
+    """The triangles the setup keeps at 37 x 53 pixels and the candidates, in one program per
+    culling mode (the trials share their shapes)."""
+    return triangle_setup(pos, faces, 37, 53, cull).valid[:-1], candidates(pos, faces, cull)
 
 
 def test_candidates_contain_every_triangle_the_setup_keeps():
@@ -84,8 +108,7 @@ def test_candidates_contain_every_triangle_the_setup_keeps():
         pos = jnp.asarray(np.concatenate([xy * np.abs(w), z * np.abs(w), w], 2).reshape(3 * F, 4), jnp.float32)
         faces = jnp.arange(3 * F, dtype=jnp.int32).reshape(F, 3)
         for cull in (False, True):
-            valid = np.asarray(triangle_setup(pos, faces, 37, 53, cull).valid[:-1])
-            cand = np.asarray(candidates(pos, faces, cull))
+            valid, cand = (np.asarray(a) for a in _valid_and_candidates(pos, faces, cull))
             assert not np.any(valid & ~cand), (trial, cull)
             if cull:
                 assert cand.mean() < 0.8

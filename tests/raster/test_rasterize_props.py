@@ -1,5 +1,7 @@
 """Properties of rasterize: batching, vmap/grad, plan overflow, no re-compilation, culling, bad input."""
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,6 +14,8 @@ from sculptjax.raster import MAX_RESOLUTION, RasterPlan, WINDOWS, interpolate, r
 from sculptjax.raster.rasterize import _rasterize_jit
 
 RES = 64
+# Tests share the sphere, RES and the plan of ``views``: the batched and the single-view rasterize
+# programs each compile once for the module.
 
 
 @pytest.fixture(scope="module")
@@ -27,6 +31,17 @@ def views(sphere):
                                        fovy_range=(25.0, 35.0), width=RES)
     pos = jax.vmap(lambda c: c.to_clip(v))(cams)
     return pos, raster_plan(pos, f, RES, headroom=2.0)
+
+
+@partial(jax.jit, static_argnames=("plan",))
+def _vmap_and_grads(pos, faces, attr, plan):
+    """bary via vmap, the gradient of a loss over all views, and the per-view gradients via vmap:
+    one program (eager grad would compile its forward, linearised and transposed parts apart)."""
+    def loss(p):
+        return jnp.sum(interpolate(attr, rasterize(p, faces, RES, plan=plan), faces) ** 2)
+
+    via_vmap = jax.vmap(lambda p: rasterize(p, faces, RES, plan=plan).bary)(pos)
+    return via_vmap, jax.grad(loss)(pos), jax.vmap(jax.grad(lambda p: loss(p[None])))(pos)
 
 
 def test_batch_of_8_views_equals_single_views(sphere, views):
@@ -49,17 +64,11 @@ def test_vmap_and_grad_compose(sphere, views):
     v, f = sphere
     pos, plan = views
     attr = jnp.asarray(np.random.default_rng(0).random((v.shape[0], 2)), jnp.float32)
-    via_vmap = jax.vmap(lambda p: rasterize(p, f, RES, plan=plan).bary)(pos)
+    via_vmap, g, gv = _vmap_and_grads(pos, f, attr, plan)
     np.testing.assert_allclose(np.asarray(via_vmap), np.asarray(rasterize(pos, f, RES, plan=plan).bary),
                                atol=1e-6)
-
-    def loss(p):
-        return jnp.sum(interpolate(attr, rasterize(p, f, RES, plan=plan), f) ** 2)
-
-    g = jax.grad(loss)(pos)
     assert g.shape == pos.shape and np.all(np.isfinite(np.asarray(g)))
     assert float(jnp.abs(g).sum()) > 0
-    gv = jax.vmap(jax.grad(lambda p: loss(p[None])))(pos)
     # the per-triangle gradients are sums in scatter order, which vmap and lax.map differ in
     np.testing.assert_allclose(np.asarray(gv), np.asarray(g), rtol=1e-4, atol=1e-5 * float(jnp.abs(g).max()))
 
@@ -68,8 +77,8 @@ def test_overflowing_plan_spills_and_stays_exact(sphere, views):
     v, f = sphere
     pos, plan = views
     tiny = RasterPlan((8,) * len(WINDOWS), big_chunk=16)  # far too small: most triangles spill
-    a = rasterize(pos[:2], f, RES, plan=plan)
-    b = rasterize(pos[:2], f, RES, plan=tiny)
+    a = rasterize(pos, f, RES, plan=plan)  # all views: the batched program of the other tests
+    b = rasterize(pos, f, RES, plan=tiny)
     assert int(a.spilled.max()) == 0 and int(b.spilled.min()) > 100
     np.testing.assert_array_equal(np.asarray(a.tri_id), np.asarray(b.tri_id))
     np.testing.assert_allclose(np.asarray(a.zw), np.asarray(b.zw), atol=1e-6)
@@ -120,29 +129,31 @@ def test_no_recompilation_when_camera_or_vertices_change(sphere, views):
     assert _rasterize_jit._cache_size() == n0
 
 
-def test_backface_culling_and_winding(sphere):
+def test_backface_culling_and_winding(sphere, views):
     v, f = sphere
+    plan = views[1]  # one plan for all four calls: two programs (culling on and off)
     cam = Camera.from_spherical(20.0, 40.0, 3.5, 30.0, width=RES)
     p = cam.to_clip(v)
-    both = rasterize(p, f, RES)
-    culled = rasterize(p, f, RES, cull_backfaces=True)
+    both = rasterize(p, f, RES, plan=plan)
+    culled = rasterize(p, f, RES, plan=plan, cull_backfaces=True)
     np.testing.assert_array_equal(np.asarray(both.tri_id), np.asarray(culled.tri_id))
     # Reversed winding + culling keeps the far hemisphere's inside: same silhouette, deeper.
-    flipped = rasterize(p, f[:, ::-1], RES, cull_backfaces=True)
+    flipped = rasterize(p, f[:, ::-1], RES, plan=plan, cull_backfaces=True)
     hit, hit_f = np.asarray(both.tri_id) >= 0, np.asarray(flipped.tri_id) >= 0
     assert np.mean(hit != hit_f) < 0.01
     common = hit & hit_f
     assert np.all(np.asarray(flipped.zw)[common] > np.asarray(both.zw)[common])
-    unculled = rasterize(p, f[:, ::-1], RES)  # without culling the winding does not matter
+    unculled = rasterize(p, f[:, ::-1], RES, plan=plan)  # without culling the winding does not matter
     np.testing.assert_array_equal(np.asarray(unculled.tri_id), np.asarray(both.tri_id))
 
 
-def test_degenerate_triangles_are_ignored(sphere):
+def test_degenerate_triangles_are_ignored(sphere, views):
     v, f = sphere
+    plan = views[1]
     cam = Camera.from_spherical(0.0, 0.0, 3.5, 30.0, width=RES)
     extra = jnp.array([[0, 0, 0], [1, 1, 2], [5, 5, 5]], jnp.int32)  # zero-area faces
-    base = rasterize(cam.to_clip(v), f, RES)
-    more = rasterize(cam.to_clip(v), jnp.concatenate([f, extra]), RES)
+    base = rasterize(cam.to_clip(v), f, RES, plan=plan)
+    more = rasterize(cam.to_clip(v), jnp.concatenate([f, extra]), RES, plan=plan)
     np.testing.assert_array_equal(np.asarray(base.tri_id), np.asarray(more.tri_id))
     assert np.all(np.isfinite(np.asarray(more.bary)))
 
@@ -204,21 +215,29 @@ def test_depth_keys_order_as_depth_then_highest_id_and_decode_exactly():
     assert np.all(ids[by_key][1:][same] <= ids[by_key][:-1][same])
 
 
-def test_setup_without_homogeneous_form_is_the_same_when_no_vertex_needs_it():
+@partial(jax.jit, static_argnames=("height", "width"))
+def _setups(pos, faces, height, width):
+    """needs_homogeneous and the triangle setup with and without the homogeneous form, as the
+    rasterizer computes them (compiled: one program per set, where eager ops compile one by one
+    for every new shape)."""
     from sculptjax.raster.clip import needs_homogeneous, triangle_setup
 
+    return (needs_homogeneous(pos), triangle_setup(pos, faces, height, width),
+            triangle_setup(pos, faces, height, width, homogeneous=False))
+
+
+def test_setup_without_homogeneous_form_is_the_same_when_no_vertex_needs_it():
     rng = np.random.default_rng(4)
     checked = needed = 0
     for trial in range(1, 9):  # trial 5: vertices behind the eye
         pos, faces, hw = _random_triangles(rng, trial)
         p = np.asarray(pos)
-        need = bool(needs_homogeneous(jnp.asarray(pos)))
+        need, full, flat = _setups(jnp.asarray(pos), jnp.asarray(faces), *hw)
+        need = bool(need)
         assert need == bool(np.any(p[:, 3] <= 0) or np.any(np.abs(p[:, :2]) > 32 * p[:, 3:4]))
         needed += need
         if need:
             continue
-        full = triangle_setup(jnp.asarray(pos), jnp.asarray(faces), *hw)
-        flat = triangle_setup(jnp.asarray(pos), jnp.asarray(faces), *hw, homogeneous=False)
         for name, a, b in zip(full._fields, full, flat):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
         checked += 1

@@ -39,10 +39,41 @@ def _demo():
     return np.asarray(mesh.vertices), np.asarray(mesh.faces)
 
 
+@jax.jit
+def _clip_positions(cams, vertices):
+    """(B, V, 4) clip positions of the vertices in a batch of cameras (one program per mesh)."""
+    return jax.vmap(lambda c: c.to_clip(vertices))(cams)
+
+
+@jax.jit
+def _view_depth(cams, vertices, faces, frags):
+    """(B, H, W) camera-space depth of the visible surface, 0 on background, per view."""
+    def one(cam, fr):
+        zview = -cam.to_view(vertices)[:, 2:3]
+        return jnp.where(fr.tri_id >= 0, interpolate(zview, fr, faces)[..., 0], 0.0)
+
+    return jax.vmap(one)(cams, frags)
+
+
 def _depth(vertices, faces, frags, cam):
-    zview = -cam.to_view(jnp.asarray(vertices, jnp.float32))[:, 2:3]
-    d = interpolate(zview, frags, jnp.asarray(faces, jnp.int32))[..., 0]
-    return np.where(np.asarray(frags.tri_id) >= 0, np.asarray(d), 0.0)
+    """_view_depth of one unbatched view (the near-plane test's single quad)."""
+    batch = jax.tree_util.tree_map(lambda a: a[None], (cam, frags))
+    return np.asarray(_view_depth(batch[0], jnp.asarray(vertices, jnp.float32),
+                                  jnp.asarray(faces, jnp.int32), batch[1])[0])
+
+
+def _rasterize_case(name, derivatives=False):
+    """Cameras, clip positions and fragments of a case, all views in one batched call with the
+    plan measured over them."""
+    build, res, cams = CASES[name]
+    vertices, faces = build()
+    cameras = [Camera.from_spherical(e, a, d, f, width=res, near=n) for e, a, d, f, n in cams]
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *cameras)
+    v32, f32 = jnp.asarray(vertices, jnp.float32), jnp.asarray(faces, jnp.int32)
+    pos = _clip_positions(stacked, v32)
+    frags = rasterize(pos, f32, res, plan=raster_plan(pos, f32, res), derivatives=derivatives)
+    depth = np.asarray(_view_depth(stacked, v32, f32, frags))
+    return dict(vertices=vertices, faces=faces, cameras=cameras, pos=pos, frags=frags, depth=depth)
 
 
 CASES = {
@@ -56,22 +87,24 @@ CASES = {
 }
 
 
+@pytest.fixture(scope="module")
+def sphere_case():
+    """The sphere case rasterized once with derivatives: the embree comparison and the float64
+    barycentrics test read the same fragments (one compiled rasterizer for both)."""
+    return _rasterize_case("sphere", derivatives=True)
+
+
 @pytest.mark.parametrize("name", list(CASES))
-def test_ids_and_depth_match_embree(name):
-    build, res, cams = CASES[name]
-    vertices, faces = build()
+def test_ids_and_depth_match_embree(name, request):
+    _, res, cams = CASES[name]
+    case = request.getfixturevalue("sphere_case") if name == "sphere" else _rasterize_case(name)
+    vertices, faces, frags = case["vertices"], case["faces"], case["frags"]
     if name == "big":
         assert len(faces) >= 100_000
-    cameras = [Camera.from_spherical(e, a, d, f, width=res, near=n) for e, a, d, f, n in cams]
-    v32 = jnp.asarray(vertices, jnp.float32)
-    f32 = jnp.asarray(faces, jnp.int32)
-    pos = jnp.stack([c.to_clip(v32) for c in cameras])
-    plan = raster_plan(pos, f32, res)
-    frags = rasterize(pos, f32, res, plan=plan)  # all cameras in one batched call
     assert not np.any(np.isnan(np.asarray(frags.bary)))
-    for k, cam in enumerate(cameras):
-        fk = jax.tree_util.tree_map(lambda a: a[k], frags)
-        stats = compare(vertices, faces, cam, np.asarray(fk.tri_id), _depth(vertices, faces, fk, cam))
+    tri_id = np.asarray(frags.tri_id)
+    for k, cam in enumerate(case["cameras"]):
+        stats = compare(vertices, faces, cam, tri_id[k], case["depth"][k])
         assert stats["kept"] > 0.15 * res * res, stats  # the test is not vacuous
         assert stats["kept_hits"] > max(1000, 0.01 * res * res), stats
         assert stats["id_agreement"] >= 0.999, (name, cams[k], stats)
@@ -108,29 +141,27 @@ def _float64_barycentrics(pos, faces, tri_id, res, offset=(0.0, 0.0)):
     return hit, lam / lam.sum(1, keepdims=True)
 
 
-def test_barycentrics_and_derivatives_match_float64():
+def test_barycentrics_and_derivatives_match_float64(sphere_case):
     """bary and bary_db against the float64 solution of the same clip-space triangles, at cameras
     in front of the sphere, with the near plane cutting it, and inside it (homogeneous triangles);
     all four views in one batched call."""
     _, res, cams = CASES["sphere"]
-    vertices, faces = _sphere()
-    f32 = jnp.asarray(faces, jnp.int32)
-    cameras = [Camera.from_spherical(e, a, d, f, width=res, near=n) for e, a, d, f, n in cams]
-    pos = jnp.stack([c.to_clip(jnp.asarray(vertices, jnp.float32)) for c in cameras])
-    frags = rasterize(pos, f32, res, derivatives=True)
+    faces, frags = sphere_case["faces"], sphere_case["frags"]
+    pos, tri_ids = np.asarray(sphere_case["pos"]), np.asarray(frags.tri_id)
+    bary, bary_db = np.asarray(frags.bary), np.asarray(frags.bary_db)
     h = 1e-3
     for k in range(len(cams)):
-        tri = np.asarray(frags.tri_id[k])
+        tri = tri_ids[k]
         hit, ref = _float64_barycentrics(pos[k], faces, tri, res)
         assert hit.sum() > 0.2 * res * res
-        ours = np.asarray(frags.bary[k]).reshape(-1, 3)
+        ours = bary[k].reshape(-1, 3)
         assert np.all(ours[~hit] == 0)
         # Triangles seen edge-on at the silhouette are ill-conditioned for float32 inputs (up to
         # ~8e-4 there, as for the corner-based formula this replaced): the bound is on 99.9 %.
         err = np.abs(ours[hit] - ref).max(1)
         assert np.quantile(err, 0.999) <= 5e-5 and err.max() <= 2e-3, (cams[k], np.quantile(err, 0.999), err.max())
         # derivatives per pixel step: central differences of the float64 solution
-        db = np.asarray(frags.bary_db[k]).reshape(-1, 3, 2)[hit]
+        db = bary_db[k].reshape(-1, 3, 2)[hit]
         for axis, (dx, dy) in enumerate([(h, 0.0), (0.0, h)]):
             fd = (_float64_barycentrics(pos[k], faces, tri, res, (dx, dy))[1]
                   - _float64_barycentrics(pos[k], faces, tri, res, (-dx, -dy))[1]) / (2 * h)
