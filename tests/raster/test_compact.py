@@ -33,11 +33,17 @@ def views(bumpy):
     return jax.vmap(lambda c: c.to_clip(v))(cams)
 
 
+@jax.jit
+def _culled_candidates(pos, faces):
+    """(B, F) candidates of every view with back faces culled, as one program."""
+    return jax.vmap(lambda p: candidates(p, faces, True))(pos)
+
+
 def test_plan_compacts_only_where_it_pays(bumpy, views):
     v, f = bumpy
     culled = raster_plan(views, f, RES, cull_backfaces=True)
     assert 0 < culled.compact < 0.75 * f.shape[0]
-    n = int(max(np.asarray(candidates(p, f, True)).sum() for p in views))
+    n = int(np.asarray(_culled_candidates(views, f)).sum(1).max())
     assert n <= culled.compact <= 1.2 * n
     assert raster_plan(views, f, RES).compact == 0  # two-sided: nearly all are candidates
     assert raster_plan(views, f, RES, cull_backfaces=True, compact=False).compact == 0
