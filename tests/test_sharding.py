@@ -45,16 +45,20 @@ def test_device_selection_and_errors():
         make_mesh(jax.sharding.Mesh(np.array(jax.local_devices()[:1]).reshape(1, 1), ("x", "y")))
 
 
-def test_cli_rejects_more_devices_than_present(tmp_path):
-    n = len(jax.local_devices())
-    img = tmp_path / "p.png"
+def test_cli_rejects_more_devices_than_present(tmp_path, capsys):
+    # in-process: the check runs in the command before any model is loaded
     from PIL import Image
 
+    from sculptjax.cli import main
+
+    n = len(jax.local_devices())
+    img = tmp_path / "p.png"
     Image.fromarray(np.zeros((64, 64, 3), np.uint8)).save(img)
-    r = subprocess.run([sys.executable, "-m", "sculptjax.cli", "enhance", "--input", str(img), "--coarse", str(img),
-                        "--depth", str(img), "--mask", str(img), "--class", "dog", "--devices", str(n + 3),
-                        "--out", str(tmp_path / "out")], capture_output=True, text=True)
-    assert r.returncode == 2 and f"devices={n + 3}" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    capsys.readouterr()
+    rc = main(["enhance", "--input", str(img), "--coarse", str(img), "--depth", str(img), "--mask", str(img),
+               "--class", "dog", "--devices", str(n + 3), "--out", str(tmp_path / "out")])
+    stderr = capsys.readouterr().err
+    assert rc == 2 and f"devices={n + 3}" in stderr and "Traceback" not in stderr, stderr
     assert not (tmp_path / "out").exists()
 
 
