@@ -54,7 +54,7 @@ def random_params(template, seed: int = 0, dtype=None):
         out.append((arr * np.float32(fan_in ** -0.5)).reshape(leaf.shape))
         off = (off + 7919) % (pool.size // 2)
     params = jax.device_put(jax.tree_util.tree_unflatten(treedef, out))
-    if dtype is None:
+    if dtype is None or np.dtype(dtype) == np.float32:  # already float32: no cast program to compile
         return params
     return jax.jit(lambda t: jax.tree_util.tree_map(lambda a: a.astype(dtype), t))(params)
 
