@@ -25,12 +25,25 @@ def _cond(rng):
             "time_ids": jnp.asarray(c["time_ids"])}, c
 
 
-def _eval_loss(module, params, lora, z, cond, ac, n=8):
+def _jit_train(module, cfg):
+    """train_dreambooth as one jitted program; parameters and data are its arguments, not constants
+    folded into the program (and the eager setup around the training scan is compiled with it)."""
+    def train(params, z, cond, ac, key, class_latents=None, class_cond=None):
+        return train_dreambooth(module, params, z, cond, ac, cfg, key, class_latents=class_latents,
+                                class_cond=class_cond)
+    return jax.jit(train)
+
+
+def _eval_loss_fn(module, params, z, cond, ac, n=8):
+    """lora -> the mean denoising loss over n fixed (noise, timestep) draws: one jitted program
+    taking the adapters as an argument, so the losses before and after training share it."""
     ks = jax.random.split(jax.random.PRNGKey(123), n)
     ts = jnp.linspace(50, 950, n).astype(jnp.int32)
-    f = jax.jit(lambda lr, k, t: denoising_loss(module, params, lr, z[None], cond, t[None],
-                                                jax.random.normal(k, (1,) + z.shape), ac))
-    return float(np.mean([f(lora, k, t) for k, t in zip(ks, ts)]))
+
+    def one(lr, k, t):
+        return denoising_loss(module, params, lr, z[None], cond, t[None], jax.random.normal(k, (1,) + z.shape), ac)
+
+    return jax.jit(lambda lr: jnp.mean(jax.vmap(one, in_axes=(None, 0, 0))(lr, ks, ts)))
 
 
 def test_lora_training_reduces_loss_and_reloads_exactly(rng, tmp_path):
@@ -42,12 +55,12 @@ def test_lora_training_reduces_loss_and_reloads_exactly(rng, tmp_path):
     # needs the extra capacity to fit one image in a few steps
     cfg = DreamBoothConfig(steps=20, learning_rate=1e-2, rank=4, grad_accumulation=1,
                            targets=("to_q", "to_k", "to_v", "to_out_0", "conv_in", "conv_out"))
-    res = jax.jit(lambda k: train_dreambooth(module, params, z, cond, ac, cfg, k))(jax.random.PRNGKey(0))
+    res = _jit_train(module, cfg)(params, z, cond, ac, jax.random.PRNGKey(0))
     assert res.losses.shape == (20,) and np.isfinite(np.asarray(res.losses)).all()
     zero = res.lora.replace(weights={p: {"down": w["down"], "up": jnp.zeros_like(w["up"])}
                                      for p, w in res.lora.weights.items()})
-    before = _eval_loss(module, params, zero, z, cond, ac)
-    after = _eval_loss(module, params, res.lora, z, cond, ac)
+    eval_loss = _eval_loss_fn(module, params, z, cond, ac)
+    before, after = float(eval_loss(zero)), float(eval_loss(res.lora))
     assert after < 0.9 * before, (before, after)
 
     save_dreambooth_lora(tmp_path / "pytorch_lora_weights.safetensors", res.lora)
@@ -78,11 +91,9 @@ def test_remat_bf16_and_prior_preservation(rng):
     cls = jnp.asarray(rng.standard_normal((3, 8, 8, 4)).astype(np.float32))
     ccond, _ = _cond(rng)
     key = jax.random.PRNGKey(4)
-    f32 = train_dreambooth(module, params, z, cond, ac, DreamBoothConfig(steps=1, grad_accumulation=2), key,
-                           class_latents=cls, class_cond=ccond)
-    low = train_dreambooth(module, params, z, cond, ac,
-                           DreamBoothConfig(steps=1, grad_accumulation=2, remat=True, compute_dtype="bfloat16"),
-                           key, class_latents=cls, class_cond=ccond)
+    args = (params, z, cond, ac, key, cls, ccond)
+    f32 = _jit_train(module, DreamBoothConfig(steps=1, grad_accumulation=2))(*args)
+    low = _jit_train(module, DreamBoothConfig(steps=1, grad_accumulation=2, remat=True, compute_dtype="bfloat16"))(*args)
     l32, l16 = np.asarray(f32.losses), np.asarray(low.losses)
     assert np.isfinite(l16).all()
     np.testing.assert_allclose(l16[0], l32[0], rtol=5e-2)  # same draws, bf16 compute

@@ -79,39 +79,66 @@ def _models():
     return base, refiner, Component(*load_controlnet(d))
 
 
-def test_enhance_end_to_end_blend_in_is_exact(rng):
-    from sculptjax.diffusion.blend import latent_mask
-    from sculptjax.pipeline.enhance_images import enhance_photo, image_latent
+H = W = 64
+CFG = EnhanceConfig(class_name="dog", num_inference_steps=10, mask_dilation=9, azimuth=170.0)
+GRID_TAUS, GRID_SCALES = [0.0, 0.4, 1.0], [5.0, 3.0, 5.0]
+
+
+@pytest.fixture(scope="module")
+def enhanced():
+    """One enhancement program (ControlNet, refiner, ``CFG``'s 10 steps) built with ``make_enhance_fn``
+    and run once over the knob grid, its three single settings and another seed and class, counting
+    the traces of ``enhance_latents``. Compiling the program dominates this module's time, so the
+    end-to-end test reuses the same program (its single run hits the compilation of the grid's
+    single settings) instead of compiling its own."""
+    import sculptjax.pipeline.enhance_fn as EF
+    from sculptjax.pipeline.enhance_images import enhance_photo, enhance_photo_grid
 
     base, refiner, controlnet = _models()
-    H = W = 64
-    photo = rng.random((H, W, 3)).astype(np.float32)
-    coarse = rng.random((H, W, 3)).astype(np.float32)
-    depth = rng.random((H, W)).astype(np.float32)
+    r = np.random.default_rng(0)
+    photo, coarse = r.random((H, W, 3)).astype(np.float32), r.random((H, W, 3)).astype(np.float32)
+    depth = r.random((H, W)).astype(np.float32)
     mask = np.zeros((H, W), np.float32)
     mask[24:40, 20:44] = 1.0
-    cfg = EnhanceConfig(class_name="dog", num_inference_steps=10, mask_dilation=9, azimuth=170.0)
-    enc = TS.fake_encoder(0)
-    out = enhance_photo(base, photo=photo, coarse=coarse, control_depth=depth, mask=mask, cfg=cfg,
-                        controlnet=controlnet, refiner=refiner, encode=enc, refiner_encode=TS.fake_encoder(1))
+    kw = dict(photo=photo, coarse=coarse, control_depth=depth, mask=mask, controlnet=controlnet, refiner=refiner,
+              encode=TS.fake_encoder(0), refiner_encode=TS.fake_encoder(1))
+    traces, counts = [], {}
+    real = EF.enhance_latents
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(EF, "enhance_latents", lambda *a, **k: traces.append(1) or real(*a, **k))
+        fn = EF.make_enhance_fn(base, CFG, controlnet=controlnet, refiner=refiner)
+        grid = enhance_photo_grid(base, knobs={"tau_f": GRID_TAUS, "guidance_scale": GRID_SCALES}, cfg=CFG,
+                                  enhance_fn=fn, **kw)
+        counts["grid"] = len(traces)
+        singles = [enhance_photo(base, cfg=dataclasses.replace(CFG, tau_f=t, guidance_scale=g), enhance_fn=fn, **kw)
+                   for t, g in zip(GRID_TAUS, GRID_SCALES)]
+        counts["singles"] = len(traces)
+        enhance_photo(base, cfg=dataclasses.replace(CFG, seed=7, class_name="cat"), enhance_fn=fn, **kw)
+        counts["other_seed"] = len(traces)
+    return dict(base=base, refiner=refiner, controlnet=controlnet, fn=fn, kw=kw, grid=grid, singles=singles,
+                counts=counts)
+
+
+def test_enhance_end_to_end_blend_in_is_exact(enhanced):
+    from sculptjax.diffusion.blend import latent_mask
+    from sculptjax.pipeline.enhance_fn import TRACED_KNOBS, run_enhance_fn
+    from sculptjax.pipeline.enhance_images import enhance_photo, image_latent, prompt_conds
+
+    base, refiner, controlnet, fn, kw = (enhanced[k] for k in ("base", "refiner", "controlnet", "fn", "kw"))
+    photo, coarse, depth, mask = (kw[k] for k in ("photo", "coarse", "control_depth", "mask"))
+    cfg = CFG
+    out = enhance_photo(base, cfg=cfg, enhance_fn=fn, **kw)
     assert out.image.shape == (H, W, 3) and np.isfinite(out.image).all()
     assert out.prompt == "a photo of sks dog, back view" and out.negative_prompt == ""
     # outside the dilated mask the final latent is the background's latent exactly: re-encode the
     # same way and check through the latent path (the decode of identical latents is identical)
-    from sculptjax.diffusion.enhance import EnhanceModels, enhance_latents, sdxl_control_fn, sdxl_unet_fn
-    from sculptjax.diffusion.schedules import ScheduleConfig
-    from sculptjax.models.pipeline import unet_eps_fn
-    from sculptjax.pipeline.enhance_images import prompt_conds
-
-    conds, _, _ = prompt_conds(enc, TS.fake_encoder(1), cfg, (H, W))
-    models = EnhanceModels(sdxl_unet_fn(base.unet), sdxl_control_fn(controlnet), base.unet.module.site_names(),
-                           ScheduleConfig.from_dict(base.scheduler_config),
-                           unet_eps_fn(refiner.unet),
-                           ScheduleConfig.from_dict(refiner.scheduler_config))
+    conds, _, _ = prompt_conds(kw["encode"], kw["refiner_encode"], cfg, (H, W))
     z0, bg = image_latent(base.vae, coarse), image_latent(base.vae, out.background)
     img = jnp.asarray(np.repeat(depth[None, ..., None], 3, -1))
-    run = jax.jit(lambda key: enhance_latents(models, conds, cfg, z0, img, jnp.asarray(mask), bg, key).latent)
-    z = np.asarray(run(jax.random.PRNGKey(cfg.seed)))
+    grid = {k: jnp.asarray([float(getattr(cfg, k))], jnp.float32) for k in TRACED_KNOBS}
+    params = (base.unet.params, controlnet.params, refiner.unet.params)
+    inputs = (z0, bg, img, jnp.asarray(mask), conds, jax.random.PRNGKey(cfg.seed))
+    z = np.asarray(run_enhance_fn(fn, cfg, params, inputs, grid))[0]
     m = np.asarray(latent_mask(jnp.asarray(mask), (8, 8), 9), bool)
     assert 0 < m.sum() < 64
     np.testing.assert_array_equal(z[~m], np.asarray(bg)[~m])
@@ -135,26 +162,31 @@ def test_enhance_input_errors(rng):
                       cfg=EnhanceConfig(), encode=TS.fake_encoder(0))
 
 
-def test_cli_without_weights_names_folders_and_exits_2(tmp_path):
+def test_cli_without_weights_names_folders_and_exits_2(tmp_path, capsys):
     import subprocess
     import sys
 
     from PIL import Image
 
+    from sculptjax.cli import main
+
     img = tmp_path / "p.png"
     Image.fromarray((np.random.default_rng(0).random((64, 64, 3)) * 255).astype(np.uint8)).save(img)
     out = tmp_path / "out"
-    base = [sys.executable, "-m", "sculptjax.cli", "enhance", "--input", str(img), "--coarse", str(img), "--depth",
-            str(img), "--mask", str(img), "--class", "dog", "--out", str(out)]
-    r = subprocess.run(base + ["--weights", str(tmp_path)], capture_output=True, text=True)
+    args = ["enhance", "--input", str(img), "--coarse", str(img), "--depth", str(img), "--mask", str(img),
+            "--class", "dog", "--out", str(out)]
+    # the real command once (a process exits 2 without a traceback) ...
+    r = subprocess.run([sys.executable, "-m", "sculptjax.cli"] + args + ["--weights", str(tmp_path)],
+                       capture_output=True, text=True)
     assert r.returncode == 2, r.stderr
     assert "stable-diffusion-xl-base-1.0" in r.stderr and "controlnet-depth-sdxl-1.0" in r.stderr
     assert "stable-diffusion-xl-refiner-1.0" in r.stderr and "Traceback" not in r.stderr
     assert not out.exists()  # nothing written
-    r = subprocess.run(base + ["use_refiner=false", "use_depth_control=false"], capture_output=True, text=True)
-    assert r.returncode == 2 and "refiner" not in r.stderr.split("must hold")[1].split("Weights")[0]
-    r = subprocess.run(base + ["tau_A=3"], capture_output=True, text=True)
-    assert r.returncode == 2 and "tau_A" in r.stderr
+    # ... the other cases through the same entry point in-process (no interpreter start per case)
+    rc, err = main(args + ["use_refiner=false", "use_depth_control=false"]), capsys.readouterr().err
+    assert rc == 2 and "refiner" not in err.split("must hold")[1].split("Weights")[0]
+    rc, err = main(args + ["tau_A=3"]), capsys.readouterr().err
+    assert rc == 2 and "tau_A" in err
 
 
 def test_refiner_handoff_matches_euler_sampler_and_blends(key):
@@ -190,34 +222,17 @@ def test_refiner_handoff_matches_euler_sampler_and_blends(key):
     assert np.abs(out[:2] - np.asarray(bg)[:2]).max() > 1e-3
 
 
-def test_knob_grid_is_one_compiled_vmapped_call_equal_to_single_runs(rng, monkeypatch):
-    import sculptjax.pipeline.enhance_fn as EF
+def test_knob_grid_is_one_compiled_vmapped_call_equal_to_single_runs(enhanced):
     from sculptjax.pipeline.enhance_images import enhance_photo, enhance_photo_grid
 
-    base, _, controlnet = _models()
-    H = W = 64
-    photo, coarse = rng.random((H, W, 3)).astype(np.float32), rng.random((H, W, 3)).astype(np.float32)
-    depth = rng.random((H, W)).astype(np.float32)
-    mask = np.zeros((H, W), np.float32)
-    mask[20:44, 16:48] = 1.0
-    cfg = EnhanceConfig(class_name="dog", num_inference_steps=6, mask_dilation=5, use_refiner=False)
-    kw = dict(photo=photo, coarse=coarse, control_depth=depth, mask=mask, controlnet=controlnet,
-              encode=TS.fake_encoder(0))
-    traces = []
-    real = EF.enhance_latents
-    monkeypatch.setattr(EF, "enhance_latents", lambda *a, **k: traces.append(1) or real(*a, **k))
-    fn = EF.make_enhance_fn(base, cfg, controlnet=controlnet)
-    taus = [0.0, 0.4, 1.0]
-    grid = enhance_photo_grid(base, knobs={"tau_f": taus, "guidance_scale": [5.0, 3.0, 5.0]}, cfg=cfg,
-                              enhance_fn=fn, **kw)
-    assert len(traces) == 1 and len(grid) == 3  # one trace (one compilation) for the whole grid
-    for k, (t, g) in enumerate(zip(taus, [5.0, 3.0, 5.0])):
-        single = enhance_photo(base, cfg=dataclasses.replace(cfg, tau_f=t, guidance_scale=g), enhance_fn=fn, **kw)
-        np.testing.assert_allclose(grid[k].image, single.image, atol=1e-4)  # vmapped matmuls round differently
-    assert len(traces) == 2  # the three single runs share one compilation (another seed would too)
-    enhance_photo(base, cfg=dataclasses.replace(cfg, seed=7, class_name="cat"), enhance_fn=fn, **kw)
-    assert len(traces) == 2
-    with pytest.raises(ConfigError, match="num_inference_steps"):  # the program is for 6 steps
+    base, fn, kw, grid, singles, counts = (enhanced[k] for k in ("base", "fn", "kw", "grid", "singles", "counts"))
+    cfg = CFG
+    assert counts["grid"] == 1 and len(grid) == 3  # one trace (one compilation) for the whole grid
+    for k in range(len(GRID_TAUS)):
+        np.testing.assert_allclose(grid[k].image, singles[k].image, atol=1e-4)  # vmapped matmuls round differently
+    assert counts["singles"] == 2  # the three single runs share one compilation (another seed would too)
+    assert counts["other_seed"] == 2
+    with pytest.raises(ConfigError, match="num_inference_steps"):  # the program is for 10 steps
         enhance_photo(base, cfg=dataclasses.replace(cfg, num_inference_steps=3), enhance_fn=fn, **kw)
     assert np.abs(grid[0].image - grid[2].image).max() > 1e-4  # the knob matters
     with pytest.raises(InputError, match="traced knobs"):

@@ -38,17 +38,21 @@ def _diffusers_invert_and_reconstruct(m, z0, cond, n):
 
 
 def test_inversion_matches_diffusers_and_reconstructs_as_well(rng):
-    m, _, (module, params) = TS.tiny_unet()
+    # the micro UNet: parity of the inversion loop needs a real conditioned UNet, not a deep one
+    m, _, (module, params) = TS.tiny_unet(micro=True)
     n = 20
     cfg = ScheduleConfig(**TS.SCHEDULER_CONFIG)
     z0 = (0.5 * rng.standard_normal((8, 8, 4))).astype(np.float32)
     cond = TS.random_cond(rng, 1)
-    unet_fn = TS.make_unet_fn(module, params)
-    inv = jax.jit(lambda z, c: invert_latent(unet_fn, ddim_inverse_schedule(cfg, n), z, c))(
-        jnp.asarray(z0), TS.to_jax_cond(cond))
-    eps_fn = controlled_eps_fn(unet_fn, None, None, 0.0)
-    rec = jax.jit(lambda x, c: ddim_sample(lambda a, t, cc: eps_fn(a, t, cc), ddim_schedule(cfg, n), x, c,
-                                           None).sample)(inv[-1][None], TS.to_jax_cond(cond))[0]
+    # the UNet parameters are arguments of the two programs, not constants folded into them
+    inv = jax.jit(lambda p, z, c: invert_latent(TS.make_unet_fn(module, p), ddim_inverse_schedule(cfg, n), z, c))(
+        params, jnp.asarray(z0), TS.to_jax_cond(cond))
+
+    def reconstruct(p, x, c):
+        eps_fn = controlled_eps_fn(TS.make_unet_fn(module, p), None, None, 0.0)
+        return ddim_sample(lambda a, t, cc: eps_fn(a, t, cc), ddim_schedule(cfg, n), x, c, None).sample
+
+    rec = jax.jit(reconstruct)(params, inv[-1][None], TS.to_jax_cond(cond))[0]
     ref_traj, ref_rec = _diffusers_invert_and_reconstruct(m, z0, cond, n)
     assert inv.shape == (n, 8, 8, 4)
     rel = np.abs(np.asarray(inv) - ref_traj).max() / np.abs(ref_traj).max()

@@ -250,11 +250,14 @@ def test_pnp_matches_diffusers_hook_reference(rng):
     res_sites = tuple(s for s in sites["resnets"] if s.startswith("up_blocks.0."))  # the official set
     att_sites = sites["attentions"]  # all decoder self-attention
     plan = pnp_plan(res_sites, att_sites)
-    eps_fn = controlled_eps_fn(TS.make_unet_fn(module, params), None, None, 0.0)
-    run = jax.jit(lambda s, c, tf, ta, g: pnp_sample(eps_fn, sched, s, c, plan=plan, tau_f=tf, tau_A=ta,
-                                                      guidance_scale=g).latent)
+
+    def sample(p, s, c, tf, ta, g):  # the UNet parameters are an argument, not constants folded into the program
+        eps_fn = controlled_eps_fn(TS.make_unet_fn(module, p), None, None, 0.0)
+        return pnp_sample(eps_fn, sched, s, c, plan=plan, tau_f=tf, tau_A=ta, guidance_scale=g).latent
+
+    run = jax.jit(sample)
     for tau_f, tau_A in [(0.2, 0.5), (0.0, 0.0)]:
-        ours = np.asarray(run(jnp.asarray(src), TS.to_jax_cond(cond), tau_f, tau_A, 5.0))
+        ours = np.asarray(run(params, jnp.asarray(src), TS.to_jax_cond(cond), tau_f, tau_A, 5.0))
         ref = _torch_pnp_reference(m, src, cond, tsched, tau_f, tau_A, 5.0, res_sites, att_sites)
         rel = np.abs(ours - ref).max() / np.abs(ref).max()
         assert rel < 1e-4, (tau_f, tau_A, rel)
