@@ -172,7 +172,8 @@ def _render_views(params, fcfg, rcfg, cameras: Camera, key, bg, mesh=None):
 
 
 def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer, devices: DeviceSpec = None) -> Callable:
-    """``step(state, ref, guidance, weights) -> (state, losses)`` for one phase, jit-compiled.
+    """``step(state, ref, guidance, weights) -> (state, losses)`` for one phase, jit-compiled (one
+    program for any state: the state is placed replicated on the devices before each call).
 
     devices: the devices the rays are split across (``sculptjax.sharding.make_mesh``; default all
     local); every argument and output is replicated over them.
@@ -220,7 +221,7 @@ def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer, devices: D
         return total, terms
 
     @functools.partial(jax.jit, in_shardings=replicated(mesh), out_shardings=replicated(mesh))
-    def step(state: TrainState, ref, guidance, weights):
+    def placed_step(state: TrainState, ref, guidance, weights):
         key = jax.random.fold_in(state.key, state.step)
         (total, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(
             state.params, ref, guidance, weights, key, state.step)
@@ -228,6 +229,11 @@ def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer, devices: D
         params = optax.apply_updates(state.params, updates)
         terms = dict(terms, total=total)
         return TrainState(params, opt_state, state.step + 1, state.key), terms
+
+    def step(state: TrainState, ref, guidance, weights):
+        # jit keys its cache on the input shardings: a fresh (unplaced) state and the replicated one
+        # a step returns would otherwise compile the step twice
+        return placed_step(replicate(state, mesh), ref, guidance, weights)
 
     return step
 
