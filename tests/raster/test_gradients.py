@@ -1,6 +1,8 @@
 """Gradients: interpolate and texture against finite differences (check_grads); antialias moves a
 silhouette edge and the loss changes as its gradient predicts."""
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -10,7 +12,7 @@ from jax.test_util import check_grads
 
 from sculptjax.core import Camera
 from sculptjax.errors import InputError
-from sculptjax.raster import antialias, interpolate, rasterize, texture, texture_mipmaps
+from sculptjax.raster import antialias, interpolate, raster_plan, rasterize, texture, texture_mipmaps
 
 RES = 32
 
@@ -22,7 +24,8 @@ def scene():
     f = jnp.asarray(m.faces, jnp.int32)
     cam = Camera.from_spherical(15.0, 25.0, 3.0, 40.0, width=RES)
     pos = cam.to_clip(v)
-    fr = rasterize(pos, f, RES)
+    plan = raster_plan(pos, f, RES)  # fixed for the module: small shifts of pos keep it valid
+    fr = rasterize(pos, f, RES, plan=plan)
     # Pixels well inside triangles that face the camera (grazing triangles have ill-conditioned
     # barycentrics, where a finite-difference step is not small).
     tri = np.asarray(fr.tri_id)
@@ -30,20 +33,20 @@ def scene():
     facing = fn @ (np.asarray(cam.position) / np.linalg.norm(np.asarray(cam.position))) > 0.6
     interior = (tri >= 0) & (np.asarray(fr.bary).min(-1) > 0.1) & facing[np.maximum(tri, 0)]
     assert interior.sum() > 50
-    return v, f, pos, jnp.asarray(interior, jnp.float32)
+    return v, f, pos, jnp.asarray(interior, jnp.float32), plan
 
 
 def test_interpolate_grads_attr_and_positions(scene, rng):
-    v, f, pos, interior = scene
+    v, f, pos, interior, plan = scene
     attr = jnp.asarray(rng.random((v.shape[0], 3)), jnp.float32)
     weights = jnp.asarray(rng.standard_normal((RES, RES, 3)), jnp.float32) * interior[..., None]
-    fr = rasterize(pos, f, RES)
+    fr = rasterize(pos, f, RES, plan=plan)
 
     def of_attr(a):
         return jnp.sum(weights * interpolate(a, fr, f))
 
     def of_pos(p):
-        return jnp.sum(weights * interpolate(attr, rasterize(p, f, RES), f))
+        return jnp.sum(weights * interpolate(attr, rasterize(p, f, RES, plan=plan), f))
 
     check_grads(of_attr, (attr,), order=1, modes=["rev"], eps=0.1, atol=1e-2, rtol=1e-2)  # linear in attr
     check_grads(of_pos, (pos,), order=1, modes=["rev"], eps=1e-3, atol=2e-2, rtol=2e-2)
@@ -51,15 +54,16 @@ def test_interpolate_grads_attr_and_positions(scene, rng):
 
 
 def test_interpolate_derivatives_match_finite_differences(scene, rng):
-    v, f, pos, interior = scene
+    v, f, pos, interior, plan = scene
     attr = jnp.asarray(rng.random((v.shape[0], 2)), jnp.float32)
-    fr = rasterize(pos, f, RES, derivatives=True)
+    fr = rasterize(pos, f, RES, plan=plan, derivatives=True)
     val, da = interpolate(attr, fr, f, derivatives=True)
     # Moving the sampling point one pixel to the right = shifting geometry one pixel to the left.
     shift = jnp.array([2.0 / RES, 0.0, 0.0, 0.0], jnp.float32)
     p_l = pos - 0.01 * shift * pos[:, 3:4]  # 0.01 px, in clip space (x scales with w)
     p_r = pos + 0.01 * shift * pos[:, 3:4]
-    fd = (interpolate(attr, rasterize(p_l, f, RES), f) - interpolate(attr, rasterize(p_r, f, RES), f)) / 0.02
+    fd = (interpolate(attr, rasterize(p_l, f, RES, plan=plan), f)
+          - interpolate(attr, rasterize(p_r, f, RES, plan=plan), f)) / 0.02
     m = np.asarray(interior) > 0
     np.testing.assert_allclose(np.asarray(da[..., 0])[m], np.asarray(fd)[m], rtol=2e-2, atol=2e-3)
 
@@ -131,36 +135,57 @@ def test_texture_rejects_non_hwc(bad):
         texture(jnp.asarray(bad, jnp.float32), jnp.zeros((3, 2), jnp.float32))
 
 
-def _quad_loss(pos, faces, weights):
-    fr = rasterize(pos, faces, RES)
+# A slanted quad in front of an empty background (w = 1, so clip = NDC).
+QUAD = np.array([[-0.61, -0.47, 0.0, 1.0], [0.53, -0.58, 0.0, 1.0],
+                 [0.67, 0.49, 0.0, 1.0], [-0.45, 0.63, 0.0, 1.0]], np.float32)
+QUAD_FACES = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
+
+
+# Module-level jitted functions with the plan static: every parametrization (and each shifted
+# position of the finite difference) reuses the same compiled programs.
+@partial(jax.jit, static_argnames="plan")
+def _quad_loss(pos, weights, plan):
+    fr = rasterize(pos, QUAD_FACES, RES, plan=plan)
     color = jnp.where(fr.tri_id[..., None] >= 0, jnp.array([1.0, 0.5], jnp.float32),
                       jnp.array([0.0, 0.2], jnp.float32))
-    return jnp.sum(weights * antialias(color, fr, pos, faces))
+    return jnp.sum(weights * antialias(color, fr, pos, QUAD_FACES))
+
+
+_quad_grad = jax.jit(jax.grad(_quad_loss), static_argnames="plan")
+
+
+@partial(jax.jit, static_argnames="plan")
+@jax.grad
+def _no_aa_grad(pos, weights, plan):
+    hit = rasterize(pos, QUAD_FACES, RES, plan=plan).tri_id[..., None] >= 0
+    return jnp.sum(weights * jnp.where(hit, 1.0, 0.0))
+
+
+@pytest.fixture(scope="module")
+def quad_plan():
+    """The quad's raster plan, measured once: it fixes the compiled rasterizer for every test."""
+    return raster_plan(jnp.asarray(QUAD), QUAD_FACES, RES)
 
 
 @pytest.mark.parametrize("vertex, axis", [(1, 0), (2, 1), (0, 0)])
-def test_antialias_gradient_predicts_silhouette_motion(rng, vertex, axis):
-    # A slanted quad in front of an empty background (w = 1, so clip = NDC).
-    pos = jnp.array([[-0.61, -0.47, 0.0, 1.0], [0.53, -0.58, 0.0, 1.0],
-                     [0.67, 0.49, 0.0, 1.0], [-0.45, 0.63, 0.0, 1.0]], jnp.float32)
-    faces = jnp.array([[0, 1, 2], [0, 2, 3]], jnp.int32)
+def test_antialias_gradient_predicts_silhouette_motion(rng, quad_plan, vertex, axis):
+    pos = jnp.asarray(QUAD)
     weights = jnp.asarray(rng.uniform(0.5, 1.5, (RES, RES, 2)), jnp.float32)
-    g = jax.grad(_quad_loss)(pos, faces, weights)[vertex, axis]
+    g = _quad_grad(pos, weights, plan=quad_plan)[vertex, axis]
     d = 1e-3
     e = jnp.zeros_like(pos).at[vertex, axis].set(d)
-    fd = (_quad_loss(pos + e, faces, weights) - _quad_loss(pos - e, faces, weights)) / (2 * d)
+    fd = (_quad_loss(pos + e, weights, plan=quad_plan) - _quad_loss(pos - e, weights, plan=quad_plan)) / (2 * d)
     assert abs(float(fd)) > 1.0  # moving the silhouette changes the image
     assert np.sign(float(g)) == np.sign(float(fd))
     assert abs(float(g) - float(fd)) <= 0.1 * abs(float(fd)), (float(g), float(fd))
     # Without antialiasing the rasterized image has no gradient with respect to positions.
-    no_aa = jax.grad(lambda p: jnp.sum(weights * jnp.where(rasterize(p, faces, RES).tri_id[..., None] >= 0,
-                                                           1.0, 0.0)))(pos)
+    no_aa = _no_aa_grad(pos, weights, plan=quad_plan)
     assert float(jnp.abs(no_aa).sum()) == 0.0
 
 
 def test_antialias_leaves_interior_edges_alone(scene):
-    v, f, pos, _ = scene
-    fr = rasterize(pos, f, RES)
+    v, f, pos, _, plan = scene
+    fr = rasterize(pos, f, RES, plan=plan)
     hit = fr.tri_id >= 0
     color = jnp.where(hit[..., None], jnp.array([0.8, 0.3, 0.1], jnp.float32), 0.0)
     out = np.asarray(antialias(color, fr, pos, f))

@@ -1,6 +1,8 @@
 """render(): occlusion between objects, depth and control depth, shading, batching, gradients,
 bad input; the `sculptjax render` command and the demo stage."""
 
+from functools import reduce
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -9,7 +11,7 @@ import trimesh
 
 from sculptjax.core import Camera, Mesh, Scene, SceneObject, sample_spherical_cameras
 from sculptjax.errors import InputError
-from sculptjax.raster import control_depth_map, render, render_precompute, write_render_outputs
+from sculptjax.raster import RasterPlan, control_depth_map, render, render_precompute, write_render_outputs
 
 RES = 48
 
@@ -26,13 +28,51 @@ def _placed(mesh, t):
 
 CAM = Camera.from_spherical(0.0, 0.0, 3.0, 40.0, width=RES)
 
+# (radius, colour, offset) of every one-sphere scene rendered from CAM in this module; all are
+# icospheres of one subdivision, so they share vertex and face counts.
+NEAR = (0.5, (1.0, 0.0, 0.0), (0.6, 0.2, 0.0))   # nearer the camera (on +x)
+FAR = (0.6, (0.0, 0.0, 1.0), (-0.6, -0.1, 0.0))
+CENTRED = (0.5, (0.8, 0.4, 0.2), (0.0, 0.0, 0.0))
+OFFSET = (0.5, (0.8, 0.4, 0.2), (0.2, 0.1, 0.0))
+TOP = (0.45, (1.0, 0.0, 0.0), (0.0, 0.5, 0.0))
+BOTTOM = (0.45, (0.0, 1.0, 0.0), (0.0, -0.5, 0.0))
+FRONT = (0.3, (0.0, 0.0, 1.0), (0.0, 0.0, 0.6))
 
-def test_objects_occlude_each_other():
-    near = _placed(_sphere(0.5, (1.0, 0.0, 0.0)), (0.6, 0.2, 0.0))   # nearer the camera (on +x)
-    far = _placed(_sphere(0.6, (0.0, 0.0, 1.0)), (-0.6, -0.1, 0.0))
+
+def _ball(spec):
+    radius, colour, offset = spec
+    return _placed(_sphere(radius, colour), offset)
+
+
+@pytest.fixture(scope="module")
+def views():
+    """Eight random views of the centred sphere (the batch test; their plan is in sphere_pre)."""
+    cams, _ = sample_spherical_cameras(jax.random.PRNGKey(0), 8, distance_range=(2.5, 3.5),
+                                       fovy_range=(35.0, 45.0), width=RES)
+    return cams
+
+
+@pytest.fixture(scope="module")
+def sphere_pre(views):
+    """One RenderPrecompute for every one-sphere scene of this module: its plan is measured over
+    all of them and over the batch of views, so each option set of render compiles once for the
+    whole module instead of once per scene."""
+    pres = [render_precompute(Scene.create([_ball(s)], CAM))
+            for s in (NEAR, FAR, CENTRED, OFFSET, TOP, BOTTOM, FRONT)]
+    pres.append(render_precompute(Scene.create([_ball(CENTRED)], CAM), views))
+    return pres[0]._replace(plan=reduce(RasterPlan.merge, [p.plan for p in pres]))
+
+
+def _alone(spec, pre, **kw):
+    """A one-sphere scene through the shared precompute (one compiled program per option set)."""
+    return render(Scene.create([_ball(spec)], CAM), precomputed=pre, **kw)
+
+
+def test_objects_occlude_each_other(sphere_pre):
+    near, far = _ball(NEAR), _ball(FAR)
     both = render(Scene.create([far, near], CAM), antialias=False)
-    a = render(Scene.create([near], CAM), antialias=False)
-    b = render(Scene.create([far], CAM), antialias=False)
+    a = _alone(NEAR, sphere_pre, antialias=False)
+    b = _alone(FAR, sphere_pre, antialias=False)
     ma, mb = np.asarray(a.mask) > 0, np.asarray(b.mask) > 0
     assert (ma & mb).sum() > 20  # they overlap on screen
     np.testing.assert_array_equal(np.asarray(both.mask) > 0, ma | mb)
@@ -45,16 +85,16 @@ def test_objects_occlude_each_other():
     assert np.all(rgb[ma, 0] > 0.5) and np.all(rgb[ma, 2] < 0.1)  # the near (red) sphere wins
 
 
-def test_depth_is_camera_z_and_control_depth_is_normalised_inverse_depth():
+def test_depth_is_camera_z_and_control_depth_is_normalised_inverse_depth(sphere_pre):
     # A square facing the camera at distance 3 - 0.25: depth is constant and exact.
     sq = Mesh.create(np.array([[0.25, -0.3, -0.3], [0.25, 0.3, -0.3], [0.25, 0.3, 0.3], [0.25, -0.3, 0.3]]),
                      np.array([[0, 1, 2], [0, 2, 3]]))
-    r = render(Scene.create([sq], CAM), antialias=False)
+    r = render(Scene.create([sq], CAM), antialias=False, outputs=("mask", "depth"))
     m = np.asarray(r.mask) > 0
     assert m.sum() > 100
     np.testing.assert_allclose(np.asarray(r.depth)[m], 2.75, rtol=1e-6)
     assert np.all(np.asarray(r.depth)[~m] == 0)
-    s = render(Scene.create([_sphere()], CAM), antialias=False)
+    s = _alone(CENTRED, sphere_pre, antialias=False)
     d, mk = np.asarray(s.depth), np.asarray(s.mask) > 0
     inv = 1 / d[mk]
     np.testing.assert_allclose(np.asarray(s.control_depth)[mk], (inv - inv.min()) / (inv.max() - inv.min()),
@@ -66,10 +106,9 @@ def test_depth_is_camera_z_and_control_depth_is_normalised_inverse_depth():
     assert np.mean(n[:, 0]) > 0.5  # normals face the camera on +x
 
 
-def test_official_shading_is_ambient_plus_camera_light():
-    sc = Scene.create([_sphere()], CAM)
-    alb = render(sc, shading="albedo", antialias=False)
-    off = render(sc, shading="official", antialias=False)
+def test_official_shading_is_ambient_plus_camera_light(sphere_pre):
+    alb = _alone(CENTRED, sphere_pre, shading="albedo", antialias=False)
+    off = _alone(CENTRED, sphere_pre, shading="official", antialias=False)
     m = np.asarray(alb.mask) > 0
     ratio = np.asarray(off.rgb)[m] / np.maximum(np.asarray(alb.rgb)[m], 1e-6)
     assert ratio.min() >= 0.1 - 1e-4 and ratio.max() <= 1 + 1e-5
@@ -78,26 +117,23 @@ def test_official_shading_is_ambient_plus_camera_light():
     assert ratio.min() < 0.6  # darker toward the rim
 
 
-def test_batch_of_views_and_gradients():
+def test_batch_of_views_and_gradients(sphere_pre, views):
     mesh = _sphere()
-    cams, _ = sample_spherical_cameras(jax.random.PRNGKey(0), 8, distance_range=(2.5, 3.5),
-                                       fovy_range=(35.0, 45.0), width=RES)
     sc = Scene.create([mesh], CAM)
-    pre = render_precompute(sc, cams)
-    batch = render(sc, cams, precomputed=pre)
+    batch = render(sc, views, precomputed=sphere_pre)
     assert batch.rgb.shape == (8, RES, RES, 3) and batch.depth.shape == (8, RES, RES)
-    one_cam = jax.tree_util.tree_map(lambda a: a[3], cams)
-    one = render(sc, one_cam, precomputed=pre)
+    one_cam = jax.tree_util.tree_map(lambda a: a[3], views)
+    one = render(sc, one_cam, precomputed=sphere_pre)
     np.testing.assert_allclose(np.asarray(one.rgb), np.asarray(batch.rgb[3]), atol=1e-5)
     np.testing.assert_allclose(np.asarray(one.depth), np.asarray(batch.depth[3]), atol=1e-5)
 
     def loss(t):
         obj = _placed(mesh, t)
-        r = render(Scene((obj,), CAM, None), CAM, precomputed=pre_one)  # create() checks on the host
+        r = render(Scene((obj,), CAM, None), CAM, precomputed=sphere_pre)  # create() checks on the host
         return jnp.sum(r.rgb) + jnp.sum(r.depth)
 
-    pre_one = render_precompute(sc)
-    g = jax.grad(loss)(jnp.zeros(3, jnp.float32))
+    # jitted: one program for the gradient (an eager grad of the jitted render compiles two)
+    g = jax.jit(jax.grad(loss))(jnp.zeros(3, jnp.float32))
     assert np.all(np.isfinite(np.asarray(g))) and float(jnp.abs(g).sum()) > 0
 
 
@@ -115,14 +151,14 @@ def test_render_bad_input():
             render(Scene.create([_sphere()], CAM), outputs=outputs)
 
 
-def test_selected_outputs_equal_the_full_render_and_the_rest_are_none(tmp_path):
-    scene = Scene.create([_placed(_sphere(), (0.2, 0.1, 0.0))], CAM)
+def test_selected_outputs_equal_the_full_render_and_the_rest_are_none(tmp_path, sphere_pre):
+    scene = Scene.create([_ball(OFFSET)], CAM)
     cases = {"albedo": (("rgb", "mask", "depth"), ("control_depth",)),
              "official": (("normals", "rgb"),)}  # official shading needs the normals internally
     for shading, subsets in cases.items():
-        full = render(scene, shading=shading)
+        full = render(scene, shading=shading, precomputed=sphere_pre)
         for outputs in subsets:
-            part = render(scene, shading=shading, outputs=outputs)
+            part = render(scene, shading=shading, outputs=outputs, precomputed=sphere_pre)
             for name in full._fields:
                 got = getattr(part, name)
                 if name in outputs:
@@ -130,7 +166,7 @@ def test_selected_outputs_equal_the_full_render_and_the_rest_are_none(tmp_path):
                 else:
                     assert got is None, name
     with pytest.raises(InputError, match="control_depth"):
-        write_render_outputs(render(scene, outputs=("rgb", "mask", "depth")), tmp_path)
+        write_render_outputs(render(scene, outputs=("rgb", "mask", "depth"), precomputed=sphere_pre), tmp_path)
 
 
 def test_cli_render_writes_outputs(tmp_path):
@@ -176,17 +212,18 @@ def test_demo_stage_render(tmp_path):
     np.testing.assert_allclose(rgb[far], bg[far], atol=1.0 / 255)  # background shows around it
 
 
-def test_each_textured_object_samples_its_own_texture():
-    def textured(colour):
-        m = trimesh.creation.icosphere(subdivisions=2, radius=0.45)
+def test_each_textured_object_samples_its_own_texture(sphere_pre):
+    def textured(spec):
+        radius, colour, offset = spec
+        m = trimesh.creation.icosphere(subdivisions=2, radius=radius)
         uv = np.random.default_rng(0).random((len(m.vertices), 2)).astype(np.float32)
         tex = np.broadcast_to(np.asarray(colour, np.float32), (4, 4, 3)).copy()
-        return Mesh.create(m.vertices, m.faces, uvs=uv, uv_faces=m.faces, texture=tex)
-    objs = [_placed(textured((1.0, 0.0, 0.0)), (0.0, 0.5, 0.0)),
-            _placed(textured((0.0, 1.0, 0.0)), (0.0, -0.5, 0.0)),
-            _placed(_sphere(0.3, (0.0, 0.0, 1.0)), (0.0, 0.0, 0.6))]  # untextured, in front
-    alone = [np.asarray(render(Scene.create([o], CAM), antialias=False, outputs=("mask",)).mask) > 0
-             for o in objs]
+        return _placed(Mesh.create(m.vertices, m.faces, uvs=uv, uv_faces=m.faces, texture=tex), offset)
+    objs = [textured(TOP), textured(BOTTOM), _ball(FRONT)]  # the last untextured, in front
+    # Each object's own pixels: the mask of its geometry alone (a mask does not depend on the
+    # colour source, so the vertex-coloured twin of a textured sphere gives it, through the
+    # module's shared one-sphere program).
+    alone = [np.asarray(_alone(spec, sphere_pre, antialias=False).mask) > 0 for spec in (TOP, BOTTOM, FRONT)]
     for n in (2, 3):  # all textured, and mixed with vertex colours
         r = render(Scene.create(objs[:n], CAM), antialias=False, outputs=("rgb", "mask"))
         rgb, hit = np.asarray(r.rgb), np.asarray(r.mask) > 0
@@ -217,26 +254,34 @@ def test_render_attributes_equal_interpolate_over_rasterize():
             (Camera.from_spherical(5.0, 200.0, 0.52, 90.0, width=RES, near=0.1), True))
     both = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *[c for c, _ in cams])
     pre = render_precompute(Scene.create([mesh], cams[0][0]), both)  # one plan: compiled once
+
+    def ours(t, cam):
+        r = render(Scene((_placed(mesh, t),), cam, None), cam, antialias=False, precomputed=pre)
+        return r.rgb, r.depth, r.normals
+
+    def reference(t, cam):
+        v = jnp.asarray(verts) + t
+        fr = rasterize(cam.to_clip(v), faces, RES, plan=pre.plan)
+        depth = interpolate(-cam.to_view(v)[:, 2:3], fr, faces)[..., 0]
+        rgb = texture(jnp.asarray(tex), interpolate(jnp.asarray(uv), fr, faces), filter="linear",
+                      wrap="repeat")
+        hit = (fr.tri_id >= 0)[..., None]
+        return jnp.clip(jnp.where(hit, rgb, 0.0), 0, 1), depth, fr.tri_id
+
+    def values_and_grad(f):
+        # one jitted program per side, the camera an argument: both cameras reuse it; under jit
+        # the host-side input checks must not touch traced values
+        def weighted(t, cam):
+            out = f(t, cam)  # one render per evaluation
+            return jnp.sum(out[0] * w) + jnp.sum(out[1] * w[..., 0]), out
+        return jax.jit(jax.grad(weighted, has_aux=True))
+
+    ours_grad, reference_grad = values_and_grad(ours), values_and_grad(reference)
     for cam, cut in cams:
         homogeneous = triangle_setup(cam.to_clip(jnp.asarray(verts)), jnp.asarray(faces), RES, RES).homogeneous
         assert bool(homogeneous.any())  # the floor reaches far off screen (or behind the eye)
-
-        def ours(t):
-            r = render(Scene((_placed(mesh, t),), cam, None), cam, antialias=False, precomputed=pre)
-            return r.rgb, r.depth, r.normals
-
-        def reference(t):
-            v = jnp.asarray(verts) + t
-            fr = rasterize(cam.to_clip(v), faces, RES, plan=pre.plan)
-            depth = interpolate(-cam.to_view(v)[:, 2:3], fr, faces)[..., 0]
-            rgb = texture(jnp.asarray(tex), interpolate(jnp.asarray(uv), fr, faces), filter="linear",
-                          wrap="repeat")
-            hit = (fr.tri_id >= 0)[..., None]
-            return jnp.clip(jnp.where(hit, rgb, 0.0), 0, 1), depth, fr.tri_id
-
         t0 = jnp.asarray([0.02, -0.01, 0.03], jnp.float32)
-        # under jit as well: the host-side input checks must not touch traced values
-        (rgb, depth, normals), (rgb_ref, depth_ref, tri) = jax.jit(ours)(t0), reference(t0)
+        (g, (rgb, depth, normals)), (g_ref, (rgb_ref, depth_ref, tri)) = ours_grad(t0, cam), reference_grad(t0, cam)
         hit = np.asarray(tri) >= 0
         assert hit.mean() > 0.3 and np.asarray(depth)[hit].min() >= float(cam.near)
         in_front = -cam.to_view(jnp.asarray(m.vertices, jnp.float32))[:, 2]
@@ -244,11 +289,4 @@ def test_render_attributes_equal_interpolate_over_rasterize():
         np.testing.assert_allclose(np.asarray(depth), np.asarray(depth_ref), rtol=2e-5, atol=1e-7)
         np.testing.assert_allclose(np.asarray(rgb), np.asarray(rgb_ref), atol=2e-4)
         assert np.all(np.isfinite(np.asarray(normals)))
-        def loss(f):
-            def weighted(t):
-                rgb_t, depth_t, _ = f(t)  # one render per evaluation
-                return jnp.sum(rgb_t * w) + jnp.sum(depth_t * w[..., 0])
-            return weighted
-
-        g, g_ref = jax.grad(loss(ours))(t0), jax.grad(loss(reference))(t0)
         np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), rtol=1e-3, atol=1e-3 * float(jnp.abs(g_ref).max()))
