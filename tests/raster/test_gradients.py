@@ -80,8 +80,9 @@ def test_texture_bilinear_grads(rng, wrap):
     img = jnp.asarray(rng.random((6, 9, 3)), jnp.float32)
     uv = _uv_off_kinks(rng, 24, 6, 9)
     wts = jnp.asarray(rng.standard_normal((24, 3)), jnp.float32)
-    check_grads(lambda im, u: jnp.sum(wts * texture(im, u, filter="linear", wrap=wrap)), (img, uv),
-                order=1, modes=["rev"], eps=1e-3, atol=2e-2, rtol=2e-2)
+    # jitted: one program instead of op-by-op compiles of every evaluation
+    f = jax.jit(lambda im, u: jnp.sum(wts * texture(im, u, filter="linear", wrap=wrap)))
+    check_grads(f, (img, uv), order=1, modes=["rev"], eps=1e-3, atol=2e-2, rtol=2e-2)
 
 
 def test_texture_mipmap_grads(rng):
@@ -91,8 +92,12 @@ def test_texture_mipmap_grads(rng):
     scale = jnp.asarray(rng.uniform(1.5, 5.0, (16, 1, 1)), jnp.float32) / 16.0
     uv_da = scale * jnp.asarray([[1.0, 0.3], [-0.2, 1.0]], jnp.float32)
     wts = jnp.asarray(rng.standard_normal((16, 2)), jnp.float32)
-    f = lambda im, u, d: jnp.sum(wts * texture(im, u, filter="linear-mipmap-linear", uv_da=d))
+    f = jax.jit(lambda im, u, d: jnp.sum(wts * texture(im, u, filter="linear-mipmap-linear", uv_da=d)))
     check_grads(f, (img, uv, uv_da), order=1, modes=["rev"], eps=1e-3, atol=3e-2, rtol=3e-2)
+
+
+# jitted once per shape and option set: a lookup is one program, not a compile per operation
+_texture = jax.jit(texture, static_argnames=("filter", "wrap"))
 
 
 def test_texture_values(rng):
@@ -100,10 +105,10 @@ def test_texture_values(rng):
     r, c = np.meshgrid(np.arange(4), np.arange(5), indexing="ij")
     centres = jnp.asarray(np.stack([(c + 0.5) / 5, 1 - (r + 0.5) / 4], -1), jnp.float32)
     for filt in ("nearest", "linear"):
-        np.testing.assert_allclose(np.asarray(texture(img, centres, filter=filt)), np.asarray(img), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(_texture(img, centres, filter=filt)), np.asarray(img), atol=1e-6)
     uv = jnp.asarray(rng.random((10, 2)), jnp.float32)
-    np.testing.assert_allclose(np.asarray(texture(img, uv + 1.0, wrap="repeat")),
-                               np.asarray(texture(img, uv, wrap="repeat")), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(_texture(img, uv + 1.0, wrap="repeat")),
+                               np.asarray(_texture(img, uv, wrap="repeat")), atol=1e-5)
     # a power-of-two side wraps by a bit mask: against numpy's mod, negative indices included
     img8 = rng.random((8, 16, 3)).astype(np.float32)
     uv8 = np.concatenate([rng.random((20, 2)) * 3 - 1.5, [[0.01, 0.99], [0.999, 0.001]]]).astype(np.float32)
@@ -113,19 +118,19 @@ def test_texture_values(rng):
     t = lambda y, x: img8[np.mod(y, 8), np.mod(x, 16)]
     ref = ((t(y0, x0) * (1 - fx) + t(y0, x0 + 1) * fx) * (1 - fy)
            + (t(y0 + 1, x0) * (1 - fx) + t(y0 + 1, x0 + 1) * fx) * fy)
-    np.testing.assert_allclose(np.asarray(texture(jnp.asarray(img8), jnp.asarray(uv8), wrap="repeat")), ref,
+    np.testing.assert_allclose(np.asarray(_texture(jnp.asarray(img8), jnp.asarray(uv8), wrap="repeat")), ref,
                                atol=1e-5)
-    far = texture(img, jnp.array([[-3.0, 0.5 - 0.5 / 4 * 0]], jnp.float32), wrap="clamp")
-    assert np.allclose(np.asarray(far)[0], np.asarray(texture(img, jnp.array([[0.0, 0.5]]), wrap="clamp"))[0])
+    far = _texture(img, jnp.array([[-3.0, 0.5 - 0.5 / 4 * 0]], jnp.float32), wrap="clamp")
+    assert np.allclose(np.asarray(far)[0], np.asarray(_texture(img, jnp.array([[0.0, 0.5]]), wrap="clamp"))[0])
     # Mipmaps: lod 0 is bilinear; a footprint of 4 texels reads level 2 (box-filtered 4x4 blocks).
     big = jnp.asarray(rng.random((16, 16, 3)), jnp.float32)
     q = _uv_off_kinks(rng, 8, 4, 4)
     one = jnp.broadcast_to(jnp.eye(2, dtype=jnp.float32) / 16.0, (8, 2, 2))
-    np.testing.assert_allclose(np.asarray(texture(big, q, filter="linear-mipmap-linear", uv_da=one)),
-                               np.asarray(texture(big, q, filter="linear")), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(_texture(big, q, filter="linear-mipmap-linear", uv_da=one)),
+                               np.asarray(_texture(big, q, filter="linear")), atol=1e-5)
     lvl2 = big.reshape(4, 4, 4, 4, 3).mean(axis=(1, 3))
-    np.testing.assert_allclose(np.asarray(texture(big, q, filter="linear-mipmap-linear", uv_da=4 * one)),
-                               np.asarray(texture(lvl2, q, filter="linear")), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(_texture(big, q, filter="linear-mipmap-linear", uv_da=4 * one)),
+                               np.asarray(_texture(lvl2, q, filter="linear")), atol=1e-5)
     assert texture_mipmaps(big).sizes == ((16, 16), (8, 8), (4, 4), (2, 2), (1, 1))
 
 
@@ -188,7 +193,7 @@ def test_antialias_leaves_interior_edges_alone(scene):
     fr = rasterize(pos, f, RES, plan=plan)
     hit = fr.tri_id >= 0
     color = jnp.where(hit[..., None], jnp.array([0.8, 0.3, 0.1], jnp.float32), 0.0)
-    out = np.asarray(antialias(color, fr, pos, f))
+    out = np.asarray(jax.jit(lambda c: antialias(c, fr, pos, f))(color))  # one program, not op by op
     changed = np.any(np.abs(out - np.asarray(color)) > 1e-7, -1)
     h = np.asarray(hit)
     border = np.zeros_like(h)
