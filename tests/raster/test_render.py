@@ -118,8 +118,8 @@ def test_official_shading_is_ambient_plus_camera_light(sphere_pre):
 
 
 def test_batch_of_views_and_gradients(sphere_pre, views):
-    mesh = _sphere()
-    sc = Scene.create([mesh], CAM)
+    obj = _ball(CENTRED)  # the object (and its static name) of the other one-sphere scenes
+    mesh, sc = obj.mesh, Scene.create([obj], CAM)
     batch = render(sc, views, precomputed=sphere_pre)
     assert batch.rgb.shape == (8, RES, RES, 3) and batch.depth.shape == (8, RES, RES)
     one_cam = jax.tree_util.tree_map(lambda a: a[3], views)
@@ -129,7 +129,8 @@ def test_batch_of_views_and_gradients(sphere_pre, views):
 
     def loss(t):
         obj = _placed(mesh, t)
-        r = render(Scene((obj,), CAM, None), CAM, precomputed=sphere_pre)  # create() checks on the host
+        # create() checks on the host; only the outputs the loss reads are differentiated
+        r = render(Scene((obj,), CAM, None), CAM, precomputed=sphere_pre, outputs=("rgb", "depth"))
         return jnp.sum(r.rgb) + jnp.sum(r.depth)
 
     # jitted: one program for the gradient (an eager grad of the jitted render compiles two)
