@@ -8,6 +8,7 @@ background inpainting fills; default the edited mask) or a ready background.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Callable, NamedTuple, Optional
 
 import jax
@@ -35,10 +36,23 @@ class EnhancedImage(NamedTuple):
 
 def image_latent(vae, x):
     """The diffusion latent (h, w, C) of an image (H, W, 3) in [0, 1]: the scaled VAE posterior mean."""
+    return _latent_of_image(vae.module, vae.params, jnp.asarray(x, jnp.float32))
+
+
+# one compiled program per VAE and image size (the module is static): run op by op, the VAE at
+# 1024² would be hundreds of small programs without fusion
+@partial(jax.jit, static_argnums=0)
+def _latent_of_image(module, params, x):
     from sculptjax.models.vae import to_diffusion_latent, vae_encode
 
-    post = vae_encode(vae.module, vae.params, jnp.asarray(x, jnp.float32)[None] * 2.0 - 1.0)
-    return to_diffusion_latent(vae.module.cfg, post.mean)[0]
+    return to_diffusion_latent(module.cfg, vae_encode(module, params, x[None] * 2.0 - 1.0).mean)[0]
+
+
+@partial(jax.jit, static_argnums=0)
+def _decode_latent(module, params, z):
+    from sculptjax.models.vae import from_diffusion_latent, vae_decode
+
+    return vae_decode(module, params, from_diffusion_latent(module.cfg, z[None]))[0]
 
 
 def prompt_conds(encode, refiner_encode, cfg: EnhanceConfig, size):
@@ -104,7 +118,6 @@ def _enhance(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, co
     """
     from sculptjax.models.lora import merge_lora
     from sculptjax.models.pipeline import encode_prompt_sdxl
-    from sculptjax.models.vae import from_diffusion_latent, vae_decode
 
     photo, coarse = np.asarray(photo, np.float32), np.asarray(coarse, np.float32)
     H, W = coarse.shape[:2]
@@ -143,7 +156,7 @@ def _enhance(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, co
     zs = run_enhance_fn(enhance_fn, cfg, params, inputs, grid)
     out = []
     for z in zs:
-        img = vae_decode(base.vae.module, base.vae.params, from_diffusion_latent(base.vae.module.cfg, z[None]))[0]
+        img = _decode_latent(base.vae.module, base.vae.params, z)
         image = np.clip((np.asarray(img, np.float32) + 1.0) / 2.0, 0.0, 1.0)
         out.append(EnhancedImage(image, background, prompt, negative))
     return out
