@@ -131,6 +131,19 @@ def test_sds_with_analytic_guidance_converges_to_target(key):
     assert err < 0.05 * err0
 
 
+def _chunk_loss(p, render, rcfg, o, d, bg):
+    out = render(p, TINY, rcfg, o, d, jax.random.PRNGKey(0), bg)
+    # (normal_perturb_delta is left out: its perturbation is random, drawn per chunk)
+    return jnp.sum(out["rgb"] ** 2) + jnp.sum(out["normal"] ** 2) + jnp.sum(out["opacity"])
+
+
+# one compiled forward and one compiled gradient per (render, config): the gradient program is the
+# one whose memory is analysed, so the compared gradients come from the programs that were measured
+_render_jit = jax.jit(lambda p, render, rcfg, o, d, bg: render(p, TINY, rcfg, o, d, jax.random.PRNGKey(0), bg),
+                      static_argnums=(1, 2))
+_chunk_grad = jax.jit(jax.grad(_chunk_loss), static_argnums=(1, 2))
+
+
 def test_chunked_render_equals_render_and_bounds_memory(key):
     # render_rays_chunked: the same outputs and gradients as one render_rays call (no jitter), and
     # a gradient through analytic normals whose memory follows the chunk, not the number of rays
@@ -143,26 +156,21 @@ def test_chunked_render_equals_render_and_bounds_memory(key):
     d = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
     bg = jnp.ones(3)
 
-    def loss(p, render, rcfg):
-        out = render(p, TINY, rcfg, o, d, jax.random.PRNGKey(0), bg)
-        # (normal_perturb_delta is left out: its perturbation is random, drawn per chunk)
-        return jnp.sum(out["rgb"] ** 2) + jnp.sum(out["normal"] ** 2) + jnp.sum(out["opacity"])
-
     whole = RenderConfig(num_samples=32, randomized=False, normals=True, chunk=r)
     part = RenderConfig(num_samples=32, randomized=False, normals=True, chunk=16)
-    a = render_rays(params, TINY, whole, o, d, jax.random.PRNGKey(0), bg)
-    b = render_rays_chunked(params, TINY, part, o, d, jax.random.PRNGKey(0), bg)
+    a = _render_jit(params, render_rays, whole, o, d, bg)
+    b = _render_jit(params, render_rays_chunked, part, o, d, bg)
     assert set(a) == set(b)
     for k in ("rgb", "opacity", "depth", "weights", "normal", "sample_normals"):
         np.testing.assert_allclose(np.asarray(b[k]), np.asarray(a[k]), rtol=1e-5, atol=1e-6)
-    ga = jax.grad(loss)(params, render_rays, whole)
-    gb = jax.grad(loss)(params, render_rays_chunked, part)
-    for x, y in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
-        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-3, atol=1e-5 * float(jnp.abs(x).max() + 1e-30))
-    mem = {}
+    mem, grads = {}, {}
     for name, render, rcfg in (("whole", render_rays, whole), ("part", render_rays_chunked, part)):
-        m = jax.jit(jax.grad(lambda p: loss(p, render, rcfg))).lower(params).compile().memory_analysis()
+        compiled = _chunk_grad.lower(params, render, rcfg, o, d, bg).compile()
+        grads[name] = compiled(params, o, d, bg)
+        m = compiled.memory_analysis()
         if m is None:
             pytest.skip("this backend reports no memory analysis")
         mem[name] = m.temp_size_in_bytes
+    for x, y in zip(jax.tree_util.tree_leaves(grads["whole"]), jax.tree_util.tree_leaves(grads["part"])):
+        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-3, atol=1e-5 * float(jnp.abs(x).max() + 1e-30))
     assert mem["part"] < 0.5 * mem["whole"]
