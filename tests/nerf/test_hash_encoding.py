@@ -1,5 +1,6 @@
 """Hash encoding: an independent numpy reference, exact linear reproduction, gradients."""
 
+import functools
 import math
 
 import jax
@@ -83,12 +84,22 @@ def test_dense_level_reproduces_linear_function():
     np.testing.assert_allclose(got, (x * lv.scale + 0.5) @ a + 0.1, rtol=1e-5, atol=1e-5)
 
 
+def _projected(t, p, proj):
+    return jnp.sum(hash_encode(t, p, SMALL) * proj)
+
+
+# compiled once each, for every evaluation point of the finite differences (not op by op)
+_projected_jit = jax.jit(_projected)
+_projected_grads = jax.jit(jax.grad(_projected, argnums=(0, 1)))
+_second_order = jax.jit(jax.grad(lambda t, p, proj: jnp.sum(jax.grad(_projected, argnums=1)(t, p, proj) ** 2)))
+
+
 def test_gradients_match_finite_differences(rng, key):
     table = init_hash_encoding(key, SMALL) * 1e4
     x = jnp.asarray(rng.uniform(0.05, 0.95, (6, 3)), jnp.float32)
     proj = jnp.asarray(rng.normal(size=(6, SMALL.n_output_dims)), jnp.float32)
-    f = lambda t, p: jnp.sum(hash_encode(t, p, SMALL) * proj)
-    gt, gx = jax.grad(f, argnums=(0, 1))(table, x)
+    f = lambda t, p: _projected_jit(t, p, proj)
+    gt, gx = _projected_grads(table, x, proj)
     h = 1e-3
     for i, j in [(0, 0), (3, 2), (5, 1)]:
         e = jnp.zeros_like(x).at[i, j].set(h)
@@ -98,7 +109,7 @@ def test_gradients_match_finite_differences(rng, key):
     d = jax.random.normal(jax.random.PRNGKey(3), table.shape)
     np.testing.assert_allclose(jnp.sum(gt * d), f(table + d, x) - f(table, x), rtol=1e-3)
     # second order w.r.t. the table through d/dx (analytic normals need it) is finite and nonzero
-    g2 = jax.grad(lambda t: jnp.sum(jax.grad(f, argnums=1)(t, x) ** 2))(table)
+    g2 = _second_order(table, x, proj)
     assert np.isfinite(np.asarray(g2)).all() and float(jnp.abs(g2).max()) > 0
 
 
@@ -107,17 +118,22 @@ def test_bad_config():
         HashEncodingConfig(log2_hashmap_size=40)
 
 
+@functools.partial(jax.jit, static_argnames="lean")
+def _encode_and_derivatives(table, x, proj, lean):
+    """The encoding, first derivatives and second derivatives (through d/dx) of one variant, in one
+    program rather than op by op."""
+    f = lambda t, p: jnp.sum(jnp.sin(hash_encode(t, p, SMALL, lean=lean)) * proj)
+    g1 = jax.grad(f, argnums=(0, 1))(table, x)
+    g2 = jax.grad(lambda t, p: jnp.sum(jax.grad(f, argnums=1)(t, p) ** 2), argnums=(0, 1))(table, x)
+    return (hash_encode(table, x, SMALL, lean=lean),) + g1 + g2
+
+
 def test_lean_backward_equals_autodiff_to_second_order(rng, key):
     # the custom VJP (recompute in the backward) against plain autodiff of the same forward
     table = init_hash_encoding(key, SMALL) * 1e4
     x = jnp.asarray(rng.uniform(0, 1, (40, 3)), jnp.float32)
     proj = jnp.asarray(rng.normal(size=(40, SMALL.n_output_dims)), jnp.float32)
-    got = []
-    for lean in (True, False):
-        f = lambda t, p: jnp.sum(jnp.sin(hash_encode(t, p, SMALL, lean=lean)) * proj)
-        g1 = jax.grad(f, argnums=(0, 1))(table, x)
-        g2 = jax.grad(lambda t, p: jnp.sum(jax.grad(f, argnums=1)(t, p) ** 2), argnums=(0, 1))(table, x)
-        got.append((hash_encode(table, x, SMALL, lean=lean),) + g1 + g2)
+    got = [_encode_and_derivatives(table, x, proj, lean) for lean in (True, False)]
     for a, b in zip(*got):
         assert float(jnp.abs(b).max()) > 0
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-4 * float(jnp.abs(b).max()))
