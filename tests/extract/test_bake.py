@@ -43,15 +43,9 @@ def sphere_atlas():
     return _atlas("sphere")
 
 
-@jax.jit
-def _render_pair(mesh, field, cams):
-    """The baked mesh's render and the field's albedo on its surface, in one program per mesh shape
-    (the sphere's is shared by the gutter and no-gutter tests)."""
-    return render_textured(mesh, cams), render_field_albedo(mesh, field, cams)
-
-
 def _compare(mesh, field, cams):
-    (rgb, mask), (ref, rmask) = _render_pair(mesh, field, cams)
+    rgb, mask = render_textured(mesh, cams)
+    ref, rmask = render_field_albedo(mesh, field, cams)
     m = np.asarray(mask & rmask)
     err = np.abs(np.asarray(rgb) - np.asarray(ref)).max(-1)[m]
     mse = ((np.asarray(rgb) - np.asarray(ref)) ** 2)[m].mean()
