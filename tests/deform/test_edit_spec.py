@@ -94,8 +94,9 @@ def test_42_degree_rotation_measured_on_the_render(frame, elevation):
     cam = Camera.from_spherical(elevation, 0.0, 3.8, 20.0, width=256)
     spec = parse_edit_spec(f"edits:\n  - {{op: rotate, axis: z, frame: {frame}, degrees: 42}}\n", "s.yaml")
     res = apply_edits(spec, mesh, camera=cam)
-    before = np.asarray(render(Scene.create([mesh], cam)).mask)
-    after = np.asarray(render(Scene.create(res.objects, cam)).mask)
+    # only the silhouette is measured: the renders compute the mask alone
+    before = np.asarray(render(Scene.create([mesh], cam), outputs=("mask",)).mask)
+    after = np.asarray(render(Scene.create(res.objects, cam), outputs=("mask",)).mask)
     a0, a1 = _principal_angle(before), _principal_angle(after)
     err = ((a1 - a0 - 42.0 + 90.0) % 180.0) - 90.0  # an axis angle is defined modulo 180
     assert abs(err) < 0.5, (a0, a1)
