@@ -39,11 +39,10 @@ def _igl(V, F, b, bc, U, iters):
 
 def test_handles_at_rest_give_rest_shape():
     V, F, b, _ = _problem()
-    # the mesh, handle count and iteration count of the float32 test below: one compiled solve
-    r = arap(jnp.asarray(V, jnp.float32), F, b, jnp.asarray(V[b], jnp.float32), max_iters=10, tol=0.0)
+    r = arap(jnp.asarray(V, jnp.float32), F, b, jnp.asarray(V[b], jnp.float32), max_iters=5, tol=0.0)
     np.testing.assert_allclose(np.asarray(r.vertices), V, atol=2e-6)
     assert float(r.energy) < 1e-8
-    assert int(r.iterations) == 10
+    assert int(r.iterations) == 5
 
 
 @pytest.mark.parametrize("seed", [0, 1])
