@@ -60,6 +60,17 @@ def _nchw(x):
     return torch.from_numpy(np.ascontiguousarray(np.transpose(np.asarray(x), (0, 3, 1, 2))))
 
 
+@jax.jit
+def _eps(guidance, x_t, t, views):
+    return guidance.eps(x_t, t, views)
+
+
+@jax.jit
+def _sds_value_and_grad(guidance, images, views):
+    """The SDS loss of ``images`` and its gradient, in one program (not op by op)."""
+    return jax.value_and_grad(lambda im: guidance(im, views, jax.random.PRNGKey(0), 0))(images)
+
+
 def test_guidance_matches_torch_reference(folder, rng):
     root, unet, vae, clip, proj = folder
     img = rng.uniform(0, 1, (48, 48, 3)).astype(np.float32)
@@ -73,7 +84,7 @@ def test_guidance_matches_torch_reference(folder, rng):
     views = ViewBatch(jnp.array([30.0, -5.0]), jnp.array([100.0, -60.0]), jnp.array([3.8, 4.2]))
     x_t = rng.standard_normal((2, 8, 8, 4)).astype(np.float32)
     t = np.array([300, 720], np.int32)
-    ours = np.asarray(jax.jit(lambda gg, x, tt, v: gg.eps(x, tt, v))(g, jnp.asarray(x_t), jnp.asarray(t), views))
+    ours = np.asarray(_eps(g, jnp.asarray(x_t), jnp.asarray(t), views))
 
     with torch.no_grad():
         emb = clip(_nchw(pix)).image_embeds[:, None]                      # (1, 1, D)
@@ -94,7 +105,7 @@ def test_guidance_matches_torch_reference(folder, rng):
     # the guidance differs between views (the pose is conditioned on) and the SDS loss is finite
     assert np.abs(ours[0] - ours[1]).max() > 1e-3
     images = jnp.asarray(rng.uniform(0, 1, (2, 16, 16, 3)), jnp.float32)
-    loss, grad = jax.value_and_grad(lambda im: g(im, views, jax.random.PRNGKey(0), 0))(images)
+    loss, grad = _sds_value_and_grad(g, images, views)
     assert np.isfinite(float(loss)) and float(jnp.abs(grad).max()) > 0
 
 
