@@ -29,9 +29,10 @@ def test_blocked_and_batched_paths_agree_in_value_and_gradient(monkeypatch):
     rng = np.random.default_rng(1)
     q, k, v = (jnp.asarray(rng.standard_normal((1, 64, 2, 8)), jnp.float32) for _ in range(3))
     loss = lambda q, k, v: jnp.sum(jnp.sin(attn.scaled_dot_product_attention(q, k, v)))
-    batched = jax.value_and_grad(loss, argnums=(0, 1, 2))(q, k, v)
+    # two jitted functions: each traces its own path, under the block budget in force when called
+    batched = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2)))(q, k, v)
     monkeypatch.setattr(attn, "_BLOCK_BYTES", 16 * 64 * 4)  # per head, blocks of 16 queries
-    blocked = jax.value_and_grad(loss, argnums=(0, 1, 2))(q, k, v)
+    blocked = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2)))(q, k, v)
     np.testing.assert_allclose(blocked[0], batched[0], rtol=1e-5)
     for a, b in zip(blocked[1], batched[1]):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)

@@ -11,6 +11,7 @@ from transformers import CLIPTextConfig, CLIPTextModel, CLIPTextModelWithProject
 
 from sculptjax.errors import ConfigError, MissingWeightsError, WeightsError
 from sculptjax.models.clip_text import clip_text_forward, load_text_encoder
+from tests.models.fast_compile import jit
 
 
 def _rel(a, b):
@@ -67,7 +68,7 @@ def test_matches_transformers(name, tmp_path, rng):
         ids[0, 7] = 299  # the largest id marks the pooled position under the legacy rule
     with torch.no_grad():
         r = ref(torch.from_numpy(ids), output_hidden_states=True)
-    o = jax.jit(lambda p, i: clip_text_forward(module, p, i))(params, jnp.asarray(ids, jnp.int32))
+    o = jit(lambda p, i: clip_text_forward(module, p, i))(params, jnp.asarray(ids, jnp.int32))
     assert len(o.hidden_states) == len(r.hidden_states) == 4
     for a, b in zip(o.hidden_states, r.hidden_states):
         assert _rel(a, b.numpy()) <= 1e-4
@@ -90,7 +91,8 @@ def test_attention_mask_matches(tmp_path, rng):
     mask = (np.arange(20)[None] <= np.array([5, 12, 19])[:, None]).astype(np.int64)
     with torch.no_grad():
         r = ref(torch.from_numpy(ids), attention_mask=torch.from_numpy(mask))
-    o = clip_text_forward(module, params, jnp.asarray(ids, jnp.int32), jnp.asarray(mask, jnp.int32))
+    o = jit(lambda p, i, m: clip_text_forward(module, p, i, m))(params, jnp.asarray(ids, jnp.int32),
+                                                                 jnp.asarray(mask, jnp.int32))
     valid = mask.astype(bool)
     a, b = np.asarray(o.last_hidden_state)[valid], r.last_hidden_state.numpy()[valid]
     assert _rel(a, b) <= 1e-4

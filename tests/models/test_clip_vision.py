@@ -8,10 +8,11 @@ import torch
 from sculptjax.errors import MissingWeightsError, WeightsError
 from sculptjax.models import load_clip_vision
 from tests.metrics.helpers import clip_folder, dpt_folder, rel_err
+from tests.models.fast_compile import jit
 
 
 def _embed(module, params, x):
-    return np.asarray(module.embed(params, jnp.asarray(x.transpose(0, 2, 3, 1))))
+    return np.asarray(jit(module.embed)(params, jnp.asarray(x.transpose(0, 2, 3, 1))))
 
 
 @pytest.mark.parametrize("hw", [(32, 32), (40, 48)])
@@ -21,9 +22,11 @@ def test_clip_vision_matches_transformers(tmp_path, rng, hw):
     x = rng.standard_normal((2, 3) + hw).astype(np.float32)
     with torch.no_grad():
         out = m(torch.from_numpy(x), interpolate_pos_encoding=hw != (32, 32))
-    assert rel_err(_embed(module, params, x), out.image_embeds.numpy()) < 1e-4
-    hidden = np.asarray(module.apply({"params": params}, jnp.asarray(x.transpose(0, 2, 3, 1)))[1])
-    assert rel_err(hidden, out.last_hidden_state.numpy()) < 1e-4
+    # the projected embedding and the tower's last hidden state from one compiled program
+    embed, hidden = jit(lambda p, x: (module.embed(p, x), module.apply({"params": p}, x)[1]))(
+        params, jnp.asarray(x.transpose(0, 2, 3, 1)))
+    assert rel_err(np.asarray(embed), out.image_embeds.numpy()) < 1e-4
+    assert rel_err(np.asarray(hidden), out.last_hidden_state.numpy()) < 1e-4
 
 
 def test_clip_vision_from_full_clip_folder(tmp_path, rng):

@@ -11,6 +11,7 @@ from diffusers import ControlNetModel, UNet2DConditionModel
 from sculptjax.errors import InputError
 from sculptjax.models.load_unet import load_controlnet, load_unet
 from test_unet_common import SDXL_SMALL, nchw, nhwc, perturb_, rel_err, sdxl_inputs, torch_added
+from tests.models.fast_compile import jit
 
 pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
 
@@ -26,33 +27,56 @@ def models(tmp_path_factory):
     return tu, tc, load_unet(du), load_controlnet(dc)
 
 
-@pytest.mark.parametrize("guess_mode", [False, True])
-def test_controlnet_into_unet_matches_diffusers(models, rng, guess_mode):
+GUESS_MODES = (False, True)
+
+
+def _cat(*trees):
+    return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *trees)
+
+
+@pytest.fixture(scope="module")
+def outputs(models):
+    """Ours and diffusers' (residuals, eps) for both guess modes, and our UNet without residuals.
+
+    One compiled program serves both parametrizations: the ControlNet runs once per guess mode
+    (static), then one UNet call takes both modes' residuals stacked on the batch axis."""
     tu, tc, (unet, up), (cn, cp) = models
+    rng = np.random.default_rng(0)
     x, t, ctx, added = sdxl_inputs(rng, 2, 8, 8, SDXL_SMALL)
     img = rng.uniform(0, 1, (2, 64, 64, 3)).astype(np.float32)
     scale = 0.7
 
-    @jax.jit
     def f(up, cp, x, t, ctx, added, img, scale):
-        down, mid = cn.apply({"params": cp}, x, t, ctx, img, conditioning_scale=scale, added_cond=added,
-                             guess_mode=guess_mode)
-        eps = unet.apply({"params": up}, x, t, ctx, added_cond=added, down_residuals=down, mid_residual=mid)
-        return down, mid, eps
+        res = [cn.apply({"params": cp}, x, t, ctx, img, conditioning_scale=scale, added_cond=added,
+                        guess_mode=g) for g in GUESS_MODES]
+        n = len(GUESS_MODES)
+        eps = unet.apply({"params": up}, *_cat(*[(x, t, ctx)] * n), added_cond=_cat(*[added] * n),
+                         down_residuals=_cat(*[d for d, _ in res]), mid_residual=_cat(*[m for _, m in res]))
+        plain = unet.apply({"params": up}, x, t, ctx, added_cond=added)
+        return res, jnp.split(eps, n), plain
 
-    down, mid, eps = f(up, cp, x, t, ctx, added, img, scale)
-    with torch.no_grad():
-        tdown, tmid = tc(nchw(x), torch.from_numpy(t), torch.from_numpy(ctx), nchw(img), conditioning_scale=scale,
-                         added_cond_kwargs=torch_added(added), guess_mode=guess_mode, return_dict=False)
-        teps = tu(nchw(x), torch.from_numpy(t), torch.from_numpy(ctx), added_cond_kwargs=torch_added(added),
-                  down_block_additional_residuals=tdown, mid_block_additional_residual=tmid).sample
+    res, eps, plain = jit(f)(up, cp, x, t, ctx, added, img, scale)
+    out = {}
+    for g, (down, mid), e in zip(GUESS_MODES, res, eps):
+        with torch.no_grad():
+            tdown, tmid = tc(nchw(x), torch.from_numpy(t), torch.from_numpy(ctx), nchw(img), conditioning_scale=scale,
+                             added_cond_kwargs=torch_added(added), guess_mode=g, return_dict=False)
+            teps = tu(nchw(x), torch.from_numpy(t), torch.from_numpy(ctx), added_cond_kwargs=torch_added(added),
+                      down_block_additional_residuals=tdown, mid_block_additional_residual=tmid).sample
+        out[g] = (down, mid, e, tdown, tmid, teps)
+    return out, plain
+
+
+@pytest.mark.parametrize("guess_mode", GUESS_MODES)
+def test_controlnet_into_unet_matches_diffusers(outputs, guess_mode):
+    by_mode, plain = outputs
+    down, mid, eps, tdown, tmid, teps = by_mode[guess_mode]
     assert len(down) == len(tdown)
     for a, b in zip(down, tdown):
         assert rel_err(a, nhwc(b)) <= 1e-4
     assert rel_err(mid, nhwc(tmid)) <= 1e-4
     assert rel_err(eps, nhwc(teps)) <= 1e-4
     # the residuals matter: without them the prediction differs
-    plain = jax.jit(lambda p, *a: unet.apply({"params": p}, *a[:3], added_cond=a[3]))(up, x, t, ctx, added)
     assert rel_err(plain, eps) > 1e-3
 
 
@@ -60,4 +84,5 @@ def test_controlnet_bad_condition_size(models, rng):
     _, _, _, (cn, cp) = models
     x, t, ctx, added = sdxl_inputs(rng, 1, 8, 8, SDXL_SMALL)
     with pytest.raises(InputError, match="8x the latent size"):
-        cn.apply({"params": cp}, x, t, ctx, jnp.zeros((1, 32, 32, 3)), added_cond=added)
+        # the sizes are checked while tracing: no need to run the encoder
+        jax.eval_shape(lambda cp: cn.apply({"params": cp}, x, t, ctx, jnp.zeros((1, 32, 32, 3)), added_cond=added), cp)

@@ -1,6 +1,5 @@
 """DPT (MiDaS) parity with transformers' DPTForDepthEstimation, plain and hybrid (BiT backbone)."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -9,6 +8,7 @@ import torch
 from sculptjax.errors import InputError, MissingWeightsError, WeightsError
 from sculptjax.models import load_midas
 from tests.metrics.helpers import dpt_folder, rel_err, vit_folder
+from tests.models.fast_compile import jit
 
 CONFIGS = {
     "large-like": dict(),
@@ -21,7 +21,7 @@ CONFIGS = {
 
 
 def _depth(module, params, x):
-    fwd = jax.jit(lambda p, a: module.apply({"params": p}, a))
+    fwd = jit(lambda p, a: module.apply({"params": p}, a))
     return np.asarray(fwd(params, jnp.asarray(x.transpose(0, 2, 3, 1))))
 
 

@@ -13,24 +13,38 @@ from sculptjax.errors import ConfigError
 from sculptjax.models.injection import Injection, InjectionPlan
 from sculptjax.models.load_unet import load_unet
 from test_unet_common import SDXL_SMALL, nchw, nhwc, perturb_, rel_err, sdxl_inputs, torch_added
+from tests.models.fast_compile import jit
 
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
+    """(torch UNet, our module, params, site names, one jitted apply, its trace log).
+
+    Every test calls the same jitted apply, so a plan and batch size used by several tests compiles
+    once; the log records each trace (the gates test checks that flipping a gate adds none)."""
     torch.manual_seed(0)
     tm = perturb_(UNet2DConditionModel(**SDXL_SMALL))
     d = tmp_path_factory.mktemp("unet_inj")
     tm.save_pretrained(d)
     module, params = load_unet(d)
     sites = module.site_names()
-    return tm, module, params, sites
+    traces = []
 
-
-def _fn(module):
-    @jax.jit
-    def f(params, x, t, ctx, added, inj):
+    def apply(params, x, t, ctx, added, inj):
+        traces.append(None if inj is None else inj.plan)
         return module.apply({"params": params}, x, t, ctx, added_cond=added, injection=inj)
-    return f
+
+    return tm, module, params, sites, jit(apply), traces
+
+
+def _shared_plan(sites):
+    """The plan without capture (injection computes the source's values alone), shared by tests."""
+    return InjectionPlan(sites["resnets"][:2], sites["attentions"])
+
+
+def _general_plan(sites):
+    """The same sites with capture (the targets' tensors are overwritten), shared by tests."""
+    return InjectionPlan(sites["resnets"][:2], sites["attentions"], capture=True)
 
 
 def _mod(tm, name):
@@ -41,7 +55,7 @@ def _mod(tm, name):
 
 
 def test_site_names_cover_official_plan(model):
-    _, module, _, sites = model
+    _, module, _, sites, _, _ = model
     assert sites["resnets"][:3] == ("up_blocks.0.resnets.0", "up_blocks.0.resnets.1", "up_blocks.1.resnets.0")
     # transformer depths reversed on the up path: up block 0 has 2 resnets x 2 layers, block 1 2 x 1
     assert len(sites["attentions"]) == 2 * 2 + 2 * 1
@@ -50,10 +64,10 @@ def test_site_names_cover_official_plan(model):
 
 
 def test_captured_match_torch_hooks(model, rng):
-    tm, module, params, sites = model
+    tm, module, params, sites, f, _ = model
     plan = InjectionPlan(sites["resnets"], sites["attentions"], capture=True)
     x, t, ctx, added = sdxl_inputs(rng, 3, 8, 8, SDXL_SMALL)
-    out, cap = _fn(module)(params, x, t, ctx, added, Injection(plan))
+    out, cap = f(params, x, t, ctx, added, Injection(plan))
     ref, hooks = {}, []
     for name in sites["resnets"]:
         hooks.append(_mod(tm, name).conv2.register_forward_hook(
@@ -83,9 +97,8 @@ def _inputs(rng, same: bool):
 
 
 def test_identical_streams_and_independence(model, rng):
-    _, module, params, sites = model
-    f = _fn(module)
-    plan = InjectionPlan(sites["resnets"][:2], sites["attentions"])
+    _, module, params, sites, f, _ = model
+    plan = _shared_plan(sites)
     on, off = jnp.asarray(True), jnp.asarray(False)
     x, t, ctx, added = _inputs(rng, same=True)
     out = f(params, x, t, ctx, added, Injection(plan, on, on))
@@ -99,7 +112,10 @@ def test_identical_streams_and_independence(model, rng):
     # agreement of O(1) outputs through a few dozen layers, as for the batch positions above
     np.testing.assert_allclose(out_off, plain, rtol=0, atol=1e-5)
     for b in range(3):
-        alone = f(params, x[b:b + 1], t[b:b + 1], ctx[b:b + 1], {k: v[b:b + 1] for k, v in added.items()}, None)
+        # a capture-only pass leaves the output as it is (test_captured_match_torch_hooks); this one
+        # is the batch-1 program the precomputed-features test compiles too
+        alone, _ = f(params, x[b:b + 1], t[b:b + 1], ctx[b:b + 1], {k: v[b:b + 1] for k, v in added.items()},
+                     Injection(_general_plan(sites)))
         assert rel_err(out_off[b], alone[0]) <= 1e-5
     # on, different inputs: the source row is untouched, the target rows change
     out_on = f(params, x, t, ctx, added, Injection(plan, on, on))
@@ -111,9 +127,8 @@ def test_identical_streams_and_independence(model, rng):
 
 
 def test_in_batch_equals_precomputed_features(model, rng):
-    _, module, params, sites = model
-    f = _fn(module)
-    plan = InjectionPlan(sites["resnets"][:2], sites["attentions"][::2], capture=True)
+    _, module, params, sites, f, _ = model
+    plan = _general_plan(sites)
     x, t, ctx, added = _inputs(rng, same=False)
     on = jnp.asarray(True)
     out, cap = f(params, x, t, ctx, added, Injection(plan, on, on))
@@ -132,48 +147,43 @@ def test_source_only_shortcuts_equal_overwriting(model, rng):
     # once for all streams, a resnet's residual branch on the source chunk; lax.cond on the gate);
     # with capture it overwrites the targets' q, k and conv2 outputs. Both must give the same
     # outputs, gates on and off, and under vmap of the gates.
-    _, module, params, sites = model
-    f = _fn(module)
+    _, module, params, sites, f, _ = model
     x, t, ctx, added = _inputs(rng, same=False)
-    shared = InjectionPlan(sites["resnets"][:1], sites["attentions"])
-    general = InjectionPlan(shared.resnets, shared.attentions, capture=True)
+    shared, general = _shared_plan(sites), _general_plan(sites)
     for g in (True, False):
         gate = jnp.asarray(g)
         a = f(params, x, t, ctx, added, Injection(shared, gate, gate))
         b, _ = f(params, x, t, ctx, added, Injection(general, gate, gate))
         assert rel_err(a, b) <= 1e-5, g
     gates = jnp.asarray([True, False])
-    vm = jax.jit(jax.vmap(lambda g: module.apply({"params": params}, x, t, ctx, added_cond=added,
-                                                 injection=Injection(shared, g, g))))(gates)
+    vm = jit(jax.vmap(lambda p, x, t, ctx, added, g: module.apply(
+        {"params": p}, x, t, ctx, added_cond=added, injection=Injection(shared, g, g)),
+        in_axes=(None,) * 5 + (0,)))(params, x, t, ctx, added, gates)
     for i, g in enumerate((True, False)):
         ref, _ = f(params, x, t, ctx, added, Injection(general, jnp.asarray(g), jnp.asarray(g)))
         assert rel_err(vm[i], ref) <= 1e-5
 
 
 def test_gates_are_traced_no_recompile(model, rng):
-    _, module, params, sites = model
-    traces = []
-
-    @jax.jit
-    def f(params, x, t, ctx, added, g):
-        traces.append(1)
-        inj = Injection(InjectionPlan(sites["resnets"][:2], sites["attentions"][:2]), g, g)
-        return module.apply({"params": params}, x, t, ctx, added_cond=added, injection=inj)
-
+    _, module, params, sites, f, traces = model
+    plan = _shared_plan(sites)
     x, t, ctx, added = _inputs(rng, same=False)
-    a = f(params, x, t, ctx, added, jnp.asarray(True))
-    b = f(params, x, t, ctx, added, jnp.asarray(False))
-    assert len(traces) == 1 and rel_err(a[1], b[1]) > 1e-4
+    a = f(params, x, t, ctx, added, Injection(plan, jnp.asarray(True), jnp.asarray(True)))
+    n = len(traces)
+    b = f(params, x, t, ctx, added, Injection(plan, jnp.asarray(False), jnp.asarray(False)))
+    assert len(traces) == n and rel_err(a[1], b[1]) > 1e-4  # the other gate value traced nothing
 
-    def body(carry, g):
-        return carry, module.apply({"params": params}, x, t, ctx, added_cond=added,
-                                   injection=Injection(InjectionPlan(sites["resnets"][:1]), g, g))[1, 0, 0, 0]
-    _, ys = jax.lax.scan(body, 0, jnp.asarray([True, False]))
+    def scan(p, x, t, ctx, added, gates):
+        def body(carry, g):
+            return carry, module.apply({"params": p}, x, t, ctx, added_cond=added,
+                                       injection=Injection(InjectionPlan(sites["resnets"][:1]), g, g))[1, 0, 0, 0]
+        return jax.lax.scan(body, 0, gates)[1]
+    ys = jit(scan)(params, x, t, ctx, added, jnp.asarray([True, False]))
     assert float(ys[0]) != float(ys[1])
 
 
 def test_bad_names_and_layout(model, rng):
-    _, module, params, sites = model
+    _, module, params, sites, _, _ = model
     x, t, ctx, added = _inputs(rng, same=False)
     with pytest.raises(ConfigError, match="up_blocks.9.resnets.0"):
         module.apply({"params": params}, x, t, ctx, added_cond=added,

@@ -18,6 +18,7 @@ from sculptjax.io.weights import save_safetensors
 from sculptjax.models.load_unet import load_unet
 from sculptjax.models.lora import init_lora, load_lora, merge_lora, save_lora
 from test_unet_common import SDXL_SMALL, nchw, nhwc, perturb_, rel_err, sdxl_inputs, torch_added
+from tests.models.fast_compile import jit
 
 pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
 
@@ -49,7 +50,7 @@ def setup(tmp_path_factory):
     no_meta = tmp_path_factory.mktemp("lora_plain")
     StableDiffusionXLPipeline.save_lora_weights(no_meta, unet_lora_layers=layers)
     module, params = load_unet(base_dir)
-    f = jax.jit(lambda p, x, t, c, a: module.apply({"params": p}, x, t, c, added_cond=a))
+    f = jit(lambda p, x, t, c, a: module.apply({"params": p}, x, t, c, added_cond=a))
     return base_dir, with_meta, no_meta, module, params, f
 
 
@@ -79,21 +80,27 @@ def test_our_file_loads_in_diffusers_and_training(setup, tmp_path, rng, key):
     np.testing.assert_array_equal(f(merge_lora(params, lora), x, t, ctx, added), f(params, x, t, ctx, added))
     target = jnp.asarray(rng.standard_normal(x.shape).astype(np.float32))
 
-    def loss(w):
+    opt = optax.adam(1e-2)
+
+    def loss(w, params, x, t, ctx, added, target):
         eps = module.apply({"params": merge_lora(params, lora.replace(weights=w))}, x, t, ctx, added_cond=added)
         return jnp.mean(jnp.square(eps - target))
 
-    opt = optax.adam(1e-2)
-    w, state = lora.weights, opt.init(lora.weights)
-    step = jax.jit(jax.value_and_grad(loss))
-    l0, g = step(w)
-    assert any(float(jnp.abs(v["up"]).max()) > 0 for v in g.values())  # gradients reach the up matrices
-    for _ in range(3):
-        l, g = step(w)
+    def train_step(w, state, *data):
+        """(loss and gradient at w, w and state after one Adam step): one compiled program."""
+        l, g = jax.value_and_grad(loss)(w, *data)
         with jax.numpy_dtype_promotion("standard"):  # optax mixes python floats and int32 counts
             upd, state = opt.update(g, state)
-            w = optax.apply_updates(w, upd)
-    assert float(step(w)[0]) < float(l0)
+            return l, g, optax.apply_updates(w, upd), state
+
+    step = jit(train_step)
+    data = (params, x, t, ctx, added, target)
+    w, state = lora.weights, opt.init(lora.weights)
+    l0, g, w, state = step(w, state, *data)
+    assert any(float(jnp.abs(v["up"]).max()) > 0 for v in g.values())  # gradients reach the up matrices
+    for _ in range(2):
+        _, _, w, state = step(w, state, *data)
+    assert float(step(w, state, *data)[0]) < float(l0)  # the loss after three Adam steps
     trained = lora.replace(weights=w)
     save_lora(tmp_path / "ours.safetensors", {"unet": trained})
     ref_model = UNet2DConditionModel.from_pretrained(base_dir)

@@ -13,6 +13,7 @@ from sculptjax.diffusion import ScheduleConfig, ddim_sample, ddim_schedule
 from sculptjax.errors import ConfigError, MissingWeightsError
 from sculptjax.models.pipeline import (encode_prompt_sdxl, load_pipeline, sdxl_conditioning, sdxl_time_ids,
                                        unet_eps_fn)
+from tests.models.fast_compile import jit
 
 pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
 
@@ -140,7 +141,7 @@ def test_ten_step_cfg_ddim_matches_sdxl_pipeline(tiny, rng):
     cond, uncond = sdxl_conditioning(emb, sdxl_time_ids((h, w), (0, 0), (h, w)))
     sched = ddim_schedule(ScheduleConfig.from_dict(pipe.scheduler_config), 10)
     eps_fn = unet_eps_fn(pipe.unet)
-    run = jax.jit(lambda x, c, u, g: ddim_sample(eps_fn, sched, x, c, u, guidance_scale=g).sample)
+    run = jit(lambda x, c, u, g: ddim_sample(eps_fn, sched, x, c, u, guidance_scale=g).sample)
     x = run(jnp.asarray(lat.transpose(0, 2, 3, 1)), cond, uncond, 5.0)
     assert _rel(x, out.permute(0, 2, 3, 1).numpy()) <= 1e-4
     # the guidance scale is traced: another value reuses the compilation and changes the result

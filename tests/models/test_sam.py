@@ -13,6 +13,7 @@ from sculptjax.errors import InputError, MissingWeightsError, WeightsError
 from sculptjax.models.sam import SamModel, embed_image, load_sam, postprocess_masks, predict_masks
 from sculptjax.models.sam.processing import scale_coordinates
 from tests.metrics.helpers import rel_err
+from tests.models.fast_compile import jit
 from tests.models.sam_folder import tiny_sam_folder
 
 H, W = 120, 100  # the photo: shrunk to 64 x 53 and padded to 64 x 64 for the tiny model
@@ -50,21 +51,27 @@ def _torch_inputs(proc, img, prompt):
     return inputs
 
 
-def _ours_embedding(sam, pixel_values):
+@pytest.fixture(scope="module")
+def embedding(tiny):
+    """(the processor's pixel values, our image embedding of them): the pixels depend on the photo
+    only, so every prompt's test decodes this one embedding."""
+    _, proc, _, sam, img = tiny
+    pixel_values = proc(images=img, return_tensors="pt")["pixel_values"]
     x = jnp.asarray(pixel_values.numpy().transpose(0, 2, 3, 1))
-    return sam.module.apply({"params": sam.params}, x, method=SamModel.image_embeddings)
+    embed = jit(lambda p, x: sam.module.apply({"params": p}, x, method=SamModel.image_embeddings))
+    return pixel_values, embed(sam.params, x)
 
 
-def test_image_embeddings_match_transformers(tiny):
-    ref, proc, _, sam, img = tiny
-    inputs = proc(images=img, return_tensors="pt")
+def test_image_embeddings_match_transformers(tiny, embedding):
+    ref, _, _, _, _ = tiny
+    pixel_values, ours = embedding
     with torch.no_grad():
-        want = ref.get_image_embeddings(inputs["pixel_values"]).numpy().transpose(0, 2, 3, 1)
-    assert rel_err(np.asarray(_ours_embedding(sam, inputs["pixel_values"])), want) < 1e-4
+        want = ref.get_image_embeddings(pixel_values).numpy().transpose(0, 2, 3, 1)
+    assert rel_err(np.asarray(ours), want) < 1e-4
 
 
 @pytest.mark.parametrize("name", list(PROMPTS))
-def test_masks_and_iou_match_transformers(tiny, name):
+def test_masks_and_iou_match_transformers(tiny, embedding, name):
     ref, proc, _, sam, img = tiny
     prompt = PROMPTS[name]
     inputs = _torch_inputs(proc, img, prompt)
@@ -83,7 +90,9 @@ def test_masks_and_iou_match_transformers(tiny, name):
         np.testing.assert_allclose(box, inputs["input_boxes"][0, 0].numpy(), rtol=1e-6)
         box = jnp.asarray(box)[None]
     mask = jnp.asarray(prompt["mask"])[None] if "mask" in prompt else None
-    emb = _ours_embedding(sam, inputs["pixel_values"])[0]
+    pixel_values, emb = embedding
+    np.testing.assert_array_equal(inputs["pixel_values"].numpy(), pixel_values.numpy())  # the same photo
+    emb = emb[0]
     low, iou = sam.module.apply({"params": sam.params}, emb, pts, lab, box, mask, method=SamModel.decode)
     assert low.shape == want_low.shape == (1, 3, 32, 32)
     assert rel_err(np.asarray(low), want_low) < 1e-4

@@ -3,7 +3,6 @@ load_unet), and the loader's error paths."""
 
 import json
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -12,12 +11,16 @@ from diffusers import UNet2DConditionModel
 
 from sculptjax.errors import ConfigError, MissingWeightsError, WeightsError
 from sculptjax.models.load_unet import load_unet
-from test_unet_common import SD1_TINY, SDXL_TINY, nchw, nhwc, perturb_, rel_err, sdxl_inputs, torch_added
+from test_unet_common import SD1_TINY, SDXL_SMALL, nchw, nhwc, perturb_, rel_err, sdxl_inputs, torch_added
+from tests.models.fast_compile import jit
 
 CASES = {
     "sd1": (SD1_TINY, 2, 8, 8),
     "zero123": (dict(SD1_TINY, in_channels=8), 1, 8, 8),
-    "sdxl_odd": (SDXL_TINY, 2, 10, 14),  # odd latent sizes: upsample to the skip's size
+    # odd latent sizes: upsample to the skip's size. The small SDXL config has every SDXL feature
+    # (text_time embedding, linear projections, several transformer layers and head sizes per
+    # level, two downsamplings to reach an odd size); sd1 covers two layers per block
+    "sdxl_odd": (SDXL_SMALL, 2, 10, 14),
 }
 
 pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
@@ -41,7 +44,7 @@ def test_unet_matches_diffusers(saved, name, rng):
     tm, d = saved[name]
     module, params = load_unet(d)
     x, t, ctx, added = sdxl_inputs(rng, B, H, W, cfg)
-    ours = jax.jit(lambda p, *a, **k: module.apply({"params": p}, *a, **k))(
+    ours = jit(lambda p, *a, **k: module.apply({"params": p}, *a, **k))(
         params, x, t, ctx, added_cond=added)
     with torch.no_grad():
         ref = tm(nchw(x), torch.from_numpy(t), torch.from_numpy(ctx), added_cond_kwargs=torch_added(added)).sample
@@ -54,7 +57,7 @@ def test_scalar_timestep_and_bf16(saved, rng):
     module, params = load_unet(d, dtype=jnp.bfloat16)
     assert params["conv_in"]["kernel"].dtype == jnp.bfloat16
     x, t, ctx, _ = sdxl_inputs(rng, 2, 8, 8, SD1_TINY)
-    out = jax.jit(lambda p, x, c: module.apply({"params": p}, x, 500.0, c))(
+    out = jit(lambda p, x, c: module.apply({"params": p}, x, 500.0, c))(
         params, jnp.asarray(x, jnp.bfloat16), jnp.asarray(ctx, jnp.bfloat16))
     with torch.no_grad():
         ref = tm(nchw(x), 500, torch.from_numpy(ctx)).sample

@@ -12,6 +12,7 @@ from diffusers import AutoencoderKL as TorchVAE
 from sculptjax.errors import ConfigError, MissingWeightsError, WeightsError
 from sculptjax.models.vae import from_diffusion_latent, load_vae, to_diffusion_latent, vae_decode, vae_encode
 from sculptjax.models.vae_tiling import vae_tiled_decode
+from tests.models.fast_compile import jit
 
 
 def _rel(a, b):
@@ -39,27 +40,34 @@ def tiny_vae(tmp_path_factory):
     return ref, d
 
 
-def test_encode_decode_match_diffusers(tiny_vae, rng):
+@pytest.fixture(scope="module")
+def coders(tiny_vae):
+    """(module, params, jitted encode, jitted decode) of the tiny VAE; the tests share the programs."""
+    module, params = load_vae(tiny_vae[1])
+    return module, params, jit(lambda p, x: vae_encode(module, p, x)), jit(lambda p, z: vae_decode(module, p, z))
+
+
+def test_encode_decode_match_diffusers(tiny_vae, coders, rng):
     ref, d = tiny_vae
-    module, params = load_vae(d)
+    module, params, encode, decode = coders
     x = rng.uniform(-1, 1, (2, 32, 48, 3)).astype(np.float32)
     with torch.no_grad():
         post = ref.encode(torch.from_numpy(x).permute(0, 3, 1, 2)).latent_dist
-    ours = jax.jit(lambda p, x: vae_encode(module, p, x))(params, jnp.asarray(x))
+    ours = encode(params, jnp.asarray(x))
     assert _rel(ours.mean, _nhwc(post.mean)) <= 1e-4
     assert _rel(ours.logvar, _nhwc(post.logvar)) <= 1e-4
     z = rng.standard_normal((2, 8, 12, 4)).astype(np.float32)
     with torch.no_grad():
         img = ref.decode(torch.from_numpy(z).permute(0, 3, 1, 2)).sample
-    out = jax.jit(lambda p, z: vae_decode(module, p, z))(params, jnp.asarray(z))
+    out = decode(params, jnp.asarray(z))
     assert out.shape == (2, 32, 48, 3)
     assert _rel(out, _nhwc(img)) <= 1e-4
 
 
-def test_sample_uses_explicit_key(tiny_vae, rng):
-    _, d = tiny_vae
-    module, params = load_vae(d)
-    post = vae_encode(module, params, jnp.asarray(rng.uniform(-1, 1, (1, 16, 16, 3)).astype(np.float32)))
+def test_sample_uses_explicit_key(coders, rng):
+    _, params, encode, _ = coders
+    # the shape of the parity test: its compiled encoder serves here too
+    post = encode(params, jnp.asarray(rng.uniform(-1, 1, (2, 32, 48, 3)).astype(np.float32)))
     k = jax.random.PRNGKey(3)
     s1, s2, s3 = post.sample(k), post.sample(k), post.sample(jax.random.PRNGKey(4))
     np.testing.assert_array_equal(np.asarray(s1), np.asarray(s2))
@@ -102,7 +110,7 @@ def test_tiled_decode_matches_diffusers_tiling(tmp_path, rng):
     assert out.shape == (1, 28, 28, 3)
     assert _rel(out, _nhwc(img)) <= 1e-4
     # tiling is an approximation of the full decode, not equal to it: make sure we did tile
-    full = jax.jit(lambda p, z: vae_decode(module, p, z))(params, jnp.asarray(z))
+    full = jit(lambda p, z: vae_decode(module, p, z))(params, jnp.asarray(z))
     assert _rel(out, full) > 1e-3
 
 

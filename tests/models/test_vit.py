@@ -11,6 +11,7 @@ from safetensors.torch import save_file
 from sculptjax.errors import MissingWeightsError, WeightsError
 from sculptjax.models import load_dino
 from tests.metrics.helpers import clip_folder, rel_err, vit_folder
+from tests.models.fast_compile import jit
 
 
 def _ref(m, x, interpolate=False):
@@ -18,8 +19,12 @@ def _ref(m, x, interpolate=False):
         return m(torch.from_numpy(x), interpolate_pos_encoding=interpolate).last_hidden_state.numpy()
 
 
+# one program per (config, input shape): the tests load equal configs from several folders
+_forward = jit(lambda module, params, x: module.apply({"params": params}, x), static_argnums=0)
+
+
 def _ours(module, params, x):
-    return np.asarray(module.apply({"params": params}, jnp.asarray(x.transpose(0, 2, 3, 1))))
+    return np.asarray(_forward(module, params, jnp.asarray(x.transpose(0, 2, 3, 1))))
 
 
 @pytest.mark.parametrize("hw", [(32, 32), (48, 40), (24, 24)])
