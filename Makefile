@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 STAMP_TEST := $(VENV)/.installed-test
 DEMO_OUT ?= demo_out
 
-.PHONY: demo test venv install install-test bench bench-deps clean
+.PHONY: demo test venv install install-test bench bench-deps clean clean-test-cache
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -31,11 +31,14 @@ demo: $(STAMP)
 # One pytest worker per core (pytest-xdist); a module's tests stay on one worker (module fixtures).
 TEST_WORKERS ?= auto
 TEST_DIST ?= loadscope
-# Local runs keep XLA's compiled programs in JAX's persistent compilation cache (.cache/jax), so a
-# second `make test` skips compilation (every program is kept: most test programs compile in
-# well under a second); CI (CI=true) runs clean, without it.
+# Local runs keep XLA's compiled programs in JAX's persistent compilation cache, in the user's cache
+# folder (not the checkout), so a second `make test`, or one in a fresh clone, skips compilation.
+# Every program is kept (most test programs compile in well under a second); the folder is capped at
+# 2 GiB, least recently used first out. CI (CI=true) runs clean, without it.
+TEST_CACHE_DIR ?= $(or $(XDG_CACHE_HOME),$(HOME)/.cache)/sculptjax/jax-tests
 ifneq ($(CI),true)
-TEST_CACHE := JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.cache/jax JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
+TEST_CACHE := JAX_COMPILATION_CACHE_DIR=$(TEST_CACHE_DIR) JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0 \
+	JAX_COMPILATION_CACHE_MAX_SIZE=2147483648
 endif
 test: $(STAMP_TEST)
 	HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 $(TEST_CACHE) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist $(TEST_DIST) tests
@@ -57,4 +60,7 @@ bench: bench-deps
 	HF_HUB_OFFLINE=1 $(BIN)/python -m benchmarks.enhance
 
 clean:
-	rm -rf $(VENV) $(DEMO_OUT) .cache/jax
+	rm -rf $(VENV) $(DEMO_OUT)
+
+clean-test-cache:
+	rm -rf $(TEST_CACHE_DIR)
