@@ -33,14 +33,18 @@ TEST_WORKERS ?= auto
 TEST_DIST ?= loadscope
 # Local runs keep XLA's compiled programs in JAX's persistent compilation cache, in the user's cache
 # folder (not the checkout), so a second `make test`, or one in a fresh clone, skips compilation.
-# Every program is kept (most test programs compile in well under a second); the folder is capped at
-# 2 GiB, least recently used first out. CI (CI=true) runs clean, without it.
+# Every program is kept (most test programs compile in well under a second). Entries not read for
+# 14 days are deleted before each run; JAX's own size cap is not used, since it rescans the whole
+# folder on every write. CI (CI=true) runs clean, without the cache.
 TEST_CACHE_DIR ?= $(or $(XDG_CACHE_HOME),$(HOME)/.cache)/sculptjax/jax-tests
 ifneq ($(CI),true)
-TEST_CACHE := JAX_COMPILATION_CACHE_DIR=$(TEST_CACHE_DIR) JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0 \
-	JAX_COMPILATION_CACHE_MAX_SIZE=2147483648
+TEST_CACHE := JAX_COMPILATION_CACHE_DIR=$(TEST_CACHE_DIR) JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
+TEST_CACHE_PRUNE := mkdir -p $(TEST_CACHE_DIR) && find $(TEST_CACHE_DIR) -type f -atime +14 -delete
+else
+TEST_CACHE_PRUNE := true
 endif
 test: $(STAMP_TEST)
+	$(TEST_CACHE_PRUNE)
 	HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 $(TEST_CACHE) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist $(TEST_DIST) tests
 
 # The peers of the benchmarks: pyrender on OSMesa and Mitsuba 3 (llvm_ad_rgb needs libllvm19).
