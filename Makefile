@@ -39,7 +39,7 @@ TEST_DIST ?= loadscope
 TEST_CACHE_DIR ?= $(or $(XDG_CACHE_HOME),$(HOME)/.cache)/sculptjax/jax-tests
 ifneq ($(CI),true)
 TEST_CACHE := JAX_COMPILATION_CACHE_DIR=$(TEST_CACHE_DIR) JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0
-TEST_CACHE_PRUNE := mkdir -p $(TEST_CACHE_DIR) && find $(TEST_CACHE_DIR) -type f -atime +14 -delete
+TEST_CACHE_PRUNE := (mkdir -p $(TEST_CACHE_DIR) && find $(TEST_CACHE_DIR) -type f -atime +14 -delete) || true
 else
 TEST_CACHE_PRUNE := true
 endif
