@@ -179,10 +179,10 @@ def _time_ids(pipe, size):
 @functools.partial(jax.jit, static_argnums=(0, 1, 13))
 def _inpaint_jit(unet_module, vae_module, unet_params, vae_params, schedule, image, mask, noise, cond, uncond,
                  start_index, from_noise, guidance_scale, guidance_rescale):
-    from sculptjax.models.vae import from_diffusion_latent, to_diffusion_latent, vae_decode, vae_encode
+    from sculptjax.models.vae import decode_diffusion_latent, encode_diffusion_latent
 
     def encode(x):  # x in [-1, 1]
-        return to_diffusion_latent(vae_module.cfg, vae_encode(vae_module, vae_params, x[None]).mean)
+        return encode_diffusion_latent(vae_module, vae_params, x[None])
 
     keep = (mask < 0.5).astype(jnp.float32)[..., None]
     x = image * 2.0 - 1.0  # the masked image is zero (grey) in the hole, in [-1, 1] as diffusers'
@@ -194,7 +194,7 @@ def _inpaint_jit(unet_module, vae_module, unet_params, vae_params, schedule, ima
 
     z = inpaint_sample(eps_fn, schedule, noise[None], lat, cond, uncond, start_index=start_index,
                        from_noise=from_noise, guidance_scale=guidance_scale, guidance_rescale=guidance_rescale)
-    img = vae_decode(vae_module, vae_params, from_diffusion_latent(vae_module.cfg, z))[0]
+    img = decode_diffusion_latent(vae_module, vae_params, z)[0]
     return jnp.clip(img / 2.0 + 0.5, 0.0, 1.0), z[0]
 
 

@@ -7,8 +7,9 @@ from sculptjax.models.clip_vision import CLIPVisionConfig, CLIPVisionModelWithPr
 from sculptjax.models.dpt import DPTConfig, DPTForDepthEstimation, load_midas  # noqa: E402
 
 # --- VAE, CLIP text encoders, tokenizer, whole pipelines and SDXL conditioning ---
-from sculptjax.models.vae import (AutoencoderKL, DiagonalGaussian, VAEConfig, from_diffusion_latent,  # noqa: E402
-                                  load_vae, to_diffusion_latent, vae_decode, vae_encode)
+from sculptjax.models.vae import (AutoencoderKL, DiagonalGaussian, VAEConfig, decode_diffusion_latent,  # noqa: E402
+                                  encode_diffusion_latent, from_diffusion_latent, load_vae,
+                                  to_diffusion_latent, vae_decode, vae_encode)
 from sculptjax.models.vae_tiling import vae_tiled_decode  # noqa: E402
 from sculptjax.models.clip_text import (CLIPTextConfig, CLIPTextEncoder, CLIPTextOutput,  # noqa: E402
                                         clip_text_forward, load_text_encoder)
@@ -32,7 +33,7 @@ from sculptjax.models.sam import Sam, SamImageEmbedding, embed_image, load_sam, 
 __all__ = ["ViTConfig", "ViTModel", "load_dino", "CLIPVisionConfig", "CLIPVisionModelWithProjection",
            "load_clip_vision", "DPTConfig", "DPTForDepthEstimation", "load_midas", "AutoencoderKL",
            "DiagonalGaussian", "VAEConfig", "from_diffusion_latent", "load_vae", "to_diffusion_latent",
-           "vae_decode", "vae_encode", "vae_tiled_decode", "CLIPTextConfig", "CLIPTextEncoder",
+           "encode_diffusion_latent", "decode_diffusion_latent", "vae_decode", "vae_encode", "vae_tiled_decode", "CLIPTextConfig", "CLIPTextEncoder",
            "CLIPTextOutput", "clip_text_forward", "load_text_encoder", "CLIPTokenizer", "load_tokenizer",
            "Component", "Pipeline", "SDXLPromptEmbeds", "encode_prompt", "encode_prompt_sdxl",
            "load_pipeline", "sdxl_conditioning", "sdxl_refiner_time_ids", "sdxl_time_ids", "unet_eps_fn",

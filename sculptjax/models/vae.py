@@ -29,7 +29,8 @@ from sculptjax.models.layers import Downsample2D, GroupNorm, Upsample2D, activat
 from sculptjax.models.resnet import ResnetBlock2D
 
 __all__ = ["VAEConfig", "AutoencoderKL", "DiagonalGaussian", "vae_encode", "vae_decode",
-           "to_diffusion_latent", "from_diffusion_latent", "load_vae", "read_vae_config"]
+           "to_diffusion_latent", "from_diffusion_latent", "encode_diffusion_latent", "decode_diffusion_latent",
+           "load_vae", "read_vae_config"]
 
 # diffusers renamed the VAE attention parameters (query/key/value/proj_attn -> to_q/...); old files
 # (e.g. many SD 1.x checkpoints) still carry the old names, which diffusers maps on load too.
@@ -316,6 +317,17 @@ def vae_decode(module: AutoencoderKL, params, z: Float[Array, "B h w c"]) -> Flo
     if z.ndim != 4 or z.shape[-1] != module.cfg.latent_channels:
         raise InputError(f"vae_decode: expected (B, h, w, {module.cfg.latent_channels}), got {z.shape}")
     return module.apply({"params": params}, z, method=AutoencoderKL.decode)
+
+
+def encode_diffusion_latent(module: AutoencoderKL, params, x: Float[Array, "B H W Ci"]) -> Float[Array, "B h w c"]:
+    """The latents the UNet sees of images x in [-1, 1]: the scaled posterior mean (diffusers'
+    img2img / inpainting pipelines with a deterministic encoding)."""
+    return to_diffusion_latent(module.cfg, vae_encode(module, params, x).mean)
+
+
+def decode_diffusion_latent(module: AutoencoderKL, params, z: Float[Array, "B h w c"]) -> Float[Array, "B H W Co"]:
+    """Images, nominally in [-1, 1], of the latents the UNet sees: ``vae_decode`` after undoing the scaling."""
+    return vae_decode(module, params, from_diffusion_latent(module.cfg, z))
 
 
 def read_vae_config(folder) -> VAEConfig:

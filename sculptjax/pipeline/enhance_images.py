@@ -43,16 +43,16 @@ def image_latent(vae, x):
 # 1024² would be hundreds of small programs without fusion
 @partial(jax.jit, static_argnums=0)
 def _latent_of_image(module, params, x):
-    from sculptjax.models.vae import to_diffusion_latent, vae_encode
+    from sculptjax.models.vae import encode_diffusion_latent
 
-    return to_diffusion_latent(module.cfg, vae_encode(module, params, x[None] * 2.0 - 1.0).mean)[0]
+    return encode_diffusion_latent(module, params, x[None] * 2.0 - 1.0)[0]
 
 
 @partial(jax.jit, static_argnums=0)
 def _decode_latent(module, params, z):
-    from sculptjax.models.vae import from_diffusion_latent, vae_decode
+    from sculptjax.models.vae import decode_diffusion_latent
 
-    return vae_decode(module, params, from_diffusion_latent(module.cfg, z[None]))[0]
+    return decode_diffusion_latent(module, params, z[None])[0]
 
 
 def prompt_conds(encode, refiner_encode, cfg: EnhanceConfig, size):

@@ -31,8 +31,7 @@ def stage_enhance(cfg, case, files, enhanced=None, cache=None):
         kwargs, params, size = enhance_inputs(cfg, case, files, d, cache)
         from sculptjax.pipeline.enhance_images import enhance_photo
 
-        fn_ = None if cache is None else cache.enhance_fn(enhance_weights(cfg, params), params, cfg.devices)
-        res = enhance_photo(cfg=params, devices=cfg.devices, enhance_fn=fn_, **kwargs)
+        res = enhance_photo(cfg=params, **kwargs)
         img = res.image if res.image.shape[:2] == size else resize_image(res.image, size[::-1])
         return {"enhanced": save_image(d / "enhanced.png", img)}, {"method": cfg.enhance.method, "prompt": res.prompt}
     return fn
@@ -57,9 +56,9 @@ def enhance_params(cfg: PipelineConfig, case: dict):
 
 
 def enhance_inputs(cfg: PipelineConfig, case: dict, files: Dict[str, str], d: Path, cache=None):
-    """Load the models (or take them from ``cache``, an ``EnhanceCache``) and the stage's images at
-    ``cfg.enhance.size``: (keyword arguments of ``enhance_photo`` but ``cfg``, the run's
-    EnhanceConfig, the photo's (H, W))."""
+    """Load the models (or take them and the compiled program from ``cache``, an ``EnhanceCache``)
+    and the stage's images at ``cfg.enhance.size``: (keyword arguments of ``enhance_photo`` but
+    ``cfg``, the run's EnhanceConfig, the photo's (H, W))."""
     from PIL import Image
 
     from sculptjax.diffusion.dreambooth import DreamBoothConfig, load_dreambooth_lora, save_dreambooth_lora
@@ -86,7 +85,8 @@ def enhance_inputs(cfg: PipelineConfig, case: dict, files: Dict[str, str], d: Pa
                   control_depth=rs(load_mask(files["control_depth"])),
                   mask=(rs(load_mask(files["render_mask"]), Image.NEAREST) > 0.5).astype(np.float32),
                   photo_mask=(rs(load_mask(files["mask"]), Image.NEAREST) > 0.5).astype(np.float32),
-                  background=rs(load_image(files["background"])[0]))
+                  background=rs(load_image(files["background"])[0]), devices=cfg.devices,
+                  enhance_fn=None if cache is None else cache.enhance_fn(found, params, cfg.devices))
     return kwargs, params, photo.shape[:2]
 
 

@@ -20,7 +20,7 @@ from rich.console import Console
 
 from sculptjax.config import config_hash, config_to_dict
 from sculptjax.pipeline.enhance_fn import TRACED_KNOBS
-from sculptjax.pipeline.enhance_stage import enhance_inputs, enhance_params, enhance_weights, resize_image
+from sculptjax.pipeline.enhance_stage import enhance_inputs, enhance_params, resize_image
 from sculptjax.pipeline.sculpt import STAGES, load_pipeline_config, sculpt
 
 __all__ = ["traced_group_key", "sculpt_group", "GROUPED_KEYS"]
@@ -87,9 +87,7 @@ def sculpt_group(case: dict, overrides: Sequence[Sequence[str]], base: Optional[
     (run_dirs[0] / "enhance").mkdir(exist_ok=True)
     kwargs, params, size = enhance_inputs(cfgs[0], case_d, first.files, run_dirs[0] / "enhance", enhance_cache)
     knobs = {k: [float(getattr(enhance_params(c, case_d), k)) for c in cfgs] for k in TRACED_KNOBS}
-    fn = None if enhance_cache is None else enhance_cache.enhance_fn(enhance_weights(cfgs[0], params), params,
-                                                                     cfgs[0].devices)
-    images = enhance_photo_grid(knobs=knobs, cfg=params, devices=cfgs[0].devices, enhance_fn=fn, **kwargs)
+    images = enhance_photo_grid(knobs=knobs, cfg=params, **kwargs)
     out = []
     for c, d, im in zip(cfgs, run_dirs, images):
         img = im.image if im.image.shape[:2] == tuple(size) else resize_image(im.image, tuple(size)[::-1])
