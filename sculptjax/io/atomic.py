@@ -2,35 +2,65 @@
 
 ``atomic_path`` does it for one file, ``atomic_output_set`` for every file a command writes: they
 are written into a staging folder beside the output folder and land together at the end, so a
-failed or killed run leaves no partial set. Temporary names carry the writer's process id
-(``.NAME.PID-HEX.tmp.EXT``); ``remove_stale_temporaries`` deletes those of processes that no
-longer run, and every output set calls it first. Files are created with mode 0666 less the umask,
-as other tools' files are. An ``OSError`` while writing (a full disk, a folder in the way, no
-permission) becomes an ``InputError`` naming the path and the reason.
+failed or killed run leaves no partial set, and a failed commit leaves exactly the old set.
+
+The order of a commit, and what each step leaves if it fails:
+
+1. Each written file is fsynced (``atomic_path`` before its own rename, the set at its commit).
+2. ``out`` does not exist: the staging folder is renamed to ``out`` (one rename, whole or nothing).
+3. ``out`` exists: the set is checked for anything in the way first; then file by file, an old file
+   of the same name is moved into a backup folder inside ``out`` and the new one moved in. Every
+   move is journalled; if one fails, the journal is undone in reverse order (the old files move
+   back, the new ones back into the staging folder, created sub-folders are removed), so ``out``
+   holds exactly its old set.
+4. The folders that received files are fsynced; then the staging folder and the backup are removed.
+
+When the set cannot land (something in the way, a rename refused), the staging folder is kept
+under the name ``OUT.staged-TOKEN`` beside ``out`` and the ``InputError`` names it; if undoing the
+journal fails too, the error also names the backup folder that holds the old files. A commit killed
+between two moves is finished by the next output set into ``out`` (its staging folder holds the
+complete, fsynced set, and the backup folder marks the commit as begun).
+
+Temporary names carry the writer's host name and process id (``.NAME.HOST.PID-HEX.tmp.EXT``);
+``remove_stale_temporaries`` deletes only those written on this host by a process that no longer
+runs, so writers on other hosts of a shared file system keep theirs; every output set calls it
+first. Files are created with mode 0666 less the umask, as other tools' files are. An ``OSError``
+while writing (a full disk, a folder in the way, no permission) becomes an ``InputError`` naming
+the path and the reason.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import re
 import secrets
 import shutil
+import socket
 from pathlib import Path
-from typing import Dict, Iterator
+from typing import Dict, Iterator, List, Tuple
 
 from sculptjax.errors import InputError, SculptError
 
 __all__ = ["atomic_path", "atomic_output_set", "check_output_dir", "ensure_writable_dir",
            "remove_stale_temporaries", "relocate_paths"]
 
-# .NAME.PID-HEX.tmp[.EXT] (ours) and .NAME.XXXXXXXX.tmp[.EXT] (older mkstemp names, no owner).
-_OURS = re.compile(r"^\..+\.(\d+)-[0-9a-f]{8}\.tmp(\..*)?$")
-_UNOWNED = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp(\.[^.]*)?$")
+# .NAME.HOST.PID-HEX.tmp[.EXT]; a host name holds no dot once sanitised, so NAME may.
+_OURS = re.compile(r"^\.(?P<name>.+)\.(?P<host>[A-Za-z0-9-]+)\.(?P<pid>\d+)-(?P<token>[0-9a-f]{8})\.tmp(\..*)?$")
+_BACKUP_TAG = "-old"  # the backup folder inside ``out``: .OUTNAME-old.HOST.PID-HEX.tmp
 
 
 def _reason(e: OSError) -> str:
     return e.strerror or str(e)
+
+
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname())[:48] or "host"
+
+
+def _temp_tag(token: str | None = None) -> str:
+    return f"{_host()}.{os.getpid()}-{token or secrets.token_hex(4)}.tmp"
 
 
 def check_output_dir(path) -> Path:
@@ -66,11 +96,12 @@ def ensure_writable_dir(path) -> Path:
     return p
 
 
-def _owner_gone(name: str) -> bool:
+def _stale(name: str) -> bool:
+    """Whether ``name`` is a temporary written on this host by a process that no longer runs."""
     m = _OURS.match(name)
-    if m is None:
-        return _UNOWNED.match(name) is not None
-    pid = int(m.group(1))
+    if m is None or m.group("host") != _host():
+        return False
+    pid = int(m.group("pid"))
     if pid == os.getpid():
         return False
     try:
@@ -85,8 +116,8 @@ def _owner_gone(name: str) -> bool:
 def remove_stale_temporaries(folder, prefix: str = ".") -> int:
     """Delete temporaries (files or staging folders) in ``folder`` left by killed writers.
 
-    Only names of the temporary pattern whose writing process is gone are touched, and only those
-    starting with ``prefix``. Returns how many were removed.
+    Only names of the temporary pattern written on this host by a process that is gone are
+    touched, and only those starting with ``prefix``. Returns how many were removed.
     """
     folder = Path(folder)
     try:
@@ -95,7 +126,7 @@ def remove_stale_temporaries(folder, prefix: str = ".") -> int:
         return 0
     removed = 0
     for e in entries:
-        if not e.name.startswith(prefix) or not _owner_gone(e.name):
+        if not e.name.startswith(prefix) or not _stale(e.name):
             continue
         try:
             if e.is_dir(follow_symlinks=False):
@@ -108,8 +139,26 @@ def remove_stale_temporaries(folder, prefix: str = ".") -> int:
     return removed
 
 
+def _fsync(path: Path, directory: bool = False) -> None:
+    """Flush ``path``'s data (a file) or its entries (a folder) to the disk."""
+    flags = os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError:
+        if directory:  # some platforms cannot open a folder; its entries are then flushed by the system
+            return
+        raise
+    try:
+        os.fsync(fd)
+    except OSError as e:
+        if e.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EBADF):  # a file system without fsync
+            raise
+    finally:
+        os.close(fd)
+
+
 def _temp_name(final: Path, suffix: str) -> Path:
-    return final.parent / f".{final.stem}.{os.getpid()}-{secrets.token_hex(4)}.tmp{suffix}"
+    return final.parent / f".{final.stem}.{_temp_tag()}{suffix}"
 
 
 @contextlib.contextmanager
@@ -117,8 +166,9 @@ def atomic_path(path, suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds.
 
     The temporary name keeps the final suffix (``suffix`` overrides it) so that libraries which
-    choose a format from the extension (PIL, trimesh, OpenEXR) still do so. An OSError raised
-    while writing or renaming becomes an InputError naming ``path``.
+    choose a format from the extension (PIL, trimesh, OpenEXR) still do so. The file is fsynced
+    before the rename and its folder after. An OSError raised while writing or renaming becomes an
+    InputError naming ``path``.
     """
     final = Path(path)
     try:
@@ -131,7 +181,9 @@ def atomic_path(path, suffix: str | None = None) -> Iterator[Path]:
         yield tmp
         if final.is_dir():
             raise InputError(f"cannot write {final}: a folder of that name is in the way")
+        _fsync(tmp)
         os.replace(tmp, final)
+        _fsync(final.parent, directory=True)
     except SculptError:
         raise
     except OSError as e:
@@ -146,13 +198,7 @@ def _files_below(folder: Path) -> list:
     return sorted(p.relative_to(folder) for p in folder.rglob("*") if not p.is_dir())
 
 
-def _commit(stage: Path, out: Path) -> None:
-    """Move every file of ``stage`` into ``out``: one rename if ``out`` is new, else file by file
-    after checking that nothing is in the way (renames in one file system do not run out of space)."""
-    if not out.exists():
-        os.rename(stage, out)
-        return
-    rel = _files_below(stage)
+def _check_nothing_in_the_way(rel: List[Path], out: Path) -> None:
     for r in rel:
         target = out / r
         if target.is_dir():
@@ -160,43 +206,183 @@ def _commit(stage: Path, out: Path) -> None:
         for parent in r.parents:
             if parent != Path(".") and (out / parent).exists() and not (out / parent).is_dir():
                 raise InputError(f"cannot write {target}: {out / parent} is a file, not a folder")
-    for r in rel:
-        (out / r).parent.mkdir(parents=True, exist_ok=True)
-        os.replace(stage / r, out / r)
+
+
+class _CommitFailed(Exception):
+    """A commit that could not land: the error, and where undoing it failed, the backup folder."""
+
+    def __init__(self, error: BaseException, backup: Path | None = None, undo_error: OSError | None = None):
+        super().__init__(_reason(error) if isinstance(error, OSError) else repr(error))
+        self.error, self.backup, self.undo_error = error, backup, undo_error
+
+
+class _Journal:
+    """The moves and folder creations of a commit into an existing folder, to undo in reverse."""
+
+    def __init__(self, stage: Path, out: Path, backup: Path):
+        self.stage, self.out, self.backup = stage, out, backup
+        self.steps: List[Tuple[str, Path]] = []
+
+    def make_dirs(self, folder: Path) -> None:
+        missing = [p for p in [folder, *folder.parents] if not p.exists()]
+        for p in reversed(missing):
+            os.mkdir(p)
+            self.steps.append(("mkdir", p))
+
+    def move_aside(self, r: Path) -> None:
+        self.make_dirs((self.backup / r).parent)
+        os.replace(self.out / r, self.backup / r)
+        self.steps.append(("aside", r))
+
+    def move_in(self, r: Path) -> None:
+        self.make_dirs((self.out / r).parent)
+        os.replace(self.stage / r, self.out / r)
+        self.steps.append(("in", r))
+
+    def undo(self) -> None:
+        """Undo every step, latest first; raises OSError where a step cannot be undone."""
+        while self.steps:
+            kind, p = self.steps[-1]
+            if kind == "in":
+                os.replace(self.out / p, self.stage / p)
+            elif kind == "aside":
+                os.replace(self.backup / p, self.out / p)
+            else:
+                os.rmdir(p)
+            self.steps.pop()
+
+
+def _merge_into(stage: Path, out: Path, token: str) -> None:
+    """Move every file of ``stage`` into the existing ``out`` so that it holds the old set or the new."""
+    try:
+        rel = _files_below(stage)
+    except OSError as e:
+        raise _CommitFailed(e) from None
+    _check_nothing_in_the_way(rel, out)
+    backup = out / f".{out.name}{_BACKUP_TAG}.{_temp_tag(token)}"
+    journal = _Journal(stage, out, backup)
+    try:
+        journal.make_dirs(backup)
+        for r in rel:
+            if (out / r).exists() or (out / r).is_symlink():
+                journal.move_aside(r)
+            journal.move_in(r)
+        for folder in sorted({out, *((out / r).parent for r in rel)}, key=lambda p: len(p.parts), reverse=True):
+            _fsync(folder, directory=True)
+    except BaseException as e:  # an OSError, or an interrupt between two moves
+        try:
+            journal.undo()
+        except OSError as e2:
+            raise _CommitFailed(e, backup=backup, undo_error=e2) from None
+        if isinstance(e, OSError):
+            raise _CommitFailed(e) from None
+        raise
+    shutil.rmtree(stage, ignore_errors=True)  # the stage first: a backup without a stage is a finished commit
+    shutil.rmtree(backup, ignore_errors=True)
+
+
+def _commit(stage: Path, out: Path, token: str) -> None:
+    """Land the files of ``stage`` in ``out``: one folder rename if ``out`` is new, else a merge."""
+    try:
+        for folder in [stage, *(p for p in stage.rglob("*") if p.is_dir())]:
+            for f in folder.iterdir():
+                if not f.is_dir():
+                    _fsync(f)
+            _fsync(folder, directory=True)
+    except OSError as e:
+        raise _CommitFailed(e) from None
+    if not out.exists():
+        try:
+            os.rename(stage, out)
+        except OSError as e:
+            if e.errno not in (errno.EEXIST, errno.ENOTEMPTY) or not out.is_dir():
+                raise _CommitFailed(e) from None
+        else:
+            with contextlib.suppress(OSError):  # the set has landed whole; only its entry's flush is unsure
+                _fsync(out.absolute().parent, directory=True)
+            return
+    _merge_into(stage, out, token)  # out existed, or another writer created it meanwhile
+
+
+def _finish_interrupted_commits(out: Path) -> None:
+    """Finish the commits into ``out`` of writers killed between two moves (see the module notes)."""
+    if not out.is_dir():
+        return
+    tag = f".{out.name}{_BACKUP_TAG}."
+    for backup in list(out.iterdir()):
+        if not backup.name.startswith(tag) or not _stale(backup.name):
+            continue
+        stage = out.absolute().parent / f".{out.name}.{backup.name[len(tag):]}"
+        if stage.is_dir():
+            for r in _files_below(stage):
+                (out / r).parent.mkdir(parents=True, exist_ok=True)
+                os.replace(stage / r, out / r)
+            _fsync(out, directory=True)
+            shutil.rmtree(stage, ignore_errors=True)
+        shutil.rmtree(backup, ignore_errors=True)
+
+
+def _keep_staged_set(stage: Path, out: Path, token: str) -> Path:
+    """Rename the staging folder to a name no sweep removes; the staging name if that fails too."""
+    kept = stage.parent / f"{out.name}.staged-{token}"
+    try:
+        os.rename(stage, kept)
+        return kept
+    except OSError:
+        return stage
+
+
+def _failure_message(e: _CommitFailed, out: Path, kept: Path) -> str:
+    where = f"the new outputs are kept in {kept}; move them into {out} once the cause is fixed"
+    if e.backup is None:
+        state = "holds its old files unchanged" if out.exists() else "was not created"
+        return f"cannot move the outputs into {out}: {e} (check free space and permissions); {out} {state} " \
+               f"and {where}"
+    return f"cannot move the outputs into {out}: {e}, and undoing the move failed ({_reason(e.undo_error)}): " \
+           f"{out} holds part of the new set, the old files it replaced are in {e.backup}, and the rest of " \
+           f"the new set is in {kept}"
 
 
 @contextlib.contextmanager
 def atomic_output_set(out) -> Iterator[Path]:
     """Yield a staging folder beside ``out``; move all its files into ``out`` if the block succeeds.
 
-    ``out`` (created only then) receives the whole set or nothing: on an error, or if the process
-    is killed, the set stays in the staging folder, which the next output set beside ``out``
-    removes. Stale temporaries inside ``out`` are removed too.
+    ``out`` (created only then) receives the whole set or keeps exactly its old files: on an error
+    in the block, or if the process is killed while writing, the set stays in the staging folder,
+    which the next output set beside ``out`` removes; when the finished set cannot land, the
+    staging folder is kept and the error names it. Stale temporaries inside ``out`` are removed too.
     """
     out = Path(out)
     check_output_dir(out)
     parent = out.absolute().parent
+    token = secrets.token_hex(4)
     try:
         parent.mkdir(parents=True, exist_ok=True)
+        _finish_interrupted_commits(out)
         remove_stale_temporaries(parent, prefix=f".{out.name}.")
         if out.is_dir():
             remove_stale_temporaries(out)
-        stage = parent / f".{out.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp"
+        stage = parent / f".{out.name}.{_temp_tag(token)}"
         stage.mkdir()
     except OSError as e:
         raise InputError(f"cannot write into {out}: {_reason(e)}") from None
     try:
         yield stage
-        _commit(stage, out)
-    except InputError as e:  # name the file as the user will find it, not its staging name
-        raise InputError(str(e).replace(str(stage), str(out))) from None
-    except SculptError:
-        raise
-    except OSError as e:
-        raise InputError(f"cannot write the outputs into {out}: {_reason(e)} "
-                         "(check free space and permissions; nothing was written)") from None
-    finally:
+    except BaseException as e:  # the set is incomplete: drop it
         shutil.rmtree(stage, ignore_errors=True)
+        if isinstance(e, InputError):  # name the file as the user will find it, not its staging name
+            raise InputError(str(e).replace(str(stage), str(out))) from None
+        if isinstance(e, OSError):
+            raise InputError(f"cannot write the outputs into {out}: {_reason(e)} "
+                             "(check free space and permissions; nothing was written)") from None
+        raise
+    try:
+        _commit(stage, out, token)
+    except InputError as e:  # something in the way, found before any move
+        kept = _keep_staged_set(stage, out, token)
+        raise InputError(f"{e}; nothing was moved into {out}, the new outputs are kept in {kept}") from None
+    except _CommitFailed as e:
+        raise InputError(_failure_message(e, out, _keep_staged_set(stage, out, token))) from None
 
 
 def relocate_paths(paths: Dict[str, str], stage, out) -> Dict[str, str]:

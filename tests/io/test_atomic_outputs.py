@@ -17,6 +17,7 @@ import pytest
 
 from sculptjax.cli import main
 from sculptjax.errors import InputError
+from sculptjax.io import atomic
 from sculptjax.io.atomic import atomic_output_set, atomic_path, remove_stale_temporaries
 
 _TETRA = "v 0 0 0\nv 0.5 0 0\nv 0 0.5 0\nv 0 0 0.5\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
@@ -101,11 +102,13 @@ def test_a_failing_set_leaves_nothing_and_a_folder_in_the_way_is_an_input_error(
             raise RuntimeError("boom")
     assert _names(out) == ["old.txt"] and _names(tmp_path) == ["out"]
     (out / "b.txt").mkdir()
-    with pytest.raises(InputError, match="b.txt"):
+    with pytest.raises(InputError, match="b.txt") as info:
         with atomic_output_set(out) as stage:
             (stage / "a.txt").write_text("a")
             (stage / "b.txt").write_text("b")
-    assert _names(out) == ["b.txt", "old.txt"] and _names(tmp_path) == ["out"]
+    assert _names(out) == ["b.txt", "old.txt"]
+    kept = [p for p in tmp_path.iterdir() if p.name != "out"]
+    assert len(kept) == 1 and str(kept[0]) in str(info.value) and _names(kept[0]) == ["a.txt", "b.txt"]
     with pytest.raises(InputError, match="in the way"):
         with atomic_path(out / "b.txt") as tmp:
             tmp.write_text("b")
@@ -121,17 +124,23 @@ def test_oserror_while_writing_names_the_path(tmp_path, monkeypatch):
     assert _names(tmp_path) == []
 
 
-def test_stale_temporaries_of_dead_writers_are_removed_live_ones_kept(tmp_path):
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+def _dead_pid() -> str:
+    return subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
                           text=True).stdout.strip()
-    (tmp_path / f".rgb.{dead}-0123abcd.tmp.png").write_text("partial")
-    (tmp_path / ".mask.k3j_x9ab.tmp.png").write_text("partial, older unowned name")
-    (tmp_path / f".out.{dead}-0123abcd.tmp").mkdir()
-    live = tmp_path / f".rgb.{os.getpid()}-0123abcd.tmp.png"
-    live.write_text("being written")
-    (tmp_path / "user.tmp.png").write_text("not ours")
-    assert remove_stale_temporaries(tmp_path) == 3
-    assert _names(tmp_path) == sorted([live.name, "user.tmp.png"])
+
+
+def test_stale_temporaries_of_dead_writers_on_this_host_are_removed_others_kept(tmp_path):
+    dead, host = _dead_pid(), atomic._host()
+    (tmp_path / f".rgb.{host}.{dead}-0123abcd.tmp.png").write_text("partial")
+    (tmp_path / f".out.{host}.{dead}-0123abcd.tmp").mkdir()
+    kept = [f".rgb.{host}.{os.getpid()}-0123abcd.tmp.png",  # this process: being written
+            f".rgb.{host}x.{dead}-0123abcd.tmp.png",  # another host's writer, whose pid says nothing here
+            f".rgb.{dead}-0123abcd.tmp.png",  # no host: not provably stale
+            "user.tmp.png"]  # not ours
+    for name in kept:
+        (tmp_path / name).write_text("keep")
+    assert remove_stale_temporaries(tmp_path) == 2
+    assert _names(tmp_path) == sorted(kept)
 
 
 def _mount_small_tmpfs(where: Path, size: str) -> bool:
@@ -221,4 +230,160 @@ def test_render_with_a_folder_in_the_way_is_one_line_and_moves_nothing(mesh_file
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
     assert str(out / "depth.exr") in lines[0]
-    assert _names(out) == ["depth.exr"] and _names(tmp_path) == ["out"]
+    assert _names(out) == ["depth.exr"]
+    kept = [p for p in tmp_path.iterdir() if p.name != "out"]
+    assert len(kept) == 1 and str(kept[0]) in lines[0], "the finished set is kept and named"
+    assert set(_names(kept[0])) == _SET
+
+
+# --------------------------------------------------------------- a rename failing part-way
+_OLD = {"a.txt": "old a", "sub/b.txt": "old b", "keep.txt": "the user's own file"}
+_NEW = {"a.txt": "new a", "sub/b.txt": "new b", "sub/deeper/c.txt": "new c", "d.txt": "new d"}
+
+
+def _contents(folder: Path):
+    return {str(p.relative_to(folder)): p.read_text() for p in folder.rglob("*") if p.is_file()}
+
+
+def _folders(folder: Path):
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_dir())
+
+
+def _with_old_set(root: Path) -> Path:
+    out = root / "out"
+    for rel, text in _OLD.items():
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+        (out / rel).write_text(text)
+    return out
+
+
+def _commit_new_set(out: Path):
+    with atomic_output_set(out) as stage:
+        for rel, text in _NEW.items():
+            with atomic_path(stage / rel) as tmp:
+                tmp.write_text(text)
+
+
+class _Renames:
+    """os.replace / os.rename, counted; calls numbered in ``fail`` raise ENOSPC instead of moving."""
+
+    def __init__(self, monkeypatch, fail=()):
+        self.calls, self.fail, self.real = 0, set(fail), (os.replace, os.rename)
+        monkeypatch.setattr(os, "replace", lambda a, b: self._call(0, a, b))
+        monkeypatch.setattr(os, "rename", lambda a, b: self._call(1, a, b))
+
+    def _call(self, which, a, b):
+        self.calls += 1
+        if self.calls in self.fail:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return self.real[which](a, b)
+
+
+def _count_renames(tmp_path, monkeypatch) -> int:
+    out = _with_old_set(tmp_path / "count")
+    with monkeypatch.context() as m:
+        counter = _Renames(m)
+        _commit_new_set(out)
+    assert _contents(out) == {**_OLD, **_NEW}
+    return counter.calls
+
+
+def test_a_rename_failing_at_any_step_leaves_exactly_the_old_set_or_the_new(tmp_path, monkeypatch):
+    total = _count_renames(tmp_path, monkeypatch)
+    assert total >= 2 * len(_NEW)  # each file's own rename in the stage, then its move into out
+    outcomes = set()
+    for n in range(1, total + 1):
+        root = tmp_path / f"n{n}"
+        out = _with_old_set(root)
+        folders = _folders(out)
+        with monkeypatch.context() as m:
+            _Renames(m, fail={n})
+            try:
+                _commit_new_set(out)
+                failed = None
+            except InputError as e:
+                failed = str(e)
+        got = _contents(out)
+        assert got in (_OLD, {**_OLD, **_NEW}), (n, got)
+        if got == _OLD:
+            assert failed is not None and _folders(out) == folders, (n, failed)
+            outcomes.add("old")
+        else:
+            outcomes.add("new")
+        kept = [p for p in root.iterdir() if p.name != "out"]
+        if failed is not None and "kept in" in failed:  # the finished set that could not land
+            assert len(kept) == 1 and str(kept[0]) in failed and _contents(kept[0]) == _NEW, (n, failed)
+        else:
+            assert kept == [], (n, failed)
+        assert _temporaries(out) == [], (n, failed)
+    assert outcomes == {"old"}, "a failure at any rename must leave the old set (the new one lands only whole)"
+
+
+def test_a_commit_that_cannot_be_undone_names_where_both_sets_are(tmp_path, monkeypatch):
+    total = _count_renames(tmp_path, monkeypatch)
+    n = total - 1  # the last move but one fails, and every rename after it (the undo) too
+    out = _with_old_set(tmp_path / "x")
+    with monkeypatch.context() as m:
+        _Renames(m, fail=set(range(n, total + 50)))
+        with pytest.raises(InputError) as info:
+            _commit_new_set(out)
+    msg = str(info.value)
+    backup = [p for p in out.iterdir() if p.name.startswith(".out-old.")]
+    assert len(backup) == 1 and str(backup[0]) in msg and "part of the new set" in msg
+    stage = [p for p in out.parent.iterdir() if p.name != "out"]
+    assert len(stage) == 1 and str(stage[0]) in msg
+    landed = {k: v for k, v in _contents(out).items() if not k.startswith(".out-old.")}
+    staged = _contents(stage[0])
+    assert {**landed, **staged} == {**_OLD, **_NEW}, "nothing of the new set is lost"
+    old_aside = {k.split("/", 1)[1]: v for k, v in _contents(out).items() if k.startswith(".out-old.")}
+    assert {**old_aside, **{k: v for k, v in landed.items() if k not in _NEW}}.items() >= {
+        k: v for k, v in _OLD.items()}.items(), "nor of the old one"
+
+
+def test_a_new_folder_that_cannot_be_created_keeps_the_set_and_names_it(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    with monkeypatch.context() as m:
+        _Renames(m, fail={len(_NEW) + 1})  # after each file's own rename: the folder's
+        with pytest.raises(InputError, match="was not created") as info:
+            _commit_new_set(out)
+    assert not out.exists()
+    kept = [p for p in tmp_path.iterdir()]
+    assert len(kept) == 1 and str(kept[0]) in str(info.value) and _contents(kept[0]) == _NEW
+
+
+def test_each_file_is_fsynced_before_its_rename_and_the_folder_after(tmp_path, monkeypatch):
+    out = _with_old_set(tmp_path)
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+    monkeypatch.setattr(os, "fsync", lambda fd: (events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}"))),
+                                                 real_fsync(fd))[1])
+    monkeypatch.setattr(os, "replace", lambda a, b: (events.append(("replace", str(a), str(b))),
+                                                     real_replace(a, b))[1])
+    _commit_new_set(out)
+    moves_in = [i for i, e in enumerate(events) if e[0] == "replace" and Path(e[2]).parent.name != "" and
+                str(out) in e[2] and ".tmp" not in Path(e[2]).name and ".out-old." not in e[2]]
+    assert len(moves_in) == len(_NEW)
+    for i in moves_in:
+        src = events[i][1]
+        assert ("fsync", src) in events[:i], f"{src} renamed before it was fsynced"
+    last = max(moves_in)
+    for folder in {out, out / "sub", out / "sub" / "deeper"}:
+        assert ("fsync", str(folder)) in events[last:], f"{folder} not fsynced after the moves"
+
+
+def test_a_commit_killed_between_two_moves_is_finished_by_the_next_writer(tmp_path):
+    out = _with_old_set(tmp_path)
+    tag = f"{atomic._host()}.{_dead_pid()}-0123abcd.tmp"
+    stage, backup = tmp_path / f".out.{tag}", out / f".out-old.{tag}"
+    # the state after the kill: a.txt moved aside and replaced, the rest of the set still staged
+    backup.mkdir()
+    os.replace(out / "a.txt", backup / "a.txt")
+    (out / "a.txt").write_text(_NEW["a.txt"])
+    for rel, text in _NEW.items():
+        if rel != "a.txt":
+            (stage / rel).parent.mkdir(parents=True, exist_ok=True)
+            (stage / rel).write_text(text)
+    with atomic_output_set(out) as st:
+        (st / "e.txt").write_text("e")
+    assert _contents(out) == {**_OLD, **_NEW, "e.txt": "e"}
+    assert _names(tmp_path) == ["out"]
