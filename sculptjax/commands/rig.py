@@ -3,7 +3,14 @@
 from __future__ import annotations
 
 
+# peak memory and time of `sculptjax rig --template humanoid` on the demo creature (2 cores;
+# benchmarks/cli_memory.py); the cost grows with the cube of the resolution
+MAX_VOXEL_RESOLUTION = 256
+VOXEL_COST = {96: "0.5 GB, 10 s", 192: "1.5 GB, 1 min", 256: "3 GB, 2 min"}
+
+
 def add_parser(sub) -> None:
+    from sculptjax.cli_options import positive_int
     from sculptjax.deform.rig import RIG_TEMPLATES
 
     p = sub.add_parser(
@@ -20,8 +27,10 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, metavar="SKELETON.json", help="output skeleton JSON file")
     p.add_argument("--template", choices=RIG_TEMPLATES, default=None,
                    help="name the joints after a template (default: generic names)")
-    p.add_argument("--voxel-resolution", type=int, default=96,
-                   help="voxels along the mesh's longest side (default 96)")
+    p.add_argument("--voxel-resolution", type=positive_int(16, MAX_VOXEL_RESOLUTION), default=96, metavar="N",
+                   help=f"voxels along the mesh's longest side, 16..{MAX_VOXEL_RESOLUTION} (default 96). Memory "
+                        "and time grow with its cube: on the demo creature "
+                        + ", ".join(f"{n}: {cost}" for n, cost in VOXEL_COST.items()))
     p.set_defaults(func=run)
 
 
@@ -35,6 +44,8 @@ def run(args) -> int:
     from sculptjax.io.meshes import load_mesh
 
     out = Path(args.out)
+    if Path(args.mesh).is_dir():
+        raise InputError(f"{args.mesh} is a folder; give the mesh file (OBJ/GLB/GLTF/PLY)")
     if out.suffix.lower() != ".json":
         raise InputError(f"--out must name a .json file, got {out}")
     if out.is_dir():

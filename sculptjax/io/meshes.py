@@ -43,6 +43,11 @@ def _texture_of(visual):
     return arr
 
 
+# coordinates beyond this lose every product (areas, normals, the rasterizer's edge functions) to
+# overflow in float32, long before the cast itself does (3.4e38)
+_FLOAT32_LIMIT = 1e18
+
+
 def _weld(verts: np.ndarray, faces: np.ndarray):
     """Merge vertices at exactly the same position (file formats split them at UV seams)."""
     uniq, inverse = np.unique(verts, axis=0, return_inverse=True)
@@ -57,6 +62,11 @@ def trimesh_to_mesh(tm: trimesh.Trimesh, source: str = "mesh", weld: bool = True
     Vertex-coloured meshes are not welded (colours are per vertex).
     """
     verts = np.asarray(tm.vertices, np.float64)
+    big = np.abs(np.where(np.isfinite(verts), verts, 0.0)).max(initial=0.0)
+    if big > _FLOAT32_LIMIT:  # the float32 cast would give inf (and a zero-area or NaN surface)
+        raise InputError(f"{source}: vertex coordinates reach {big:.3g}, too large for float32 arithmetic "
+                         f"(areas and lengths overflow above |x| = {_FLOAT32_LIMIT:.0e}): rescale the mesh, "
+                         "e.g. to unit size")
     faces = validate_faces(np.asarray(tm.faces), len(verts), name=f"faces of {source}")
     uvs = uv_faces = tex = vc = None
     vis = tm.visual

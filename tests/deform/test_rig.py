@@ -255,3 +255,73 @@ def test_cli(tmp_path, meshes, capsys):
     with pytest.raises(SystemExit) as e:
         main(["rig", str(mp), "--out", str(out), "--template", "dog"])
     assert e.value.code == 2
+
+
+def _branch(k: int, rng) -> "Branch":
+    from sculptjax.deform.rig.skeleton_graph import Branch
+
+    pts = np.cumsum(rng.normal(size=(k, 3)), axis=0)
+    return Branch(0, 1, pts, rng.uniform(0.1, 2.0, k))
+
+
+@pytest.mark.parametrize("k", [1, 2, 3, 4, 7])
+def test_limb_joints_are_distinct_on_short_limbs(k):
+    """Every template limb of 1-3 joints on a path of k points gets distinct joint positions."""
+    from sculptjax.deform.rig.templates import limb_joint_indices, resample_branch
+
+    rng = np.random.default_rng(k)
+    for count in (1, 2, 3):
+        for bend_tol in (0.0, 0.5, 1e9):
+            br = _branch(k, rng)
+            if k < count:
+                with pytest.raises(InputError, match="distinct joints"):
+                    limb_joint_indices(br, count, bend_tol)
+                if k == 1:  # a path of one point has no length to share
+                    with pytest.raises(InputError, match="zero length"):
+                        resample_branch(br, count)
+                    continue
+                br = resample_branch(br, count)
+            idx = limb_joint_indices(br, count, bend_tol)
+            assert len(idx) == count and idx[-1] == len(br.points) - 1, (k, count, idx)
+            assert all(a < b for a, b in zip(idx[:-1], idx[1:])), (k, count, idx)
+            p = br.points[idx]
+            assert len(np.unique(p, axis=0)) == count
+
+
+def test_resampled_limb_keeps_its_path_and_a_point_limb_is_refused():
+    from sculptjax.deform.rig.skeleton_graph import Branch
+    from sculptjax.deform.rig.templates import resample_branch
+
+    br = Branch(3, 5, np.array([[0.0, 0, 0], [1, 0, 0], [1, 2, 0]]), np.array([1.0, 2.0, 4.0]))
+    r = resample_branch(br, 4)  # path length 3: points at arc length 0, 1, 2, 3
+    np.testing.assert_allclose(r.points, [[0, 0, 0], [1, 0, 0], [1, 1, 0], [1, 2, 0]], atol=1e-12)
+    np.testing.assert_allclose(r.radii, [1, 2, 3, 4])
+    assert (r.a, r.b) == (3, 5) and r.length == pytest.approx(br.length)
+    with pytest.raises(InputError, match="zero length"):
+        resample_branch(Branch(0, 1, np.zeros((1, 3)), np.ones(1)), 2)
+
+
+def test_joints_moved_inside_do_not_land_on_another_joint():
+    from sculptjax.deform.rig.auto_rig import move_joints_inside
+
+    sk_pts = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]])
+    pos = np.array([[0.0, 0, 0], [0.1, 1, 0], [0.2, 1, 0], [3, 0, 0]])  # 1 and 2 outside, nearest to point 0
+    out = move_joints_inside(pos, np.array([False, True, True, False]), sk_pts, min_gap=0.5)
+    np.testing.assert_array_equal(out[[0, 3]], pos[[0, 3]])
+    assert all(any(np.allclose(p, q) for q in sk_pts) for p in out[1:3])
+    d = np.linalg.norm(out[:, None] - out[None], axis=-1) + np.eye(4) * 9
+    assert d.min() >= 0.5, out
+    np.testing.assert_array_equal(out[1], sk_pts[1])  # the nearest free point, in joint order
+    np.testing.assert_array_equal(out[2], sk_pts[2])
+
+
+def test_cli_refuses_a_folder_and_an_overflowing_mesh(tmp_path, capsys):
+    (tmp_path / "m.obj").mkdir()
+    big = tmp_path / "big.obj"
+    big.write_text("v 0 0 0\nv 1e39 0 0\nv 0 1e39 0\nv 0 0 1e39\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
+    for mesh, want in ((tmp_path / "m.obj", "is a folder"), (big, "float32")):
+        capsys.readouterr()
+        assert main(["rig", str(mesh), "--out", str(tmp_path / "s.json")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and want in err and "zero area" not in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.obj", "m.obj"]

@@ -105,6 +105,27 @@ def test_masks_and_iou_match_transformers(tiny, embedding, name):
     assert (full == want_full).mean() >= 0.999
 
 
+@pytest.mark.parametrize("name", ["box", "point+box"])
+def test_single_mask_output_matches_transformers(tiny, embedding, name):
+    """multimask=False (SAM's output for a box or several points) against multimask_output=False."""
+    ref, proc, _, sam, img = tiny
+    prompt = PROMPTS[name]
+    inputs = _torch_inputs(proc, img, prompt)
+    with torch.no_grad():
+        out = ref(**inputs, multimask_output=False)
+    want_low, want_iou = out.pred_masks.numpy()[0], out.iou_scores.numpy()[0]
+    pts = lab = None
+    if "points" in prompt:
+        pts = jnp.asarray(inputs["input_points"][0, 0].numpy())[None]
+        lab = jnp.asarray(prompt["labels"], jnp.int32)[None]
+    box = jnp.asarray(inputs["input_boxes"][0, 0].numpy())[None]
+    low, iou = sam.module.apply({"params": sam.params}, embedding[1][0], pts, lab, box, None, False,
+                                method=SamModel.decode)
+    assert low.shape == want_low.shape == (1, 1, 32, 32) and iou.shape == want_iou.shape == (1, 1)
+    assert rel_err(np.asarray(low), want_low) < 1e-4
+    assert rel_err(np.asarray(iou), want_iou) < 1e-4
+
+
 def test_predict_end_to_end_matches_transformers(tiny):
     """Photo -> embed_image -> predict_masks against SamProcessor + SamModel + post_process_masks.
 

@@ -50,19 +50,28 @@ def test_default_prompt_is_the_classical_box_else_the_centre():
     assert default_prompt(np.full((H, W, 3), 0.5, np.float32)) == {"points": [[W / 2, H / 2]], "labels": [1]}
 
 
-def test_segment_picks_the_highest_iou_and_reuses_the_embedding(sam):
+def test_one_point_takes_the_best_of_three_masks_a_box_or_points_the_single_mask(sam):
     img, _ = _photo()
     emb = embed_image(sam, img)
-    logits, iou = predict_masks(sam, emb, box=[36.0, 11.0, 64.0, 39.0])
+    logits, iou = predict_masks(sam, emb, points=[[50.0, 25.0]])
     best = int(np.argmax(np.asarray(iou)))
-    mask, score = segment(img, sam=sam)  # no prompt: the classical box
-    assert mask.shape == (H, W) and set(np.unique(mask)) <= {0.0, 1.0}
-    assert score == pytest.approx(float(iou[best]))
-    np.testing.assert_array_equal(mask, np.asarray(logits[best]) > 0)
-    m2, s2 = segment(img, points=[[50.0, 25.0]], sam=sam, embedding=emb)
-    m3, s3 = segment(img, points=[[50.0, 25.0]], sam=sam)
-    np.testing.assert_array_equal(m2, m3)
-    assert s2 == s3
+    m1, s1 = segment(img, points=[[50.0, 25.0]], sam=sam, embedding=emb)
+    assert m1.shape == (H, W) and set(np.unique(m1)) <= {0.0, 1.0}
+    assert s1 == pytest.approx(float(iou[best]))
+    np.testing.assert_array_equal(m1, np.asarray(logits[best]) > 0)
+    box = [36.0, 11.0, 64.0, 39.0]
+    for prompt in (dict(box=box), dict(points=[[50.0, 25.0], [5.0, 5.0]], labels=[1, 0]),
+                   dict(points=[[50.0, 25.0]], box=box)):
+        one, iou1 = predict_masks(sam, emb, multimask=False, **prompt)
+        assert one.shape == (1, H, W)
+        m, score = segment(img, sam=sam, embedding=emb, **prompt)
+        np.testing.assert_array_equal(m, np.asarray(one[0]) > 0)
+        assert score == pytest.approx(float(iou1[0]))
+    m0, s0 = segment(img, sam=sam)  # no prompt: the classical box, a single mask
+    np.testing.assert_array_equal(m0, segment(img, box=box, sam=sam, embedding=emb)[0])
+    m3, s3 = segment(img, points=[[50.0, 25.0]], sam=sam)  # the embedding computed here: the same
+    np.testing.assert_array_equal(m1, m3)
+    assert s1 == s3
     with pytest.raises(InputError, match="embedding"):
         segment(img[:30], points=[[5.0, 5.0]], sam=sam, embedding=emb)
 
@@ -82,6 +91,14 @@ def test_object_mask_chooses_the_method(folder, no_cache):
         object_mask(MaskConfig(weights=str(folder), point=[1, 2, 3]), img)
     with pytest.raises(ConfigError, match="mask.method"):
         object_mask(MaskConfig(method="grabcut"), img)
+    # a prompt outside the photo is that, with or without SAM weights, in the config's own words
+    for cfg in (MaskConfig(point=[W + 5, 10]), MaskConfig(weights=str(folder), box=[50, 10, 20, 40]),
+                MaskConfig(point=[float("nan"), 3])):
+        with pytest.raises(InputError, match=r"mask\.(point|box) \[") as info:
+            object_mask(cfg, img)
+        assert "np." not in str(info.value) and "SAM folder" not in str(info.value)
+    with pytest.raises(InputError, match="--mask") as info:  # classical, nothing found: sculpt's advice
+        object_mask(MaskConfig(), np.full((H, W, 3), 0.5, np.float32))
 
 
 def test_segment_command(folder, tmp_path, no_cache, capsys):

@@ -15,16 +15,17 @@ from typing import Dict, List, Optional
 
 import networkx as nx
 import numpy as np
+from jaxtyping import Bool, Float
 
 from sculptjax.core.mesh import Mesh
 from sculptjax.core.skeleton import Skeleton
 from sculptjax.deform.rig.joints import branch_joint_indices, generic_joint_tree, generic_names, root_tree
 from sculptjax.deform.rig.skeleton_graph import BranchGraph, branch_graph, prune_spurs, trim_tips, voxel_tree
-from sculptjax.deform.rig.templates import TEMPLATES, limb_joint_indices, match_limbs
+from sculptjax.deform.rig.templates import TEMPLATES, limb_joint_indices, match_limbs, resample_branch
 from sculptjax.deform.rig.voxel_skeleton import skeleton_voxels, voxel_interior, winding_numbers
 from sculptjax.errors import InputError
 
-__all__ = ["auto_rig", "RIG_TEMPLATES"]
+__all__ = ["auto_rig", "move_joints_inside", "RIG_TEMPLATES"]
 
 RIG_TEMPLATES = tuple(TEMPLATES)
 
@@ -55,6 +56,8 @@ def _template_skeleton(name: str, graph: BranchGraph, inside_pts: np.ndarray, bo
         br = roles.get(limb.role)
         if br is None:
             continue
+        if len(br.points) < len(limb.names):
+            br = resample_branch(br, len(limb.names))
         idx = limb_joint_indices(br, len(limb.names), bend_ratio * float(np.mean(br.radii)))
         for k, (n, i) in enumerate(zip(limb.names, idx)):
             pos[n] = br.points[i]
@@ -90,6 +93,21 @@ def _generic_skeleton(graph: BranchGraph, centroid: np.ndarray, *, bend_ratio: f
     root = int(np.argmin(np.linalg.norm(pos - centroid, axis=1)))
     order, parents = root_tree(len(pos), bones, root)
     return generic_names(parents), parents, pos[order]
+
+
+def move_joints_inside(positions: Float[np.ndarray, "J 3"], outside: Bool[np.ndarray, "J"],
+                       skeleton_points: Float[np.ndarray, "N 3"], min_gap: float) -> np.ndarray:
+    """Each joint marked ``outside`` moved to the nearest skeleton point at least ``min_gap`` from
+    every other joint (the nearest of all when none is that far), so no two joints coincide."""
+    pos = np.array(positions, np.float64)
+    for j in np.nonzero(outside)[0]:  # only averaged joints (pelvis, chest) can land outside
+        others = np.delete(pos, j, axis=0)
+        order = np.argsort(np.linalg.norm(skeleton_points - pos[j], axis=1))
+        gaps = np.linalg.norm(skeleton_points[order][:, None] - others[None], axis=-1).min(1) if len(others) else \
+            np.full(len(order), np.inf)
+        free = np.nonzero(gaps >= min_gap)[0]
+        pos[j] = skeleton_points[order[free[0] if len(free) else 0]]
+    return pos
 
 
 def _check_options(template, voxel_resolution, spur_ratio, bend_ratio, max_bone_ratio):
@@ -145,7 +163,5 @@ def auto_rig(mesh: Mesh, template: Optional[str] = None, *, voxel_resolution: in
         body_radius = float(interior.distance.max())
         names, parents, pos = _template_skeleton(template, graph, inside_pts, body_radius, bend_ratio=bend_ratio,
                                                  max_bone_ratio=max_bone_ratio, voxel=h)
-    outside = winding_numbers(V, F, pos) <= 0.5
-    for j in np.nonzero(outside)[0]:  # only averaged joints (pelvis, chest) can land outside
-        pos[j] = sk_pts[int(np.argmin(np.linalg.norm(sk_pts - pos[j], axis=1)))]
+    pos = move_joints_inside(pos, winding_numbers(V, F, pos) <= 0.5, sk_pts, min_gap=0.5 * h)
     return Skeleton.create(names, parents, positions=pos.astype(np.float32))

@@ -29,7 +29,7 @@ from sculptjax.deform.rig.skeleton_graph import Branch, BranchGraph
 from sculptjax.errors import InputError
 
 __all__ = ["Limb", "Template", "TEMPLATES", "OPTIONAL_COST", "body_frames", "match_limbs",
-           "limb_joint_indices"]
+           "limb_joint_indices", "resample_branch"]
 
 OPTIONAL_COST = 1.0
 
@@ -152,9 +152,29 @@ def match_limbs(template: Template, graph: BranchGraph, inside_points: np.ndarra
     return roles, [leaves[r] for r in free]
 
 
+def resample_branch(br: Branch, count: int) -> Branch:
+    """The branch with ``count`` points evenly spaced along its path (radii interpolated).
+
+    A limb whose path has fewer points than joints is resampled so that each joint gets a point
+    of its own; raises InputError for a limb of zero length, which no joints can share.
+    """
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(br.points, axis=0), axis=1))])
+    if not s[-1] > 0:
+        raise InputError(f"a limb of the curve skeleton has zero length, too short for {count} joints: rig "
+                         "the mesh without a template (generic names) or raise voxel_resolution")
+    t = np.linspace(0.0, s[-1], count)
+    pts = np.stack([np.interp(t, s, br.points[:, k]) for k in range(3)], -1)
+    return Branch(br.a, br.b, pts, np.interp(t, s, br.radii))
+
+
 def limb_joint_indices(br: Branch, count: int, bend_tol: float) -> List[int]:
-    """Path indices of ``count`` joints on a limb running from its junction to its tip."""
+    """Path indices (strictly increasing) of ``count`` joints on a limb from its junction to its tip.
+
+    Raises InputError when the path has fewer points than joints (:func:`resample_branch` first).
+    """
     pts = br.points
+    if len(pts) < count:
+        raise InputError(f"a limb path of {len(pts)} points cannot hold {count} distinct joints")
     d0 = np.linalg.norm(pts - pts[0], axis=1)
     out = np.nonzero(d0 >= br.radii[0])[0]
     first = int(out[0]) if len(out) and out[0] < len(pts) - 1 else len(pts) // 2
@@ -180,7 +200,9 @@ def limb_joint_indices(br: Branch, count: int, bend_tol: float) -> List[int]:
             k = int(np.argmin(np.abs(frac - q / (count - 1))))
         idx.append(first + k)
     idx.append(last)
-    # keep the indices strictly increasing on short limbs
+    # strictly increasing on short limbs: room after each joint for the ones that follow
     for i in range(1, len(idx)):
         idx[i] = max(idx[i], idx[i - 1] + 1)
-    return [min(i, last) for i in idx]
+    for i in range(len(idx) - 2, -1, -1):
+        idx[i] = min(idx[i], idx[i + 1] - 1)
+    return idx

@@ -52,6 +52,11 @@ def embed_image(sam: Sam, image: Float[Array, "H W 3"]) -> SamImageEmbedding:
     return SamImageEmbedding(_encode(sam.module, sam.params, pixels), tuple(img.shape[:2]), resized)
 
 
+def _numbers(v) -> str:
+    """(1.0, 2.5) -> '(1, 2.5)': plain numbers for a message, not numpy reprs."""
+    return "(" + ", ".join(f"{float(x):g}" for x in v) + ")"
+
+
 def _check_prompts(points, labels, box, size):
     H, W = size
     if points is not None:
@@ -61,9 +66,11 @@ def _check_prompts(points, labels, box, size):
         lab = np.ones(len(pts), np.int32) if labels is None else np.asarray(labels, np.int32).reshape(-1)
         if lab.shape != (len(pts),) or not np.isin(lab, (0, 1)).all():
             raise InputError(f"labels must be one 0 (background) or 1 (object) per point, got {labels!r}")
-        bad = [tuple(p) for p in pts if not (0 <= p[0] < W and 0 <= p[1] < H)]
+        if not np.isfinite(pts).all():
+            raise InputError(f"points must be finite pixel coordinates, got {', '.join(_numbers(p) for p in pts)}")
+        bad = [_numbers(p) for p in pts if not (0 <= p[0] < W and 0 <= p[1] < H)]
         if bad:
-            raise InputError(f"point(s) {bad} lie outside the {W}x{H} image (x in [0, {W}), y in [0, {H}))")
+            raise InputError(f"point(s) {', '.join(bad)} lie outside the {W}x{H} image (x in [0, {W}), y in [0, {H}))")
         points, labels = pts, lab
     elif labels is not None:
         raise InputError("labels were given without points")
@@ -71,11 +78,13 @@ def _check_prompts(points, labels, box, size):
         b = np.asarray(box, np.float64).reshape(-1)
         if b.shape != (4,):
             raise InputError(f"box must be (x0, y0, x1, y1), got {box!r}")
+        if not np.isfinite(b).all():
+            raise InputError(f"box {_numbers(b)} must be finite pixel coordinates")
         x0, y0, x1, y1 = b
         if x1 < x0 or y1 < y0:
-            raise InputError(f"box {tuple(b)} has x1 < x0 or y1 < y0: give (x0, y0, x1, y1) with x0 <= x1, y0 <= y1")
+            raise InputError(f"box {_numbers(b)} has x1 < x0 or y1 < y0: give (x0, y0, x1, y1) with x0 <= x1, y0 <= y1")
         if x0 < 0 or y0 < 0 or x1 > W or y1 > H:
-            raise InputError(f"box {tuple(b)} reaches outside the {W}x{H} image")
+            raise InputError(f"box {_numbers(b)} reaches outside the {W}x{H} image")
         box = b
     if points is None and box is None:
         raise InputError("SAM needs a prompt: points (with labels) and/or a box")
