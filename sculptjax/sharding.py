@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from sculptjax.errors import ConfigError
+from sculptjax.errors import ConfigError, InputError
 
 __all__ = ["DATA_AXIS", "DeviceSpec", "select_devices", "make_mesh", "device_count", "replicated", "batch_sharding",
            "padded_size", "pad_batch", "unpad_batch", "replicate", "shard_batch", "constrain_batch"]
@@ -86,12 +86,24 @@ def padded_size(n: int, mesh: Mesh) -> int:
 
 
 def pad_batch(tree, n: int):
-    """Each leaf's leading axis (size b <= n) padded to n with copies of its last element."""
+    """Each leaf's leading axis (the same size b, 1 <= b <= n) padded to n with copies of its last
+    element. Raises InputError for an empty batch, leaves of different batch sizes, a leaf without
+    a batch axis or a batch larger than n (nothing to pad it with, or no room)."""
+    leaves = jax.tree_util.tree_leaves(tree)
+    sizes = {int(np.shape(a)[0]) if np.ndim(a) else None for a in leaves}
+    if None in sizes:
+        raise InputError("pad_batch: every leaf needs a leading batch axis; a scalar leaf has none")
+    if len(sizes) > 1:
+        raise InputError(f"pad_batch: the leaves' batch sizes differ ({sorted(sizes)}); they must agree")
+    b = sizes.pop() if sizes else 0
+    if b == 0:
+        raise InputError(f"pad_batch: the batch is empty; it needs at least one element to pad to {n}")
+    if b > n:
+        raise InputError(f"pad_batch: the batch of {b} is larger than the padded size {n}; pad to "
+                         "padded_size(b, mesh), a multiple of the device count not below b")
+
     def pad(a):
-        b = a.shape[0]
-        if b == n:
-            return a
-        return jnp.concatenate([a, jnp.repeat(a[-1:], n - b, axis=0)], axis=0)
+        return a if b == n else jnp.concatenate([a, jnp.repeat(a[-1:], n - b, axis=0)], axis=0)
     return jax.tree_util.tree_map(pad, tree)
 
 

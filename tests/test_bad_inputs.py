@@ -360,3 +360,76 @@ def test_hf_cache_dir_follows_the_environment(monkeypatch, tmp_path):
     assert hf_cache_dir() == tmp_path / "home" / "hub"
     monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub2"))
     assert hf_cache_dir() == tmp_path / "hub2"
+
+
+# ------------------------------------------------------------------- rig and segment
+_BIG_TETRA = _TETRA.replace("0.5", "1e39")
+
+# (id, argv as in CLI_CASES plus {sam_*} folders, what stderr must name); segment's messages speak
+# of its own flags, never of config keys (mask.weights) or flags it does not have (--mask)
+RIG_SEGMENT_CASES = [
+    ("rig-folder-as-mesh", "rig {d} --out {out}.json", "is a folder"),
+    ("rig-overflowing-coordinates", "rig {d}/big.obj --out {out}.json", "float32"),
+    ("rig-voxel-resolution-above-max", "rig {d}/mesh.obj --out {out}.json --voxel-resolution 512",
+     "--voxel-resolution"),
+    ("rig-voxel-resolution-text", "rig {d}/mesh.obj --out {out}.json --voxel-resolution many", "--voxel-resolution"),
+    ("segment-folder-as-image", "segment {d} --out {out}", "is a folder"),
+    ("segment-point-without-sam", "segment {d}/img.png --point 5,5 --out {out}", "--weights"),
+    ("segment-box-without-sam", "segment {d}/img.png --box 1,1,20,20 --out {out}", "--weights"),
+    ("segment-point-outside", "segment {d}/img.png --point 5000,10 --out {out}", "--point [5000, 10] lies outside"),
+    ("segment-point-negative", "segment {d}/img.png --point -5,10 --out {out}", "--point [-5, 10] lies outside"),
+    ("segment-point-nan", "segment {d}/img.png --point nan,3 --out {out}", "--point"),
+    ("segment-point-inf", "segment {d}/img.png --point 3,inf --out {out}", "finite"),
+    ("segment-box-inverted", "segment {d}/img.png --box 20,20,5,5 --out {out}", "x1 < x0"),
+    ("segment-box-outside", "segment {d}/img.png --box 0,0,500,10 --out {out}", "--box [0, 0, 500, 10] lies outside"),
+    ("segment-box-outside-with-sam", "segment {d}/img.png --box 0,0,500,10 --weights {sam_ok} --out {out}",
+     "lies outside"),
+    ("segment-no-object", "segment {d}/flat.png --out {out}", "uniform"),
+    ("segment-weights-empty-folder", "segment {d}/img.png --point 5,5 --weights {sam_empty} --out {out}",
+     "config.json"),
+    ("segment-weights-missing", "segment {d}/img.png --weights {d}/nowhere --out {out}", "nowhere"),
+    ("segment-weights-corrupt-config", "segment {d}/img.png --point 5,5 --weights {sam_badjson} --out {out}",
+     "config.json"),
+    ("segment-weights-truncated", "segment {d}/img.png --point 5,5 --weights {sam_truncated} --out {out}",
+     "safetensors"),
+    ("segment-too-many-megapixels", "segment {d}/big64mp.png --out {out}", "8000x8000 (64 megapixels)"),
+    ("segment-max-megapixels-0", "segment {d}/img.png --max-megapixels 0 --out {out}", "--max-megapixels"),
+    ("segment-out-deep-refused", "segment {d}/img.png --point 5,5 --out {out}/x/y", "--weights"),
+]
+
+
+@pytest.fixture(scope="module")
+def sam_folders(files):
+    """SAM folders that fail to load: empty, a corrupt config.json, a truncated safetensors file."""
+    from tests.models.sam_folder import tiny_sam_config
+
+    (files / "big.obj").write_text(_BIG_TETRA)
+    (files / "big64mp.png").write_bytes(_png_claiming(8000, 8000))
+    Image.fromarray(np.full((32, 32, 3), 128, np.uint8), "RGB").save(files / "flat.png")
+    d = files / "sam"
+    (d / "empty").mkdir(parents=True)
+    (d / "badjson").mkdir()
+    (d / "badjson" / "config.json").write_text("{oops")
+    tiny_sam_config().save_pretrained(d / "truncated")
+    _tiny_safetensors(d / "truncated" / "model.safetensors", {"w": np.arange(64, dtype=np.float32)})
+    raw = (d / "truncated" / "model.safetensors").read_bytes()
+    (d / "truncated" / "model.safetensors").write_bytes(raw[:-40])
+    tiny_sam_config().save_pretrained(d / "ok")  # valid as far as the prompt check goes
+    return {f"sam_{k}": d / k for k in ("empty", "badjson", "truncated", "ok")}
+
+
+@pytest.mark.parametrize("case", RIG_SEGMENT_CASES, ids=[c[0] for c in RIG_SEGMENT_CASES])
+def test_rig_and_segment_bad_input_is_one_line_in_the_commands_words(case, files, sam_folders, tmp_path, capsys,
+                                                                      monkeypatch):
+    monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path.parent / "no_hf_cache"))  # no SAM folder is found
+    _, template, expected = case
+    out = tmp_path / "out"
+    argv = [a.format(d=files, out=out, **sam_folders) for a in shlex.split(template)]
+    rc, _, err = run_cli(argv, capsys)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert expected in lines[0], lines[0]
+    assert "np." not in lines[0] and "mask.weights" not in lines[0] and "--mask " not in lines[0], lines[0]
+    assert "warning" not in err
+    assert not out.exists(), files_under(out)
+    assert [p.name for p in tmp_path.iterdir()] == [], "nothing beside --out either"

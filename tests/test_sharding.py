@@ -29,6 +29,19 @@ def test_pad_and_drop_round_trip():
         np.testing.assert_array_equal(np.asarray(back[k]), np.asarray(tree[k]))
 
 
+def test_pad_batch_refuses_what_it_cannot_pad():
+    from sculptjax.errors import InputError
+
+    for tree, n, want in (({"a": jnp.zeros((0, 2))}, 4, "empty"), ([], 4, "empty"),
+                          ({"a": jnp.zeros((5,))}, 4, "larger than the padded size 4"),
+                          ({"a": jnp.zeros((2,)), "b": jnp.zeros((3,))}, 4, r"differ \(\[2, 3\]\)"),
+                          ({"a": jnp.zeros((2,)), "s": jnp.float32(1)}, 4, "scalar")):
+        with pytest.raises(InputError, match=want):
+            pad_batch(tree, n)
+    one = pad_batch({"a": jnp.arange(3.0)}, 3)  # already the padded size: unchanged
+    np.testing.assert_array_equal(np.asarray(one["a"]), [0.0, 1.0, 2.0])
+
+
 def test_device_selection_and_errors():
     n = len(jax.local_devices())
     assert select_devices(None) == jax.local_devices() == select_devices(0)

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 
-# peak memory and time of `sculptjax rig --template humanoid` on the demo creature (2 cores;
-# benchmarks/cli_memory.py); the cost grows with the cube of the resolution
+# peak memory and wall time of `sculptjax rig --template humanoid` on the demo creature (10k
+# faces; 2 shared cores, start-up included; python -m benchmarks.cli_memory): the voxel work
+# grows with the cube of the resolution, and an open mesh's winding-number inside test is slower
 MAX_VOXEL_RESOLUTION = 256
-VOXEL_COST = {96: "0.5 GB, 10 s", 192: "1.5 GB, 1 min", 256: "3 GB, 2 min"}
+VOXEL_COST = {96: "0.4 GB, 26 s", 192: "0.5 GB, 48 s", 256: "0.6 GB, 61 s (an open mesh: 0.7 GB, 4 min)"}
 
 
 def add_parser(sub) -> None:
@@ -29,8 +30,8 @@ def add_parser(sub) -> None:
                    help="name the joints after a template (default: generic names)")
     p.add_argument("--voxel-resolution", type=positive_int(16, MAX_VOXEL_RESOLUTION), default=96, metavar="N",
                    help=f"voxels along the mesh's longest side, 16..{MAX_VOXEL_RESOLUTION} (default 96). Memory "
-                        "and time grow with its cube: on the demo creature "
-                        + ", ".join(f"{n}: {cost}" for n, cost in VOXEL_COST.items()))
+                        "and time grow with its cube; on the demo creature (10k faces, 2 cores) "
+                        + "; ".join(f"{n}: {cost}" for n, cost in VOXEL_COST.items()))
     p.set_defaults(func=run)
 
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import re
 from typing import List, Optional
 
-# Decoding and segmenting costs about MIB_PER_MEGAPIXEL of memory per megapixel of the photo
-# (benchmarks/segment_memory.md); the cap keeps a stray panorama from taking the machine.
+# Decoding and segmenting take about MIB_PER_MEGAPIXEL of memory per megapixel of the photo
+# beside ~0.4 GiB of start-up (python -m benchmarks.cli_memory: 4 MP 0.7 GiB, 36 MP 2.9 GiB); the
+# cap keeps a stray panorama from taking the machine.
 DEFAULT_MAX_MEGAPIXELS = 40
 MIB_PER_MEGAPIXEL = 75
 
@@ -43,7 +44,8 @@ def add_parser(sub) -> None:
                     "folder in the local Hugging Face cache (facebook/sam-vit-huge, -large, -base) is "
                     "used, else the classical method; the output says which ran. A prompt needs SAM. "
                     f"Memory grows with the photo, about {MIB_PER_MEGAPIXEL} MiB per megapixel beside the "
-                    "model (SAM itself sees it at 1024 pixels on its longest side).")
+                    "model (a 36-megapixel photo: 2.9 GiB and 100 s on 2 cores, classical method); "
+                    "SAM itself sees the photo at 1024 pixels on its longest side.")
     p.add_argument("image", help="the photo")
     p.add_argument("--point", default=None, metavar="X,Y", help="a point on the object")
     p.add_argument("--box", default=None, metavar="X0,Y0,X1,Y1", help="a box around the object")

@@ -117,6 +117,49 @@ def test_background_fill_keeps_the_photo_outside_the_hole(tiny, inputs):
     assert np.array_equal(bg[hole], want[hole])
 
 
+def test_a_photo_off_the_working_size_is_resized_there_and_back(tiny, monkeypatch):
+    """The path of every real photo: resized to the working size (longer side ``size``, sides
+    multiples of the VAE's downscale), filled there, the fill resized back into the hole. The
+    sampler is replaced by a known fill (a horizontal ramp) so that each resize can be checked."""
+    import sculptjax.diffusion.inpaint_sdxl as inpaint_sdxl_module
+
+    pipe = tiny[2]
+    f = pipe.vae.module.cfg.downscale
+    H, W = 45, 30
+    seen = {}
+
+    def known_fill(pipe_, image, mask, **kw):
+        seen.update(image=image, mask=mask, key=kw["key"])
+        h, w = image.shape[:2]
+        ramp = np.broadcast_to(((np.arange(w) + 0.5) / w)[None, :, None], (h, w, 3))
+        return inpaint_sdxl_module.InpaintResult(image=ramp.astype(np.float32), latents=None)
+
+    monkeypatch.setattr(inpaint_sdxl_module, "sdxl_inpaint", known_fill)
+    photo = np.broadcast_to(((np.arange(H) + 0.5) / H)[:, None, None], (H, W, 3)).astype(np.float32)
+    mask = np.zeros((H, W), np.float32)
+    mask[10:30, 5:20] = 1.0
+    bg = inpaint_background(photo, mask, method="sdxl", dilation=1, weights=pipe, seed=3,
+                            sdxl=SDXLInpaintConfig(size=32))
+    h, w = seen["image"].shape[:2]
+    assert (h, w) == (32, 22) and h % f == 0 and w % f == 0  # 45 x 30 scaled by 32 / 45
+    # the working photo is the photo resampled: its vertical ramp at the working rows
+    rows = (np.arange(h) + 0.5) / h
+    np.testing.assert_allclose(seen["image"][2:-2, :, 0], np.broadcast_to(rows[2:-2, None], (h - 4, w)), atol=1e-2)
+    # the working mask holds every working pixel whose centre lies in the hole, and nothing far from it
+    yc, xc = (np.arange(h)[:, None] + 0.5) * H / h, (np.arange(w)[None, :] + 0.5) * W / w
+    inside = (yc >= 10) & (yc < 30) & (xc >= 5) & (xc < 20)
+    far = (yc < 10 - 3) | (yc >= 30 + 3) | (xc < 5 - 3) | (xc >= 20 + 3)
+    assert set(np.unique(seen["mask"])) <= {0.0, 1.0}
+    assert seen["mask"][inside].all() and not seen["mask"][far].any()
+    # back at the photo's size: the photo bit for bit outside the hole, the fill resampled inside
+    assert bg.shape == (H, W, 3) and bg.dtype == np.float32
+    hole = mask > 0.5
+    assert np.array_equal(bg[~hole], photo[~hole])
+    cols = np.broadcast_to((np.arange(W) + 0.5) / W, (H, W))
+    np.testing.assert_allclose(bg[hole][:, 0], cols[hole], atol=2e-2)
+    assert np.array_equal(np.asarray(seen["key"]), np.asarray(jax.random.PRNGKey(3)))
+
+
 def test_bad_input(tiny, base, inputs):
     pipe = tiny[2]
     image, mask, noise = inputs

@@ -133,8 +133,9 @@ def auto_rig(mesh: Mesh, template: Optional[str] = None, *, voxel_resolution: in
             {left,right}_{shoulder,elbow,wrist}, {left,right}_{hip,knee,ankle}, optional
             tail_base/tail_mid/tail_tip; a quadruped's front legs are its arms). Left is the
             body's left with z up, a humanoid facing +x (the reference camera): world +y.
-        voxel_resolution: voxels along the mesh's longest side; a limb needs about two voxels of
-            radius to survive thinning.
+        voxel_resolution: voxels along the mesh's longest side, 16..512; a limb needs about two
+            voxels of radius to survive thinning; memory and time grow with its cube
+            (docs/deform.md, "Speed").
         spur_ratio: a limb tip within (1 + spur_ratio) junction radii of its junction is a spur.
         bend_ratio: a bend deviating by more than bend_ratio limb radii places a joint.
         max_bone_ratio: bones longer than this many limb radii are split (generic joints).
