@@ -356,6 +356,7 @@ def atomic_output_set(out) -> Iterator[Path]:
     check_output_dir(out)
     parent = out.absolute().parent
     token = secrets.token_hex(4)
+    created = [p for p in [parent, *parent.parents] if not p.exists()]  # removed again if the set fails
     try:
         parent.mkdir(parents=True, exist_ok=True)
         _finish_interrupted_commits(out)
@@ -368,8 +369,11 @@ def atomic_output_set(out) -> Iterator[Path]:
         raise InputError(f"cannot write into {out}: {_reason(e)}") from None
     try:
         yield stage
-    except BaseException as e:  # the set is incomplete: drop it
+    except BaseException as e:  # the set is incomplete: drop it, and the folders made for it
         shutil.rmtree(stage, ignore_errors=True)
+        for folder in created:
+            with contextlib.suppress(OSError):
+                folder.rmdir()
         if isinstance(e, InputError):  # name the file as the user will find it, not its staging name
             raise InputError(str(e).replace(str(stage), str(out))) from None
         if isinstance(e, OSError):

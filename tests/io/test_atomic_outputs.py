@@ -114,6 +114,14 @@ def test_a_failing_set_leaves_nothing_and_a_folder_in_the_way_is_an_input_error(
             tmp.write_text("b")
 
 
+def test_a_failing_set_into_a_deep_new_folder_leaves_no_folder(tmp_path):
+    with pytest.raises(InputError, match="disk full"):
+        with atomic_output_set(tmp_path / "a" / "b" / "out") as stage:
+            (stage / "x.txt").write_text("x")
+            raise InputError("disk full")
+    assert _names(tmp_path) == []
+
+
 def test_oserror_while_writing_names_the_path(tmp_path, monkeypatch):
     def full(*a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")
