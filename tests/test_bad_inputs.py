@@ -369,6 +369,8 @@ _BIG_TETRA = _TETRA.replace("0.5", "1e39")
 # of its own flags, never of config keys (mask.weights) or flags it does not have (--mask)
 RIG_SEGMENT_CASES = [
     ("rig-folder-as-mesh", "rig {d} --out {out}.json", "is a folder"),
+    ("render-folder-as-mesh", "render {d} --out {out}", "is a folder"),
+    ("reconstruct-folder-as-image", "reconstruct {d} --out {out}", "is a folder"),
     ("rig-overflowing-coordinates", "rig {d}/big.obj --out {out}.json", "float32"),
     ("rig-voxel-resolution-above-max", "rig {d}/mesh.obj --out {out}.json --voxel-resolution 512",
      "--voxel-resolution"),

@@ -45,8 +45,6 @@ def run(args) -> int:
     from sculptjax.io.meshes import load_mesh
 
     out = Path(args.out)
-    if Path(args.mesh).is_dir():
-        raise InputError(f"{args.mesh} is a folder; give the mesh file (OBJ/GLB/GLTF/PLY)")
     if out.suffix.lower() != ".json":
         raise InputError(f"--out must name a .json file, got {out}")
     if out.is_dir():

@@ -22,6 +22,8 @@ _EXR = (".exr",)
 
 def _check_file(path) -> Path:
     p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{p} is a folder; give the image file")
     if not p.is_file():
         raise InputError(f"image file {p} does not exist")
     return p

@@ -86,6 +86,8 @@ def trimesh_to_mesh(tm: trimesh.Trimesh, source: str = "mesh", weld: bool = True
 def load_mesh(path) -> Mesh:
     """Read a mesh file into a Mesh (a multi-object scene is merged with its transforms applied)."""
     p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{p} is a folder; give the mesh file (OBJ/GLB/GLTF/PLY)")
     if not p.is_file():
         raise InputError(f"mesh file {p} does not exist")
     if p.suffix.lower() not in _FORMATS:
