@@ -15,7 +15,9 @@ The order of a commit, and what each step leaves if it fails:
    holds exactly its old set.
 4. The folders that received files are fsynced; then the staging folder and the backup are removed.
 
-When the set cannot land (something in the way, a rename refused), the staging folder is kept
+The staging folder lies beside ``out`` (beside the folder it links to, if ``out`` is a link), so
+every rename stays within one file system. When the set cannot land (something in the way, a
+rename refused), the staging folder is kept
 under the name ``OUT.staged-TOKEN`` beside ``out`` and the ``InputError`` names it; if undoing the
 journal fails too, the error also names the backup folder that holds the old files. A commit killed
 between two moves is finished by the next output set into ``out`` (its staging folder holds the
@@ -354,6 +356,8 @@ def atomic_output_set(out) -> Iterator[Path]:
     """
     out = Path(out)
     check_output_dir(out)
+    if out.is_symlink() and out.is_dir():  # stage beside the real folder: renames cannot cross file systems
+        out = out.resolve()
     parent = out.absolute().parent
     token = secrets.token_hex(4)
     created = [p for p in [parent, *parent.parents] if not p.exists()]  # removed again if the set fails

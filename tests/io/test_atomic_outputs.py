@@ -122,6 +122,19 @@ def test_a_failing_set_into_a_deep_new_folder_leaves_no_folder(tmp_path):
     assert _names(tmp_path) == []
 
 
+def test_a_set_into_a_linked_folder_is_staged_beside_the_real_one(tmp_path):
+    real = _with_old_set(tmp_path / "disk")
+    (tmp_path / "work").mkdir()
+    link = tmp_path / "work" / "out"
+    link.symlink_to(real, target_is_directory=True)
+    seen = []
+    with atomic_output_set(link) as stage:
+        seen.append(stage.parent)
+        (stage / "a.txt").write_text("new a")
+    assert seen == [real.parent] and link.is_symlink()
+    assert _contents(real) == {**_OLD, "a.txt": "new a"} and _names(tmp_path / "work") == ["out"]
+
+
 def test_oserror_while_writing_names_the_path(tmp_path, monkeypatch):
     def full(*a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")
