@@ -16,12 +16,12 @@ The order of a commit, and what each step leaves if it fails:
 4. The folders that received files are fsynced; then the staging folder and the backup are removed.
 
 The staging folder lies beside ``out`` (beside the folder it links to, if ``out`` is a link), so
-every rename stays within one file system. When the set cannot land (something in the way, a
-rename refused), the staging folder is kept
-under the name ``OUT.staged-TOKEN`` beside ``out`` and the ``InputError`` names it; if undoing the
-journal fails too, the error also names the backup folder that holds the old files. A commit killed
-between two moves is finished by the next output set into ``out`` (its staging folder holds the
-complete, fsynced set, and the backup folder marks the commit as begun).
+the renames stay on one file system unless ``out`` is a mount point (then the first move fails and
+is undone). When the set cannot land (something in the way, a rename refused), the staging folder
+is kept under the name ``OUT.staged-TOKEN`` beside ``out`` and the ``InputError`` names it; if
+undoing the journal fails too, the error also names the backup folder that holds the old files. A
+commit killed between two moves is finished by the next output set into ``out`` (its staging
+folder holds the complete, fsynced set, and the backup folder marks the commit as begun).
 
 Temporary names carry the writer's host name and process id (``.NAME.HOST.PID-HEX.tmp.EXT``);
 ``remove_stale_temporaries`` deletes only those written on this host by a process that no longer
