@@ -408,3 +408,53 @@ def test_a_commit_killed_between_two_moves_is_finished_by_the_next_writer(tmp_pa
         (st / "e.txt").write_text("e")
     assert _contents(out) == {**_OLD, **_NEW, "e.txt": "e"}
     assert _names(tmp_path) == ["out"]
+
+
+_KILLED_COMMIT = """
+import json, os, sys, time
+from pathlib import Path
+from sculptjax.io.atomic import atomic_output_set, atomic_path
+
+out, marker, files = Path(sys.argv[1]), Path(sys.argv[2]), json.loads(sys.argv[3])
+real_replace, moved_in = os.replace, []
+
+def replace_then_hang(a, b):  # the kill comes after the first file of the set has moved in
+    b = Path(b)
+    if b.parent == out and not b.name.startswith("."):
+        moved_in.append(b)
+        if len(moved_in) == 2:
+            marker.write_text("mid-commit")
+            time.sleep(600)
+    return real_replace(a, b)
+
+os.replace = replace_then_hang
+with atomic_output_set(out) as stage:
+    for rel, text in files.items():
+        with atomic_path(stage / rel) as tmp:
+            tmp.write_text(text)
+"""
+
+
+def test_a_real_commit_killed_mid_way_is_finished_by_the_next_writer(tmp_path):
+    import json
+
+    out = _with_old_set(tmp_path)
+    marker = tmp_path.parent / f"{tmp_path.name}.marker"
+    env = dict(os.environ, PYTHONPATH=str(_REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-c", _KILLED_COMMIT, str(out), str(marker), json.dumps(_NEW)],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 300
+        while not marker.exists():
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.monotonic() < deadline, "the writer never reached its commit"
+            time.sleep(0.1)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    visible = {k: v for k, v in _contents(out).items() if not k.startswith(".")}
+    assert visible not in (_OLD, {**_OLD, **_NEW}), "the kill should have caught the commit between two moves"
+    with atomic_output_set(out) as stage:
+        (stage / "e.txt").write_text("e")
+    assert _contents(out) == {**_OLD, **_NEW, "e.txt": "e"}
+    assert _names(tmp_path) == ["out"]
