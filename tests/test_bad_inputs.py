@@ -360,3 +360,53 @@ def test_hf_cache_dir_follows_the_environment(monkeypatch, tmp_path):
     assert hf_cache_dir() == tmp_path / "home" / "hub"
     monkeypatch.setenv("HF_HUB_CACHE", str(tmp_path / "hub2"))
     assert hf_cache_dir() == tmp_path / "hub2"
+
+
+# ------------------------------------------------------------------- editor: files it reads
+_EDITOR_SPECS = {
+    "zero_axis.yaml": "edits:\n  - {op: translate, by: [0, 0, 0.1]}\n  - {op: rotate, axis: [0, 0, 0], degrees: 10}\n",
+    "no_vertex.yaml": "edits:\n  - {op: drag, handles: {near: [9, 9, 9], radius: 0.01}, by: [0, 0, 0.1]}\n",
+    "scale0.yaml": "edits:\n  - {op: rotate, degrees: 10}\n  - {op: scale, factor: 0}\n",
+}
+# (id, command, what the one line must name, what it must not)
+EDITOR_CASES = [
+    ("editor-edit-image", "editor {e}/mesh.obj --edit {e}/photo.png --out {out}", "photo.png is not UTF-8", None),
+    ("editor-skeleton-image", "editor {e}/mesh.obj --skeleton {e}/photo.png --out {out}", "photo.png is not UTF-8",
+     None),
+    ("editor-binary-skeleton-beside", "editor {e}/rigged/mesh.obj --out {out}", "skeleton.json is not UTF-8", None),
+    ("editor-edit-folder", "editor {e}/mesh.obj --edit {e}/rigged --out {out}", "is a folder", None),
+    ("editor-zero-axis", "editor {e}/mesh.obj --edit {e}/zero_axis.yaml --out {out}", "zero_axis.yaml:3",
+     "mesh.obj"),
+    ("editor-no-vertex", "editor {e}/mesh.obj --edit {e}/no_vertex.yaml --out {out}/deep/x/y", "no_vertex.yaml:2",
+     "mesh.obj"),
+    ("editor-scale-0", "editor {e}/mesh.obj --edit {e}/scale0.yaml --out {out}", "scale0.yaml:3", "mesh.obj"),
+    ("editor-allow-origin", "editor {e}/mesh.obj --allow-origin localhost:8080 --out {out}", "--allow-origin", None),
+]
+
+
+@pytest.fixture(scope="module")
+def editor_files(tmp_path_factory):
+    e = tmp_path_factory.mktemp("editor_inputs")
+    (e / "mesh.obj").write_text(_TETRA)
+    (e / "photo.png").write_bytes(_png_claiming(4, 4))
+    (e / "rigged").mkdir()
+    (e / "rigged" / "mesh.obj").write_text(_TETRA)
+    (e / "rigged" / "skeleton.json").write_bytes(b"\xff\xfe{\x00\x89PNG")
+    for name, text in _EDITOR_SPECS.items():
+        (e / name).write_text(text)
+    return e
+
+
+@pytest.mark.parametrize("case", EDITOR_CASES, ids=[c[0] for c in EDITOR_CASES])
+def test_editor_refuses_before_any_folder_exists(case, editor_files, tmp_path, capsys):
+    _, template, expected, absent = case
+    out = tmp_path / "out"
+    argv = [a.format(e=editor_files, out=out) for a in shlex.split(template)]
+    default_out = (Path.cwd() / "editor_out").exists()
+    rc, _, err = run_cli(argv, capsys)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert rc == 2 and len(lines) == 1 and "Traceback" not in err, err
+    assert expected in lines[0], lines[0]
+    assert absent is None or absent not in lines[0], lines[0]
+    assert [p.name for p in tmp_path.iterdir()] == [], "no --out folder, nor any folder on its way"
+    assert (Path.cwd() / "editor_out").exists() == default_out

@@ -23,7 +23,7 @@ from sculptjax.errors import InputError, SculptError
 __all__ = ["report_error", "commit", "undo", "redo", "select_joint", "set_joint_rotation", "joint_rotation",
            "rotate_joint_by_gizmo", "append_edit", "remove_edit", "set_camera", "set_skeleton",
            "edit_skeleton", "set_drag_handle", "add_fixed_region", "clear_drag_regions", "drag_handle_by",
-           "load_edit_text", "rotate_object", "translate_object", "scale_object", "carve_mold",
+           "load_edit_text", "load_edit_file", "rotate_object", "translate_object", "scale_object", "carve_mold",
            "add_primitive", "rig"]
 
 
@@ -223,12 +223,15 @@ def clear_drag_regions(state: EditorState) -> EditorState:
 
 
 @_user_errors
-def drag_handle_by(state: EditorState, by, max_iters: int = 10) -> EditorState:
+def drag_handle_by(state: EditorState, by, max_iters: int = 10, handle: Optional[Dict[str, Any]] = None) -> EditorState:
     """Move the handle region by ``by`` (ARAP drag): rewrites the drag edit this handle made last,
-    or appends one."""
+    or appends one. ``handle``: the region the drag was started on (a gizmo's), refused if the
+    selection has changed since."""
     sel = state.selection
     if sel.handle is None:
         raise InputError("pick a handle region first (click the surface in 'drag' mode)")
+    if handle is not None and plain(handle) != sel.handle:
+        raise InputError("the handle region changed while the gizmo was dragged; drag it again")
     edit = {"op": "drag", "handles": sel.handle, "by": _vec3(by, "drag offset"), "max_iters": int(max_iters)}
     if sel.fixed:
         edit["fixed"] = list(sel.fixed)
@@ -273,6 +276,22 @@ def load_edit_text(state: EditorState, text: str, source: str = "<edit spec>", b
     camera = {**REFERENCE_CAMERA, **spec.camera}
     state = replace(state, selection=replace(state.selection, drag_index=None))
     return commit(state, replace(state.doc, edits=edits, camera=tuple(camera.items())))
+
+
+@_user_errors
+def load_edit_file(state: EditorState, text: str, source: str, base_dir=None, roots=None) -> EditorState:
+    """``load_edit_text``, then the spec applied as written (errors name ``source:line``); with
+    ``roots`` (the panel's path rule), every file the spec names must lie under them."""
+    from sculptjax.editor.paths import check_edit_files
+    from sculptjax.editor.preview import check_spec_applies
+
+    new = load_edit_text(state, text, source, base_dir=base_dir)
+    if new.error is not None:
+        return new
+    if roots is not None:
+        check_edit_files(new.doc.edits, roots)
+    check_spec_applies(state, text, source, base_dir)
+    return new
 
 
 def rotate_object(state: EditorState, axis, degrees: float, frame: str = "world", target="main") -> EditorState:

@@ -1,5 +1,6 @@
 """Export the editor's document: the edit YAML (and the skeleton JSON when there is one), written
-atomically (temporary name, then rename) under the output folder."""
+as one output set (``io.atomic_output_set``): the files land in the output folder together, or
+none of them does."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 from typing import Dict
 
 from sculptjax.editor.state import EditorState, spec_text
-from sculptjax.io.atomic import atomic_path, ensure_writable_dir
+from sculptjax.io.atomic import atomic_output_set
 
 __all__ = ["EDIT_FILE", "SKELETON_FILE", "export_document"]
 
@@ -17,15 +18,12 @@ SKELETON_FILE = "skeleton.json"
 
 
 def export_document(state: EditorState, out_dir) -> Dict[str, str]:
-    """Write OUT/edit.yaml (+ OUT/skeleton.json when rigged); returns {name: path}."""
-    out = ensure_writable_dir(out_dir)
-    files: Dict[str, str] = {}
+    """Write OUT/edit.yaml (+ OUT/skeleton.json when rigged), creating OUT; returns {name: path}."""
+    out = Path(out_dir)
     sk = state.doc.skeleton
-    if sk is not None:
-        with atomic_path(Path(out) / SKELETON_FILE) as tmp:
-            tmp.write_text(json.dumps(sk.to_dict(), indent=1))
-        files["skeleton"] = str(Path(out) / SKELETON_FILE)
-    with atomic_path(Path(out) / EDIT_FILE) as tmp:
-        tmp.write_text(spec_text(state.doc, SKELETON_FILE if sk is not None else None))
-    files["edit"] = str(Path(out) / EDIT_FILE)
-    return files
+    names = {"edit": EDIT_FILE, **({"skeleton": SKELETON_FILE} if sk is not None else {})}
+    with atomic_output_set(out) as stage:
+        if sk is not None:
+            (stage / SKELETON_FILE).write_text(json.dumps(sk.to_dict(), indent=1))
+        (stage / EDIT_FILE).write_text(spec_text(state.doc, SKELETON_FILE if sk is not None else None))
+    return {k: str(out / v) for k, v in names.items()}

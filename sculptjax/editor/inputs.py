@@ -12,13 +12,16 @@ from sculptjax.core.skeleton import Skeleton
 from sculptjax.errors import InputError
 from sculptjax.io.meshes import load_mesh
 
-__all__ = ["EditorInputs", "RUN_DIR_MESHES", "find_run_mesh", "load_skeleton", "load_inputs"]
+__all__ = ["EditorInputs", "RUN_DIR_MESHES", "MAX_TEXT_BYTES", "read_text_file", "find_run_mesh", "load_skeleton",
+           "load_inputs"]
 
 # Where the mesh of a run folder lies, first match wins: the demo's asset, a sculpt run's
 # reconstruction, a reconstruct run's export.
 RUN_DIR_MESHES = ("asset/creature.glb", "asset/creature.obj", "reconstruct/mesh/reconstruction.glb",
                   "mesh/reconstruction.glb", "reconstruction.glb")
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
+# An edit YAML or a skeleton JSON is a few kB; a file far larger is not one (and is not read).
+MAX_TEXT_BYTES = 16 * 2**20
 
 
 class EditorInputs(NamedTuple):
@@ -42,15 +45,37 @@ def find_run_mesh(run_dir: Path) -> Path:
                      "give the one to edit")
 
 
+def read_text_file(path, what: str) -> str:
+    """The UTF-8 text of ``what`` (e.g. "edit spec") at ``path``; InputError naming it when it is
+    missing, a folder, unreadable, larger than MAX_TEXT_BYTES, or not UTF-8 text."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"{what} {p} is a folder; give a file")
+    if not p.is_file():
+        raise InputError(f"{what} {p} does not exist")
+    try:
+        with open(p, "rb") as f:
+            data = f.read(MAX_TEXT_BYTES + 1)
+    except OSError as e:
+        raise InputError(f"cannot read {what} {p}: {e.strerror or e}") from None
+    if len(data) > MAX_TEXT_BYTES:
+        raise InputError(f"{what} {p} is larger than {MAX_TEXT_BYTES // 2**20} MiB: not a text file of that kind")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise InputError(f"{what} {p} is not UTF-8 text (byte {e.start} is not; an image or a binary "
+                         "file?): give the text file itself") from None
+
+
 def load_skeleton(path) -> Skeleton:
     """Read a skeleton JSON (names, parents, rest_transforms) as ``Skeleton.from_dict`` does."""
     p = Path(path)
-    if not p.is_file():
-        raise InputError(f"skeleton file {p} does not exist")
+    text = read_text_file(p, "skeleton file")
     try:
-        return Skeleton.from_dict(json.loads(p.read_text()))
+        d = json.loads(text)
     except json.JSONDecodeError as e:
         raise InputError(f"skeleton file {p} is not valid JSON: {e}") from None
+    return Skeleton.from_dict(d, source=f"skeleton file {p}")
 
 
 def load_inputs(path, skeleton=None) -> EditorInputs:

@@ -1,7 +1,9 @@
 """Clicks in the 3-D view: where a ray meets the surface, and which joint it points at.
 
-Notation: a ray ``o + t·d`` (world space, d normalised here); V vertices, F faces. Intersections
-use the Möller–Trumbore test on every face at once (numpy, float64).
+Notation: a ray ``o + t·d`` (world space, d normalised here); V vertices, F faces. Which faces
+the ray crosses comes from trimesh's embree ray queries (``RayMeshIntersector``, as the rig's
+visibility test); each crossing's t is then the exact float64 intersection with its face's plane,
+since embree works in float32.
 """
 
 from __future__ import annotations
@@ -14,6 +16,16 @@ from jaxtyping import Float, Int
 __all__ = ["ray_hits", "surface_point", "interior_point", "nearest_joint"]
 
 
+def _crossed_faces(V: np.ndarray, F: np.ndarray, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Indices of every face the ray crosses (embree, all hits along the ray)."""
+    import trimesh
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    tri = trimesh.Trimesh(V, F, process=False, validate=False)
+    _, _, faces = RayMeshIntersector(tri).intersects_location(o[None], d[None], multiple_hits=True)
+    return np.unique(np.asarray(faces, np.int64))
+
+
 def ray_hits(vertices: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F 3"], origin, direction) -> np.ndarray:
     """Sorted ray parameters t > 0 at which the ray crosses a face (distances along unit d)."""
     V = np.asarray(vertices, np.float64)
@@ -21,19 +33,15 @@ def ray_hits(vertices: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F 3"], 
     o = np.asarray(origin, np.float64)
     d = np.asarray(direction, np.float64)
     d = d / np.linalg.norm(d)
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    e1, e2 = b - a, c - a
-    p = np.cross(d, e2)
-    det = np.einsum("ij,ij->i", e1, p)
-    ok = np.abs(det) > 1e-12
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    s = o - a
-    u = np.einsum("ij,ij->i", s, p) * inv
-    q = np.cross(s, e1)
-    v = (q @ d) * inv
-    t = np.einsum("ij,ij->i", e2, q) * inv
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9)
-    return np.sort(t[hit])
+    if F.size == 0:
+        return np.empty(0)
+    hit = _crossed_faces(V, F, o, d)
+    a, b, c = V[F[hit, 0]], V[F[hit, 1]], V[F[hit, 2]]
+    n = np.cross(b - a, c - a)
+    denom = n @ d
+    ok = np.abs(denom) > 1e-15 * np.linalg.norm(n, axis=1)
+    t = np.einsum("ij,ij->i", n[ok], a[ok] - o) / denom[ok]
+    return np.sort(t[t > 1e-9])
 
 
 def surface_point(vertices, faces, origin, direction) -> Optional[np.ndarray]:

@@ -14,12 +14,12 @@ from jaxtyping import Float, UInt8
 
 from sculptjax.core.camera import Camera
 from sculptjax.core.scene import Scene
-from sculptjax.deform.edit_spec import EditResult, apply_edits, spec_camera
+from sculptjax.deform.edit_spec import EditResult, apply_edits, parse_edit_spec, spec_camera
 from sculptjax.editor.state import EditorState, document_spec
 from sculptjax.raster.render import RenderPrecompute, RenderResult, render, render_precompute
 
-__all__ = ["Preview", "PLAN_HEADROOM", "apply_document", "topology_key", "render_preview", "panel_image",
-           "preview", "preview_vertices"]
+__all__ = ["Preview", "PLAN_HEADROOM", "apply_document", "check_spec_applies", "topology_key", "render_preview",
+           "panel_image", "preview", "preview_vertices"]
 
 # Raster-plan headroom of the editor's renders: one plan (one compiled rasterizer) serves every
 # pose and rigid edit of a topology; a triangle count past it spills to a slower pass, never lost.
@@ -41,9 +41,16 @@ class Preview(NamedTuple):
 
 def apply_document(state: EditorState, size: int = 512) -> tuple:
     """(EditResult, Camera): the document's edits applied to the input mesh, as ``sculptjax edit``."""
-    spec = document_spec(state.doc, state.source)
+    spec = document_spec(state.doc)
     cam = spec_camera(spec, size)
     return apply_edits(spec, state.mesh, skeleton=state.doc.skeleton, camera=cam), cam
+
+
+def check_spec_applies(state: EditorState, text: str, source: str, base_dir=None) -> None:
+    """Apply an edit-spec YAML, as written, to the input mesh and skeleton; its SculptError (a zero
+    rotation axis, a region with no vertex, a zero scale) names ``source:line`` of that text."""
+    spec = parse_edit_spec(text, source=source, base_dir=base_dir, allow_empty=True)
+    apply_edits(spec, state.mesh, skeleton=state.doc.skeleton, camera=spec_camera(spec, 64))
 
 
 def topology_key(result: EditResult, camera: Camera) -> str:

@@ -20,18 +20,31 @@ __all__ = ["move_joint", "add_joint", "delete_joint", "reparent_joint", "mirror_
 SIDES = (("left_", "right_"), ("l_", "r_"), ("left", "right"))
 
 
+def _tree(names: Sequence[str], parent_names: Dict[str, Optional[str]]):
+    """The joints as a networkx graph with an edge parent -> child."""
+    import networkx as nx
+
+    g = nx.DiGraph()
+    g.add_nodes_from(names)
+    g.add_edges_from((p, n) for n, p in parent_names.items() if p is not None)
+    return g
+
+
 def _rebuild(names: Sequence[str], parent_names: Dict[str, Optional[str]], rest: Dict[str, np.ndarray]) -> Skeleton:
-    """A skeleton from name-keyed parents and transforms, reordered so parents come first."""
-    order: List[str] = []
-    placed = set()
-    pending = list(names)
-    while pending:  # the first joint whose parent is placed: keeps a valid order as it is
-        n = next((n for n in pending if parent_names[n] is None or parent_names[n] in placed), None)
-        if n is None:
-            raise InputError(f"the joints {pending} form a cycle; a joint cannot be its own ancestor")
-        order.append(n)
-        placed.add(n)
-        pending.remove(n)
+    """A skeleton from name-keyed parents and transforms, reordered so parents come first.
+
+    networkx's lexicographic topological sort keyed by the current position: of the joints whose
+    parent is placed, the earliest goes next, so an order that is already valid stays as it is.
+    """
+    import networkx as nx
+
+    position = {n: i for i, n in enumerate(names)}
+    g = _tree(names, parent_names)
+    try:
+        order = list(nx.lexicographical_topological_sort(g, key=position.__getitem__))
+    except nx.NetworkXUnfeasible:
+        cycle = [u for u, _ in nx.find_cycle(g)]
+        raise InputError(f"the joints {cycle} form a cycle; a joint cannot be its own ancestor") from None
     index = {n: i for i, n in enumerate(order)}
     parents = [-1 if parent_names[n] is None else index[parent_names[n]] for n in order]
     return Skeleton.create(order, parents, rest_transforms=np.stack([rest[n] for n in order]))
@@ -44,13 +57,13 @@ def _parts(sk: Skeleton):
 
 
 def descendants(sk: Skeleton, name: str) -> List[str]:
-    """The joints below ``name`` (children, grandchildren, ...)."""
-    j = sk.index(name)
-    below = {j}
-    for i, p in enumerate(sk.parents):  # parents precede children: one pass suffices
-        if p in below:
-            below.add(i)
-    return [sk.names[i] for i in sorted(below - {j})]
+    """The joints below ``name`` (children, grandchildren, ...), in the skeleton's order."""
+    import networkx as nx
+
+    sk.index(name)
+    names, parent_names, _ = _parts(sk)
+    below = nx.descendants(_tree(names, parent_names), name)
+    return [n for n in names if n in below]
 
 
 def move_joint(sk: Skeleton, name: str, position: Float[np.ndarray, "3"]) -> Skeleton:

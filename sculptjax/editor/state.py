@@ -87,6 +87,12 @@ def spec_text(doc: Document, skeleton_file: Optional[str] = None) -> str:
     return head + ".\n" + yaml.safe_dump(body, sort_keys=False, default_flow_style=None, width=100)
 
 
-def document_spec(doc: Document, source: str = "<editor>") -> EditSpec:
-    """The document as a parsed EditSpec, exactly what ``load_edit_spec`` gives for its export."""
-    return parse_edit_spec(spec_text(doc), source=source, allow_empty=True)
+def document_spec(doc: Document, source: str = "edit list") -> EditSpec:
+    """The document as a parsed EditSpec, the ops and camera ``load_edit_spec`` gives for its
+    export; each op is located as ``source:i``, i its entry in the panel's edit list (from 0),
+    so an error while applying names the entry, not a line of a file the user never saw."""
+    from dataclasses import replace
+
+    spec = parse_edit_spec(spec_text(doc), source=source, allow_empty=True)
+    ops = tuple(replace(op, line=i, key_lines={}, source=source) for i, op in enumerate(spec.ops))
+    return replace(spec, ops=ops)

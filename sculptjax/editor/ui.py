@@ -3,7 +3,8 @@ state mapped back onto the scene and the coarse-render panel. No editing logic l
 
 from __future__ import annotations
 
-from typing import Callable
+from pathlib import Path
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -12,12 +13,14 @@ from sculptjax.deform.compose import PRIMITIVES
 from sculptjax.editor import events as ev
 from sculptjax.editor import scene_view
 from sculptjax.editor.app import EditorApp
-from sculptjax.editor.gizmos import HandleGizmo, JointGizmo, PointGizmo
+from sculptjax.editor.gizmos import EditWorker, HandleGizmo, JointGizmo, PointGizmo
+from sculptjax.editor.paths import read_panel_text
 from sculptjax.editor.picking import interior_point, nearest_joint, surface_point
 from sculptjax.editor.preview import Preview
 from sculptjax.editor.state import EditorState
+from sculptjax.errors import InputError
 
-__all__ = ["build_ui", "CLICK_MODES"]
+__all__ = ["build_ui", "load_panel_file", "CLICK_MODES"]
 
 CLICK_MODES = ("select joint", "add joint", "drag handle", "drag fixed", "carve at", "add object at")
 # Where the 3-D view starts: the creature and the photo camera both in sight.
@@ -76,6 +79,15 @@ def _drag_panel(server, app: EditorApp, w: dict) -> None:
         gui.add_button("clear regions").on_click(lambda _: app.dispatch(ev.clear_drag_regions))
 
 
+def _builtin(app: EditorApp, value: str, names: Sequence[str], what: str, event: Callable, *args) -> None:
+    """Dispatch ``event`` for a dropdown's value, which must be one of ``names`` (a page cannot
+    slip a file path in as a primitive or mold name)."""
+    if value not in names:
+        app.dispatch(ev.report_error, f"unknown {what} {value!r}; choose one of {', '.join(names)}")
+        return
+    app.dispatch(event, value, *args)
+
+
 def _object_panel(server, app: EditorApp, w: dict) -> None:
     gui = server.gui
     with gui.add_folder("Object", expand_by_default=False):
@@ -92,14 +104,14 @@ def _object_panel(server, app: EditorApp, w: dict) -> None:
         w["carve_at"] = gui.add_vector3("mold at", (0.15, 0.0, 0.05), step=0.001)
         size = gui.add_number("mold size", 0.08, min=1e-3, step=0.005)
         depth = gui.add_number("mold depth", 0.14, min=1e-3, step=0.005)
-        gui.add_button("carve").on_click(
-            lambda _: app.dispatch(ev.carve_mold, mold.value, w["carve_at"].value, size.value, depth.value))
+        gui.add_button("carve").on_click(lambda _: _builtin(
+            app, mold.value, MOLDS, "mold", ev.carve_mold, w["carve_at"].value, size.value, depth.value))
     with gui.add_folder("Add object", expand_by_default=False):
         prim = gui.add_dropdown("primitive", list(PRIMITIVES), initial_value=PRIMITIVES[0])
         w["add_at"] = gui.add_vector3("place at", (0.25, 0.3, -0.45), step=0.001)
         psize = gui.add_number("object size", 0.1, min=1e-3, step=0.005)
-        gui.add_button("add object").on_click(
-            lambda _: app.dispatch(ev.add_primitive, prim.value, psize.value, w["add_at"].value))
+        gui.add_button("add object").on_click(lambda _: _builtin(
+            app, prim.value, PRIMITIVES, "primitive", ev.add_primitive, psize.value, w["add_at"].value))
 
 
 def _camera_panel(server, app: EditorApp) -> None:
@@ -111,7 +123,7 @@ def _camera_panel(server, app: EditorApp) -> None:
             lambda _: app.dispatch(ev.set_camera, **{k: float(f.value) for k, f in fields.items()}))
 
 
-def _file_panel(server, app: EditorApp, w: dict) -> None:
+def _file_panel(server, app: EditorApp, w: dict, roots: Sequence[Path]) -> None:
     gui = server.gui
     with gui.add_folder("Edits"):
         w["edits"] = gui.add_markdown("")
@@ -120,19 +132,20 @@ def _file_panel(server, app: EditorApp, w: dict) -> None:
         w["remove"] = gui.add_number("edit to remove", 0, min=0, step=1)
         gui.add_button("remove edit").on_click(lambda _: app.dispatch(ev.remove_edit, int(w["remove"].value)))
         w["load_path"] = gui.add_text("edit YAML to load", "")
-        gui.add_button("load").on_click(lambda _: _load_file(app, w["load_path"].value))
+        gui.add_button("load").on_click(lambda _: load_panel_file(app, w["load_path"].value, roots))
         gui.add_button("export").on_click(lambda _: _export(app, w))
         w["exported"] = gui.add_markdown("")
 
 
-def _load_file(app: EditorApp, path: str) -> None:
-    from pathlib import Path
-
-    p = Path(path.strip())
-    if not p.is_file():
-        app.dispatch(ev.report_error, f"edit spec {p} does not exist")
+def load_panel_file(app: EditorApp, text: str, roots: Sequence[Path]) -> None:
+    """The *load* button: read the edit YAML typed in the panel under the path rule
+    (``editor/paths.py``) and load it; every refusal goes to the status line."""
+    try:
+        path, body = read_panel_text(text, roots)
+    except InputError as e:
+        app.dispatch(ev.report_error, str(e))
         return
-    app.dispatch(ev.load_edit_text, p.read_text(), str(p), base_dir=p.parent)
+    app.dispatch(ev.load_edit_file, body, str(path), path.parent, roots)
 
 
 def _export(app: EditorApp, w: dict) -> None:
@@ -141,7 +154,7 @@ def _export(app: EditorApp, w: dict) -> None:
         w["exported"].content = "exported: " + ", ".join(f"`{v}`" for v in files.values())
 
 
-def _click_handler(app: EditorApp, w: dict, mode) -> Callable:
+def _click_handler(app: EditorApp, w: dict, mode, points: dict) -> Callable:
     def on_click(event) -> None:
         o, d = np.asarray(event.ray_origin, np.float64), np.asarray(event.ray_direction, np.float64)
         mesh = app.current.result.mesh
@@ -167,10 +180,8 @@ def _click_handler(app: EditorApp, w: dict, mode) -> Callable:
             app.dispatch(ev.set_drag_handle, p, w["radius"].value)
         elif m == "drag fixed":
             app.dispatch(ev.add_fixed_region, p, w["radius"].value)
-        elif m == "carve at":
-            w["carve_at"].value = tuple(float(x) for x in p)
-        elif m == "add object at":
-            w["add_at"].value = tuple(float(x) for x in p)
+        elif m in points:
+            points[m].move_to(p)
     return on_click
 
 
@@ -187,9 +198,10 @@ def _edit_list(state: EditorState) -> str:
     return "\n".join(f"{i}. `{e}`" for i, e in enumerate(state.doc.edits))
 
 
-def build_ui(server, app: EditorApp, rig_fn: Callable) -> dict:
+def build_ui(server, app: EditorApp, rig_fn: Callable, roots: Sequence[Path]) -> dict:
     """Create the panel and the scene on ``server`` and subscribe them to ``app``; ``rig_fn(mesh,
-    template)`` is the auto-rig button's rig (``sculptjax.deform.auto_rig``)."""
+    template)`` is the auto-rig button's rig (``sculptjax.deform.auto_rig``); ``roots``: the
+    folders a path typed in the panel may lie under (``paths.panel_roots``)."""
     server.scene.set_up_direction("+z")
     server.scene.add_light_ambient("/ambient", intensity=1.5)  # albedo textures read as in the render
     w: dict = {}
@@ -199,17 +211,20 @@ def build_ui(server, app: EditorApp, rig_fn: Callable) -> dict:
     show = gui.add_checkbox("show mesh (hide it to see the skeleton)", True)
     show.on_update(lambda _: setattr(w["mesh"], "visible", show.value) if "mesh" in w else None)
     mode = gui.add_dropdown("click mode", list(CLICK_MODES), initial_value=CLICK_MODES[0])
+    w.update(server=server, mode=mode, roots=tuple(roots))
     _pose_panel(server, app, w)
     _rig_panel(server, app, w, rig_fn)
     _drag_panel(server, app, w)
     _object_panel(server, app, w)
     _camera_panel(server, app)
-    _file_panel(server, app, w)
-    on_mesh_click = _click_handler(app, w, mode)
-    joint_gizmo = JointGizmo(server, app, w["joint"])
-    handle_gizmo = HandleGizmo(server, app)
-    PointGizmo(server, "/mold_gizmo", w["carve_at"])
-    PointGizmo(server, "/add_gizmo", w["add_at"])
+    _file_panel(server, app, w, roots)
+    worker = EditWorker(app)
+    points = {"carve at": PointGizmo(server, "/mold_gizmo", w["carve_at"]),
+              "add object at": PointGizmo(server, "/add_gizmo", w["add_at"])}
+    on_mesh_click = _click_handler(app, w, mode, points)
+    joint_gizmo = JointGizmo(server, app, w["joint"], worker)
+    handle_gizmo = HandleGizmo(server, app, worker)
+    w["gizmos"] = {"joint": joint_gizmo, "handle": handle_gizmo, **points}
 
     def redraw(state: EditorState, pv: Preview, changed: bool) -> None:
         w["status"].content = _status_text(state, app)

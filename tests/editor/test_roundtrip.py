@@ -41,9 +41,11 @@ def test_export_applied_by_edit_command_matches_preview(edited, pv, demo_inputs,
     assert rc == 0, capsys.readouterr().err
     out = np.asarray(load_mesh(tmp_path / "edit" / "edited.glb").vertices, np.float64)
     same_points(out, preview_vertices(pv).astype(np.float64), 1e-5)
-    moved = np.abs(preview_vertices(pv) - np.asarray(preview_vertices(preview(
-        initial_state(demo_inputs.mesh, demo_inputs.skeleton), 32, with_render=False))[:1])).max()
-    assert moved > 0.05  # the edits did something
+    main_object = np.asarray(pv.result.objects[0].world_mesh().vertices, np.float64)
+    rest = np.asarray(demo_inputs.mesh.vertices, np.float64)
+    assert main_object.shape == rest.shape  # pose, rotate, scale and drag keep the vertices
+    moved = np.linalg.norm(main_object - rest, axis=1)  # vertex by vertex
+    assert moved.max() > 0.05 and np.median(moved) > 1e-3  # the edits did something, everywhere
 
 
 def test_loading_the_export_reproduces_state_and_preview(edited, pv, demo_inputs):
