@@ -59,7 +59,7 @@ def draw_skeleton(server, skeleton: Optional[Skeleton], selected: Optional[str],
     bones = [(P[p], P[j]) for j, p in enumerate(skeleton.parents) if p >= 0]
     if bones:
         server.scene.add_line_segments("/skeleton/bones", np.asarray(bones, np.float32), colors=BONE_COLOUR,
-                                       line_width=3.0)
+                                       thickness=3.0, thickness_units="screen")
 
 
 def draw_frustum(server, camera: Camera) -> None:

@@ -21,6 +21,8 @@ import yaml
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 WAIT_MS = 300_000  # a render or a pose refresh on a loaded 2-core machine
 # drei's PivotControls ring colours (x, y, z), as viser draws its transform controls.
+# The 3-D view's (look_at, position) during the test: the creature fills more of the canvas.
+ZOOMED = ((0.0, 0.0, 0.05), (1.25, -1.45, 0.75))
 RING_COLOURS = np.array([[255, 32, 96], [32, 223, 128], [32, 128, 255]], np.float64)
 
 
@@ -166,20 +168,26 @@ def test_pick_joint_drag_gizmo_type_angle_render_changes_export_matches(demo_dir
     try:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page = browser.new_page(viewport={"width": 1100, "height": 700})
+            page.set_default_timeout(WAIT_MS)  # software WebGL on a loaded machine: seconds per frame
             page.goto(session.url)
             page.wait_for_selector("canvas", timeout=60_000)
+            # software WebGL on a loaded machine draws a frame in seconds, so Playwright's wait for an
+            # element to stand still between two frames can time out: panel clicks are forced
             _until(lambda: len(session.server.get_clients()) == 1, "the page to connect")
             client = next(iter(session.server.get_clients().values()))
             _until(lambda: np.allclose(client.camera.position, (2.3, -2.6, 1.1), atol=1e-3), "the view's camera")
+            client.camera.look_at, client.camera.position = ZOOMED  # closer, as a user would zoom in
+            _until(lambda: np.allclose(client.camera.position, ZOOMED[1], atol=1e-3), "the zoomed camera")
             page.wait_for_function("() => [...document.images].some(i => i.src.startsWith('blob:'))")
+            page.get_by_label("joint", exact=True).wait_for(state="visible", timeout=WAIT_MS)
 
             # 1. type an angle
             before = _panel_src(page)
-            page.get_by_label("joint", exact=True).click()
-            page.get_by_role("option", name="left_shoulder", exact=True).click()
+            page.get_by_label("joint", exact=True).click(force=True)
+            page.get_by_role("option", name="left_shoulder", exact=True).click(force=True)
             field = page.get_by_label("rotate x (deg)")
-            field.click()
+            field.click(force=True)
             field.fill("65")
             field.press("Enter")
             page.wait_for_function("old => [...document.images].some(i => i.src.startsWith('blob:') && i.src !== old)",
@@ -208,11 +216,12 @@ def test_pick_joint_drag_gizmo_type_angle_render_changes_export_matches(demo_dir
                                    arg=before, timeout=WAIT_MS)
             page.get_by_text("2 edits").wait_for(timeout=30_000)
             page.wait_for_timeout(1000)
+            page.add_style_tag(content=".mantine-Notification-root { display: none }")  # "software WebGL"
             shot = tmp_path / "editor.png"
             page.screenshot(path=str(shot))
             if os.environ.get("SCULPTJAX_EDITOR_SCREENSHOT"):
                 shutil.copy(shot, os.environ["SCULPTJAX_EDITOR_SCREENSHOT"])
-            page.get_by_role("button", name="export").click()
+            page.get_by_role("button", name="export").click(force=True)
             page.get_by_text("exported:").wait_for(timeout=60_000)
             browser.close()
     finally:
