@@ -129,3 +129,58 @@ def test_loaded_file_names_become_absolute(state, tmp_path):
     s = load_edit_text(state, text, "spec.yaml", base_dir=tmp_path)
     assert s.doc.edits[0]["mesh"] == str((tmp_path / "parts" / "cup.obj").resolve())
     assert s.doc.edits[1]["mesh"] == "box"
+
+
+def _moller_trumbore(V, F, o, d):
+    """Reference: every face at once, float64 (the ray parameters t > 0, sorted)."""
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e1, e2 = b - a, c - a
+    p = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > 1e-12
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = o - a
+    u = np.einsum("ij,ij->i", s, p) * inv
+    q = np.cross(s, e1)
+    v = (q @ d) * inv
+    t = np.einsum("ij,ij->i", e2, q) * inv
+    return np.sort(t[ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9)])
+
+
+def test_embree_ray_hits_match_a_reference_ray_triangle_test(demo_inputs):
+    from sculptjax.editor.picking import ray_hits
+
+    V = np.asarray(demo_inputs.mesh.vertices, np.float64)
+    F = np.asarray(demo_inputs.mesh.faces, np.int64)
+    rng = np.random.default_rng(0)
+    hits = 0
+    for _ in range(40):
+        o = rng.normal(size=3) * 0.3 + np.array([3.0, 0.0, 0.0]) * rng.choice([-1, 1])
+        d = (rng.normal(size=3) * 0.25 + V.mean(0)) - o
+        d /= np.linalg.norm(d)
+        want = _moller_trumbore(V, F, o, d)
+        got = ray_hits(V, F, o, d)
+        assert got.shape == want.shape
+        np.testing.assert_allclose(got, want, atol=1e-9)
+        hits += want.size
+    assert hits > 40  # most rays cross the creature
+
+
+def test_export_is_one_output_set(state, tmp_path, monkeypatch):
+    import sculptjax.editor.export as export
+    from sculptjax.editor import export_document
+
+    s = set_joint_rotation(state, "left_elbow", [10, 0, 0])
+    out = tmp_path / "out"
+    files = export_document(s, out)
+    old = {n: (out / n).read_text() for n in ("edit.yaml", "skeleton.json")}
+    assert set(files) == {"edit", "skeleton"}
+
+    def failing(*args, **kwargs):
+        raise InputError("disk full")
+    monkeypatch.setattr(export, "spec_text", failing)  # fails after skeleton.json is staged
+    moved = edit_skeleton(s, "move_joint", "left_elbow", [0.0, 0.3, 0.1])
+    with pytest.raises(InputError, match="disk full"):
+        export_document(moved, out)
+    assert {n: (out / n).read_text() for n in ("edit.yaml", "skeleton.json")} == old
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no staging folder left either
