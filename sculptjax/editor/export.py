@@ -18,11 +18,13 @@ SKELETON_FILE = "skeleton.json"
 
 
 def export_document(state: EditorState, out_dir) -> Dict[str, str]:
-    """Write OUT/edit.yaml (+ OUT/skeleton.json when rigged), creating OUT; returns {name: path}."""
+    """Write OUT/edit.yaml (+ OUT/skeleton.json when rigged, else an old one is removed), creating OUT;
+    returns {name: path}."""
     out = Path(out_dir)
     sk = state.doc.skeleton
     names = {"edit": EDIT_FILE, **({"skeleton": SKELETON_FILE} if sk is not None else {})}
-    with atomic_output_set(out) as stage:
+    # a skeleton.json of an earlier, rigged export would sit beside an edit.yaml that does not name it
+    with atomic_output_set(out, retire=() if sk is not None else (SKELETON_FILE,)) as stage:
         if sk is not None:
             (stage / SKELETON_FILE).write_text(json.dumps(sk.to_dict(), indent=1))
         (stage / EDIT_FILE).write_text(spec_text(state.doc, SKELETON_FILE if sk is not None else None))

@@ -10,7 +10,8 @@ The order of a commit, and what each step leaves if it fails:
 2. ``out`` does not exist: the staging folder is renamed to ``out`` (one rename, whole or nothing).
 3. ``out`` exists: the set is checked for anything in the way first; then file by file, an old file
    of the same name is moved into a backup folder inside ``out`` and the new one moved in. Every
-   move is journalled; if one fails, the journal is undone in reverse order (the old files move
+   move is journalled (first the files the caller ``retire``s that the new set lacks: they are
+   moved into the backup and leave with it); if one fails, the journal is undone in reverse order (the old files move
    back, the new ones back into the staging folder, created sub-folders are removed), so ``out``
    holds exactly its old set.
 4. The folders that received files are fsynced; then the staging folder and the backup are removed.
@@ -41,7 +42,7 @@ import secrets
 import shutil
 import socket
 from pathlib import Path
-from typing import Dict, Iterator, List, Tuple
+from typing import Dict, Iterable, Iterator, List, Tuple
 
 from sculptjax.errors import InputError, SculptError
 
@@ -254,17 +255,21 @@ class _Journal:
             self.steps.pop()
 
 
-def _merge_into(stage: Path, out: Path, token: str) -> None:
-    """Move every file of ``stage`` into the existing ``out`` so that it holds the old set or the new."""
+def _merge_into(stage: Path, out: Path, token: str, retire: Tuple[Path, ...] = ()) -> None:
+    """Move every file of ``stage`` into the existing ``out`` so that it holds the old set or the new;
+    the files ``retire`` of ``out`` that the new set does not hold leave with the old set."""
     try:
         rel = _files_below(stage)
     except OSError as e:
         raise _CommitFailed(e) from None
     _check_nothing_in_the_way(rel, out)
+    gone = [r for r in retire if r not in rel and (out / r).is_file()]
     backup = out / f".{out.name}{_BACKUP_TAG}.{_temp_tag(token)}"
     journal = _Journal(stage, out, backup)
     try:
         journal.make_dirs(backup)
+        for r in gone:
+            journal.move_aside(r)
         for r in rel:
             if (out / r).exists() or (out / r).is_symlink():
                 journal.move_aside(r)
@@ -283,7 +288,7 @@ def _merge_into(stage: Path, out: Path, token: str) -> None:
     shutil.rmtree(backup, ignore_errors=True)
 
 
-def _commit(stage: Path, out: Path, token: str) -> None:
+def _commit(stage: Path, out: Path, token: str, retire: Tuple[Path, ...] = ()) -> None:
     """Land the files of ``stage`` in ``out``: one folder rename if ``out`` is new, else a merge."""
     try:
         for folder in [stage, *(p for p in stage.rglob("*") if p.is_dir())]:
@@ -303,7 +308,7 @@ def _commit(stage: Path, out: Path, token: str) -> None:
             with contextlib.suppress(OSError):  # the set has landed whole; only its entry's flush is unsure
                 _fsync(out.absolute().parent, directory=True)
             return
-    _merge_into(stage, out, token)  # out existed, or another writer created it meanwhile
+    _merge_into(stage, out, token, retire)  # out existed, or another writer created it meanwhile
 
 
 def _finish_interrupted_commits(out: Path) -> None:
@@ -346,8 +351,12 @@ def _failure_message(e: _CommitFailed, out: Path, kept: Path) -> str:
 
 
 @contextlib.contextmanager
-def atomic_output_set(out) -> Iterator[Path]:
+def atomic_output_set(out, retire: Iterable[str] = ()) -> Iterator[Path]:
     """Yield a staging folder beside ``out``; move all its files into ``out`` if the block succeeds.
+
+    ``retire``: names (relative to ``out``) of files of an older set that the new set replaces by
+    their absence (an optional output not written this time): they leave ``out`` in the same commit,
+    and come back if it fails.
 
     ``out`` (created only then) receives the whole set or keeps exactly its old files: on an error
     in the block, or if the process is killed while writing, the set stays in the staging folder,
@@ -356,6 +365,9 @@ def atomic_output_set(out) -> Iterator[Path]:
     """
     out = Path(out)
     check_output_dir(out)
+    for r in retire:
+        if Path(r).is_absolute() or ".." in Path(r).parts:
+            raise ValueError(f"retire names files inside the output folder, not {r!r}")
     if out.is_symlink() and out.is_dir():  # stage beside the real folder: renames cannot cross file systems
         out = out.resolve()
     parent = out.absolute().parent
@@ -385,7 +397,7 @@ def atomic_output_set(out) -> Iterator[Path]:
                              "(check free space and permissions; nothing was written)") from None
         raise
     try:
-        _commit(stage, out, token)
+        _commit(stage, out, token, tuple(Path(r) for r in retire))
     except InputError as e:  # something in the way, found before any move
         kept = _keep_staged_set(stage, out, token)
         raise InputError(f"{e}; nothing was moved into {out}, the new outputs are kept in {kept}") from None

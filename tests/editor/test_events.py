@@ -1,6 +1,8 @@
 """Pure editor events: undo/redo, pose edits, loading specs (errors with line numbers), skeleton
 edits and surface picking. No browser, no rendering."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -184,3 +186,9 @@ def test_export_is_one_output_set(state, tmp_path, monkeypatch):
         export_document(moved, out)
     assert {n: (out / n).read_text() for n in ("edit.yaml", "skeleton.json")} == old
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no staging folder left either
+
+    unrigged = dataclasses.replace(s, doc=dataclasses.replace(s.doc, skeleton=None))
+    monkeypatch.undo()
+    assert set(export_document(unrigged, out)) == {"edit"}
+    assert sorted(p.name for p in out.iterdir()) == ["edit.yaml"]  # no skeleton.json of the rigged export
+    assert "--skeleton" not in (out / "edit.yaml").read_text()

@@ -340,6 +340,29 @@ def test_a_rename_failing_at_any_step_leaves_exactly_the_old_set_or_the_new(tmp_
     assert outcomes == {"old"}, "a failure at any rename must leave the old set (the new one lands only whole)"
 
 
+def test_a_retired_file_leaves_with_the_old_set_and_returns_if_the_commit_fails(tmp_path, monkeypatch):
+    def commit(out):
+        with atomic_output_set(out, retire=("keep.txt", "never-there.txt")) as stage:
+            (stage / "a.txt").write_text("new a")
+
+    new = {"a.txt": "new a", "sub/b.txt": "old b"}
+    out = _with_old_set(tmp_path / "count")
+    with monkeypatch.context() as m:
+        counter = _Renames(m)
+        commit(out)
+    assert _contents(out) == new
+    for n in range(1, counter.calls + 1):
+        out = _with_old_set(tmp_path / f"n{n}")
+        with monkeypatch.context() as m:
+            _Renames(m, fail={n})
+            with pytest.raises(InputError):
+                commit(out)
+        assert _contents(out) == _OLD, n
+    with pytest.raises(ValueError, match="inside the output folder"):
+        with atomic_output_set(tmp_path / "x", retire=("../keep.txt",)):
+            pass
+
+
 def test_a_commit_that_cannot_be_undone_names_where_both_sets_are(tmp_path, monkeypatch):
     total = _count_renames(tmp_path, monkeypatch)
     n = total - 1  # the last move but one fails, and every rename after it (the undo) too
