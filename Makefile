@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 STAMP_TEST := $(VENV)/.installed-test
 DEMO_OUT ?= demo_out
 
-.PHONY: demo test venv install install-test bench bench-deps clean clean-test-cache
+.PHONY: demo test test-slow venv install install-test bench bench-deps clean clean-test-cache
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -43,9 +43,19 @@ TEST_CACHE_PRUNE := (mkdir -p $(TEST_CACHE_DIR) && find $(TEST_CACHE_DIR) -type 
 else
 TEST_CACHE_PRUNE := true
 endif
+PYTEST := HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 $(TEST_CACHE) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist $(TEST_DIST)
+# `make test`: every test not marked slow. pytest's exit 5 (no test collected) fails it.
 test: $(STAMP_TEST)
 	$(TEST_CACHE_PRUNE)
-	HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 $(TEST_CACHE) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist $(TEST_DIST) tests
+	$(PYTEST) -m "not slow" tests; rc=$$?; \
+	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; exit $$rc
+
+# `make test-slow`: only the tests marked slow (sizes a property needs that do not fit `make test`;
+# each has a fast twin there). No test marked slow (exit 5) is no failure: the set may be empty.
+test-slow: $(STAMP_TEST)
+	$(TEST_CACHE_PRUNE)
+	$(PYTEST) -m slow tests; rc=$$?; \
+	  if [ $$rc -eq 5 ]; then echo "make test-slow: no test is marked slow" >&2; rc=0; fi; exit $$rc
 
 # The peers of the benchmarks: pyrender on OSMesa and Mitsuba 3 (llvm_ad_rgb needs libllvm19).
 bench-deps: $(STAMP_TEST)

@@ -14,11 +14,22 @@ import pytest  # noqa: E402
 jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 
+def pytest_configure(config):
+    """``SCULPTJAX_TEST_PROFILE=FILE`` records each test's CPU time and XLA compilations
+    (tests/compile_profile.py); off by default."""
+    path = os.environ.get("SCULPTJAX_TEST_PROFILE")
+    if path:
+        from tests.compile_profile import CompileProfile
+
+        config.pluginmanager.register(CompileProfile(path), "sculptjax-compile-profile")
+
+
 def pytest_collection_modifyitems(config, items):
-    """Modules marked ``slow`` first, each module's tests kept together and in order: with xdist's
+    """Modules marked ``heavy`` first, each module's tests kept together and in order: with xdist's
     ``--dist loadscope`` the long modules then start at once and the short ones fill in at the end,
-    so the workers finish together."""
-    first = {item.module for item in items if item.get_closest_marker("slow") is not None}
+    so the workers finish together. (``slow`` tests are another matter: `make test` leaves them out,
+    `make test-slow` runs them.)"""
+    first = {item.module for item in items if item.get_closest_marker("heavy") is not None}
     items.sort(key=lambda item: item.module not in first)  # a stable sort keeps the order within each
 
 

@@ -16,7 +16,7 @@ from sculptjax.diffusion.schedules import ScheduleConfig, alphas_cumprod_from_co
 from sculptjax.errors import ConfigError, InputError
 from sculptjax.models.lora import merge_lora
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 
 def _cond(rng):

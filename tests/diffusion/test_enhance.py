@@ -15,7 +15,7 @@ from sculptjax.diffusion.enhance import (ABLATIONS, OFFICIAL_NEGATIVE_PROMPT, En
                                          select_injection_plan, view_of_azimuth, view_prompts)
 from sculptjax.errors import ConfigError, InputError
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 
 @pytest.mark.parametrize("az,view", [(0, "front"), (44.9, "front"), (-44.9, "front"), (45, "side"), (90, "side"),

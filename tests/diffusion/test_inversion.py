@@ -16,7 +16,7 @@ from sculptjax.diffusion.sampling import ddim_sample
 from sculptjax.diffusion.schedules import ScheduleConfig
 from sculptjax.errors import InputError
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 
 def _diffusers_invert_and_reconstruct(m, z0, cond, n):

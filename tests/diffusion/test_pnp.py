@@ -16,7 +16,7 @@ from sculptjax.errors import InputError
 from sculptjax.models.injection import InjectionPlan
 import pnp_standin as S
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 N = 10
 

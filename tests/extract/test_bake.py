@@ -14,7 +14,7 @@ from sculptjax.extract import (BakeOptions, IsosurfaceOptions, PackOptions, bake
                                sphere_field, torus_field, uv_atlas, uv_rasterize)
 from tests.extract.helpers import point_to_mesh
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 SIZE = 512
 

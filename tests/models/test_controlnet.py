@@ -13,7 +13,7 @@ from sculptjax.models.load_unet import load_controlnet, load_unet
 from test_unet_common import SDXL_SMALL, nchw, nhwc, perturb_, rel_err, sdxl_inputs, torch_added
 from tests.models.fast_compile import jit
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 
 @pytest.fixture(scope="module")

@@ -20,7 +20,7 @@ from sculptjax.models.lora import init_lora, load_lora, merge_lora, save_lora
 from test_unet_common import SDXL_SMALL, nchw, nhwc, perturb_, rel_err, sdxl_inputs, torch_added
 from tests.models.fast_compile import jit
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 
 def _torch_eps(tm, x, t, ctx, added):

@@ -15,7 +15,7 @@ from sculptjax.models.pipeline import (encode_prompt_sdxl, load_pipeline, sdxl_c
                                        unet_eps_fn)
 from tests.models.fast_compile import jit
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 CORPUS = ["a photo of a cat sitting on a red chair", "an astronaut riding a horse on the moon",
           "the clay creature raises its left arm, highly detailed", "blurry, low quality, deformed"] * 10

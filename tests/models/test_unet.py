@@ -23,7 +23,7 @@ CASES = {
     "sdxl_odd": (SDXL_SMALL, 2, 10, 14),
 }
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 
 @pytest.fixture(scope="module")

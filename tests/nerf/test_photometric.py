@@ -9,7 +9,7 @@ from sculptjax.nerf.config import FieldSchema, PhotometricConfig
 from sculptjax.nerf.photometric import psnr, render_eval, train_photometric
 from sculptjax.nerf.volume_render import camera_rays
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 R = 0.5
 

@@ -15,7 +15,7 @@ from sculptjax.nerf.zero123 import check_zero123_folder, clip_preprocess, load_z
 
 D = 32  # cross-attention / CLIP projection width (768 in the real model; cc_projection is D+4 -> D)
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 
 def _perturb(m, seed):

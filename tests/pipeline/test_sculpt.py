@@ -15,7 +15,7 @@ from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
 from sculptjax.pipeline.stages import read_stage_log
 from sculptjax.sweep.cases import load_case_manifest
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 TESTS = Path(__file__).resolve().parents[1]
 

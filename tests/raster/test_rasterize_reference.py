@@ -17,7 +17,7 @@ from sculptjax.raster import raster_plan, rasterize, interpolate
 
 from tests.raster.reference import compare
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 
 def _bumpy_sphere(count=160):

@@ -9,7 +9,7 @@ import yaml
 
 from sculptjax.sweep import load_case_manifest, load_sweep, run_sweep, save_case_manifest
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 REPO = Path(__file__).resolve().parents[2]
 
