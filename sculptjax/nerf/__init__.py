@@ -15,8 +15,8 @@ from sculptjax.nerf.sampling import (OccupancyGrid, importance_edges, occupancy_
                                      ray_aabb, stratified_edges)
 from sculptjax.nerf.sds import (SDSConfig, ViewBatch, ddpm_alphas_cumprod, make_sds_guidance, sample_timesteps,
                                 sds_loss, sds_weight, timestep_range)
-from sculptjax.nerf.train import (TrainState, check_finite, make_guided_step, phases, restore_checkpoint,
-                                  save_checkpoint, train_guided)
+from sculptjax.nerf.train import (GuidedStepCache, TrainState, check_finite, make_guided_step, phases,
+                                  restore_checkpoint, save_checkpoint, train_guided)
 from sculptjax.nerf.volume_render import (RenderConfig, camera_rays, composite, render_image, render_rays,
                                           render_rays_chunked)
 from sculptjax.nerf.zero123 import Zero123Guidance, check_zero123_folder, load_zero123_guidance, relative_pose
@@ -33,8 +33,8 @@ __all__ = [
     "stratified_edges",
     "SDSConfig", "ViewBatch", "ddpm_alphas_cumprod", "make_sds_guidance", "sample_timesteps", "sds_loss",
     "sds_weight", "timestep_range",
-    "TrainState", "check_finite", "make_guided_step", "phases", "restore_checkpoint", "save_checkpoint",
-    "train_guided",
+    "GuidedStepCache", "TrainState", "check_finite", "make_guided_step", "phases", "restore_checkpoint",
+    "save_checkpoint", "train_guided",
     "RenderConfig", "camera_rays", "composite", "render_image", "render_rays", "render_rays_chunked",
     "Zero123Guidance", "check_zero123_folder", "load_zero123_guidance", "relative_pose",
 ]

@@ -232,10 +232,37 @@ def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer, devices: D
 
     def step(state: TrainState, ref, guidance, weights):
         # jit keys its cache on the input shardings: a fresh (unplaced) state and the replicated one
-        # a step returns would otherwise compile the step twice
-        return placed_step(replicate(state, mesh), ref, guidance, weights)
+        # a step returns would otherwise compile the step twice (the same for the other arguments)
+        return placed_step(*replicate((state, ref, guidance, weights), mesh))
 
     return step
+
+
+class GuidedStepCache:
+    """Compiled guided-training steps kept by the caller across ``train_guided`` calls.
+
+    One step per phase, config and device set: the key is every ReconstructConfig field but
+    ``seed``, ``steps`` and ``checkpoint_every`` (which never enter the step), the phase and the
+    devices. A second run with another image, seed, step count or a prior of the same pytree
+    structure reuses the compiled step instead of compiling its own.
+    """
+
+    def __init__(self):
+        self._steps: Dict[tuple, Callable] = {}
+
+    def __len__(self) -> int:
+        """The number of compiled steps held."""
+        return len(self._steps)
+
+    def step(self, cfg: ReconstructConfig, phase: Phase, optimizer, devices: DeviceSpec = None) -> Callable:
+        """``make_guided_step(cfg, phase, optimizer, devices)``, built on the first call for its key;
+        ``optimizer`` must be ``cfg``'s (``make_optimizer`` of ``cfg.optim``)."""
+        mesh = make_mesh(devices)
+        settings = dataclasses.replace(cfg, seed=0, steps=0, checkpoint_every=0)
+        key = (repr(settings), phase, tuple(d.id for d in mesh.devices.flat))
+        if key not in self._steps:
+            self._steps[key] = make_guided_step(cfg, phase, optimizer, mesh)
+        return self._steps[key]
 
 
 def prepare_reference(image: Float[Array, "H W 3"], mask: Float[Array, "H W"], cfg: ReconstructConfig,
@@ -260,14 +287,16 @@ def _as_pytree_callable(guidance):
 
 
 def train_guided(cfg: ReconstructConfig, image, mask, guidance, *, out_dir=None, resume: bool = False,
-                 steps: Optional[int] = None, progress: bool = True, callback=None, devices: DeviceSpec = None):
+                 steps: Optional[int] = None, progress: bool = True, callback=None, devices: DeviceSpec = None,
+                 step_cache: Optional[GuidedStepCache] = None):
     """Run the guided reconstruction; returns (final TrainState, list of per-step loss dicts).
 
     ``guidance(images, views, key, step) -> loss`` (protocol of ``sculptjax.nerf.sds``); pass a
     pytree callable (e.g. ``Zero123Guidance``) so that its weights are jit arguments, or any plain
     function. With ``out_dir``, orbax checkpoints go to ``out_dir/checkpoints`` every
     ``cfg.checkpoint_every`` steps and at the end; ``resume=True`` continues from the latest one.
-    ``devices``: see ``make_guided_step``.
+    ``devices``: see ``make_guided_step``. ``step_cache``: a ``GuidedStepCache`` the caller keeps, so
+    that the next run of the same settings reuses these compiled steps.
     """
     cfg.validate()
     image = np.asarray(image, np.float32)
@@ -286,7 +315,7 @@ def train_guided(cfg: ReconstructConfig, image, mask, guidance, *, out_dir=None,
     state, guidance = replicate((state, _as_pytree_callable(guidance)), mesh)
     weights = cfg.loss.weights().as_arrays()
     ph = phases(cfg)
-    steps_fns: Dict[Phase, Callable] = {}
+    cache = GuidedStepCache() if step_cache is None else step_cache
     refs: Dict[int, dict] = {}
     history = []
     start = int(state.step)
@@ -297,11 +326,9 @@ def train_guided(cfg: ReconstructConfig, image, mask, guidance, *, out_dir=None,
     try:
         for s in range(start, total_steps):
             p = phase_at(s, ph)
-            if p not in steps_fns:
-                steps_fns[p] = make_guided_step(cfg, p, opt, mesh)
             if p.ref_resolution not in refs:
                 refs[p.ref_resolution] = prepare_reference(image, mask, cfg, p.ref_resolution)
-            state, terms = steps_fns[p](state, refs[p.ref_resolution], guidance, weights)
+            state, terms = cache.step(cfg, p, opt, mesh)(state, refs[p.ref_resolution], guidance, weights)
             terms = {k: float(v) for k, v in terms.items()}
             check_finite(s, terms)
             history.append(terms)

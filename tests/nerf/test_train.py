@@ -11,7 +11,7 @@ from sculptjax.core.camera import Camera
 from sculptjax.errors import ConfigError, InputError, NumericalError
 from sculptjax.nerf.config import FieldSchema, PhotometricConfig, ReconstructConfig
 from sculptjax.nerf.photometric import check_views
-from sculptjax.nerf.train import (Phase, init_train_state, latest_checkpoint, make_guided_step, make_optimizer,
+from sculptjax.nerf.train import (GuidedStepCache, Phase, init_train_state, latest_checkpoint, make_optimizer,
                                   phases, prepare_reference, restore_checkpoint, save_checkpoint, train_guided)
 
 TINY_FIELD = FieldSchema(radius=1.0, n_levels=3, log2_hashmap_size=10, base_resolution=4, per_level_scale=2.0,
@@ -25,10 +25,19 @@ def tiny_config():
     return cfg
 
 
-def pull_to_grey(images, views, key, step):
-    """An analytic prior: SDS-like pull of the renders toward mid-grey, plus noise from the key."""
+def pull_to_grey(images, views, key, step, nan_from=jnp.inf):
+    """An analytic prior: SDS-like pull of the renders toward mid-grey, plus noise from the key;
+    NaN from step ``nan_from`` on (a traced value: one compiled step for both uses)."""
     noise = 0.01 * jax.random.normal(key, images.shape)
-    return jnp.mean((images - 0.5 + noise) ** 2)
+    return jnp.where(jnp.asarray(step, jnp.float32) >= nan_from, jnp.nan, jnp.mean((images - 0.5 + noise) ** 2))
+
+
+# The tiny config's compiled step, shared by the resume test and the NaN guard's run.
+STEPS = GuidedStepCache()
+
+
+def _pull_from(nan_from):
+    return jax.tree_util.Partial(pull_to_grey, nan_from=jnp.float32(nan_from))
 
 
 def _image():
@@ -48,9 +57,9 @@ def test_resume_is_bit_identical(tmp_path):
     cfg = tiny_config()
     fcfg = cfg.field.field_config()
     opt = make_optimizer(cfg.optim.lr, cfg.optim.beta1, cfg.optim.beta2, cfg.optim.eps)
-    step = make_guided_step(cfg, phases(cfg)[0], opt)
+    step = STEPS.step(cfg, phases(cfg)[0], opt)
     ref = prepare_reference(*_image(), cfg, 8)
-    guidance = jax.tree_util.Partial(pull_to_grey)
+    guidance = _pull_from(np.inf)
     w = cfg.loss.weights().as_arrays()
     s = init_train_state(jax.random.PRNGKey(0), fcfg, opt)
     for i in range(4):
@@ -73,12 +82,9 @@ def test_resume_is_bit_identical(tmp_path):
 
 def test_nan_guard_names_step_and_term(tmp_path):
     cfg = tiny_config()
-
-    def bad(images, views, key, step):
-        return jnp.where(step >= 1, jnp.nan, 0.0) + 0.0 * jnp.mean(images)
-
     with pytest.raises(NumericalError, match=r"step 1: non-finite loss terms .*sds=nan"):
-        train_guided(cfg, *_image(), bad, out_dir=tmp_path, progress=False)
+        train_guided(cfg, *_image(), _pull_from(1), out_dir=tmp_path, progress=False, step_cache=STEPS)
+    assert len(STEPS) == 1  # the run reused the resume test's compiled step (or made the one)
 
 
 def test_bad_input():
