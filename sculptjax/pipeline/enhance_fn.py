@@ -59,11 +59,12 @@ def program_settings(cfg: EnhanceConfig) -> dict:
 
 
 def make_enhance_fn(base, cfg: EnhanceConfig, *, controlnet=None, refiner=None,
-                    devices: DeviceSpec = None) -> EnhanceFn:
+                    devices: DeviceSpec = None, compiler_options: dict | None = None) -> EnhanceFn:
     """Build the jitted, knob-vmapped, knob-sharded ``enhance_latents`` for these models.
 
     base: the SDXL ``Pipeline``; controlnet / refiner: a ControlNet ``Component`` and the refiner
     ``Pipeline``, or None. devices: see ``sculptjax.sharding.make_mesh`` (default every local device).
+    compiler_options: XLA compiler options of the program (``jax.jit``'s; default XLA's own).
     Parameters are arguments of ``run``, not constants, so a LoRA-merged tree reuses the program.
     """
     sched = ScheduleConfig.from_dict(base.scheduler_config or {}, source=f"{base.folder}/scheduler")
@@ -90,7 +91,7 @@ def make_enhance_fn(base, cfg: EnhanceConfig, *, controlnet=None, refiner=None,
     whole, split = PartitionSpec(), PartitionSpec(DATA_AXIS)
     sharded = jax.shard_map(local, mesh=mesh, in_specs=(whole,) * 9 + (split,), out_specs=split, check_vma=False)
     rep, bat = replicated(mesh), batch_sharding(mesh)
-    run = jax.jit(sharded, in_shardings=(rep,) * 9 + (bat,), out_shardings=bat)
+    run = jax.jit(sharded, in_shardings=(rep,) * 9 + (bat,), out_shardings=bat, compiler_options=compiler_options)
     return EnhanceFn(run, program_settings(cfg), mesh)
 
 

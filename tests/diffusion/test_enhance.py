@@ -14,6 +14,7 @@ import tiny_sdxl as TS
 from sculptjax.diffusion.enhance import (ABLATIONS, OFFICIAL_NEGATIVE_PROMPT, EnhanceConfig, ablation_config,
                                          select_injection_plan, view_of_azimuth, view_prompts)
 from sculptjax.errors import ConfigError, InputError
+from tests.models.fast_compile import FAST_COMPILE
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
@@ -84,13 +85,16 @@ CFG = EnhanceConfig(class_name="dog", num_inference_steps=10, mask_dilation=9, a
 GRID_TAUS, GRID_SCALES = [0.0, 0.4, 1.0], [5.0, 3.0, 5.0]
 
 
-@pytest.fixture(scope="module")
-def enhanced():
+@pytest.fixture(scope="module", params=[pytest.param(FAST_COMPILE, id="cheap-xla"),
+                                        pytest.param(None, id="default-xla", marks=pytest.mark.slow)])
+def enhanced(request):
     """One enhancement program (ControlNet, refiner, ``CFG``'s 10 steps) built with ``make_enhance_fn``
     and run once over the knob grid, its three single settings and another seed and class, counting
     the traces of ``enhance_latents``. Compiling the program dominates this module's time, so the
     end-to-end test reuses the same program (its single run hits the compilation of the grid's
-    single settings) instead of compiling its own."""
+    single settings) instead of compiling its own. The program compiles under XLA:CPU's cheap
+    optimisation pipeline in `make test` (less compile time) and the default one in
+    `make test-slow`: the checks compare runs of that one program and a select (blend-in)."""
     import sculptjax.pipeline.enhance_fn as EF
     from sculptjax.pipeline.enhance_images import enhance_photo, enhance_photo_grid
 
@@ -106,7 +110,7 @@ def enhanced():
     real = EF.enhance_latents
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(EF, "enhance_latents", lambda *a, **k: traces.append(1) or real(*a, **k))
-        fn = EF.make_enhance_fn(base, CFG, controlnet=controlnet, refiner=refiner)
+        fn = EF.make_enhance_fn(base, CFG, controlnet=controlnet, refiner=refiner, compiler_options=request.param)
         grid = enhance_photo_grid(base, knobs={"tau_f": GRID_TAUS, "guidance_scale": GRID_SCALES}, cfg=CFG,
                                   enhance_fn=fn, **kw)
         counts["grid"] = len(traces)
