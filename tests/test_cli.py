@@ -8,14 +8,21 @@ import numpy as np
 from sculptjax.cli import main
 
 
-def test_help_and_version(capsys):
+def _exit_status(argv):
+    """main(argv)'s exit status, whether it returns it or argparse exits with it."""
     try:
-        main(["--version"])
+        return main(argv)
     except SystemExit as e:
-        assert e.code == 0
+        return e.code
+
+
+def test_help_and_version(capsys):
+    # in-process: the real `python -m sculptjax` entry point runs in test_user_error_is_one_line_exit_2
+    assert _exit_status(["--version"]) == 0
     assert "sculptjax 0.1.0" in capsys.readouterr().out
-    proc = subprocess.run([sys.executable, "-m", "sculptjax", "--help"], capture_output=True, text=True)
-    assert proc.returncode == 0 and "demo" in proc.stdout and "info" in proc.stdout
+    assert _exit_status(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert "demo" in out and "info" in out
 
 
 def test_user_error_is_one_line_exit_2():
@@ -46,7 +53,10 @@ def test_demo_writes_asset_and_manifest(tmp_path):
     assert np.asarray(sk["rest_transforms"]).shape == (len(sk["names"]), 4, 4)
 
 
-def test_unknown_demo_stage_is_one_line_exit_2(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "sculptjax", "demo", "--out", str(tmp_path), "--stages", "rendr"],
-                          capture_output=True, text=True)
-    assert proc.returncode == 2 and "rendr" in proc.stderr and "Traceback" not in proc.stderr
+def test_unknown_demo_stage_is_one_line_exit_2(tmp_path, capsys):
+    # in-process, through the entry point's own function (the process itself: the test above)
+    capsys.readouterr()
+    assert _exit_status(["demo", "--out", str(tmp_path / "out"), "--stages", "rendr"]) == 2
+    err = capsys.readouterr().err
+    assert "rendr" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
