@@ -15,8 +15,20 @@ from sculptjax.diffusion.dreambooth import (DreamBoothConfig, denoising_loss, lo
 from sculptjax.diffusion.schedules import ScheduleConfig, alphas_cumprod_from_config
 from sculptjax.errors import ConfigError, InputError
 from sculptjax.models.lora import merge_lora
+from tests.models.fast_compile import FAST_COMPILE
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
+
+# Each training test runs its programs under XLA:CPU's cheap optimisation pipeline in `make test`
+# and under the default pipeline in `make test-slow`: the properties (the loss falls, exact reload,
+# diffusers parity, bf16 against float32 on the same draws) compare programs compiled alike, and
+# the default pipeline adds compile time, which dominates these tests.
+XLA_PIPELINES = [pytest.param(FAST_COMPILE, id="cheap-xla"),
+                 pytest.param(None, id="default-xla", marks=pytest.mark.slow)]
+
+
+def _jit(fn, compiler_options):
+    return jax.jit(fn, compiler_options=compiler_options)
 
 
 def _cond(rng):
@@ -25,16 +37,16 @@ def _cond(rng):
             "time_ids": jnp.asarray(c["time_ids"])}, c
 
 
-def _jit_train(module, cfg):
+def _jit_train(module, cfg, compiler_options):
     """train_dreambooth as one jitted program; parameters and data are its arguments, not constants
     folded into the program (and the eager setup around the training scan is compiled with it)."""
     def train(params, z, cond, ac, key, class_latents=None, class_cond=None):
         return train_dreambooth(module, params, z, cond, ac, cfg, key, class_latents=class_latents,
                                 class_cond=class_cond)
-    return jax.jit(train)
+    return _jit(train, compiler_options)
 
 
-def _eval_loss_fn(module, params, z, cond, ac, n=8):
+def _eval_loss_fn(module, params, z, cond, ac, compiler_options, n=8):
     """lora -> the mean denoising loss over n fixed (noise, timestep) draws: one jitted program
     taking the adapters as an argument, so the losses before and after training share it."""
     ks = jax.random.split(jax.random.PRNGKey(123), n)
@@ -43,10 +55,11 @@ def _eval_loss_fn(module, params, z, cond, ac, n=8):
     def one(lr, k, t):
         return denoising_loss(module, params, lr, z[None], cond, t[None], jax.random.normal(k, (1,) + z.shape), ac)
 
-    return jax.jit(lambda lr: jnp.mean(jax.vmap(one, in_axes=(None, 0, 0))(lr, ks, ts)))
+    return _jit(lambda lr: jnp.mean(jax.vmap(one, in_axes=(None, 0, 0))(lr, ks, ts)), compiler_options)
 
 
-def test_lora_training_reduces_loss_and_reloads_exactly(rng, tmp_path):
+@pytest.mark.parametrize("xla", XLA_PIPELINES)
+def test_lora_training_reduces_loss_and_reloads_exactly(rng, tmp_path, xla):
     m, _, (module, params) = TS.tiny_unet(micro=True)
     ac = jnp.asarray(alphas_cumprod_from_config(ScheduleConfig(**TS.SCHEDULER_CONFIG)))
     z = jnp.asarray(0.8 * rng.standard_normal((8, 8, 4)).astype(np.float32))
@@ -55,19 +68,20 @@ def test_lora_training_reduces_loss_and_reloads_exactly(rng, tmp_path):
     # needs the extra capacity to fit one image in a few steps
     cfg = DreamBoothConfig(steps=20, learning_rate=1e-2, rank=4, grad_accumulation=1,
                            targets=("to_q", "to_k", "to_v", "to_out_0", "conv_in", "conv_out"))
-    res = _jit_train(module, cfg)(params, z, cond, ac, jax.random.PRNGKey(0))
+    res = _jit_train(module, cfg, xla)(params, z, cond, ac, jax.random.PRNGKey(0))
     assert res.losses.shape == (20,) and np.isfinite(np.asarray(res.losses)).all()
     zero = res.lora.replace(weights={p: {"down": w["down"], "up": jnp.zeros_like(w["up"])}
                                      for p, w in res.lora.weights.items()})
-    eval_loss = _eval_loss_fn(module, params, z, cond, ac)
+    eval_loss = _eval_loss_fn(module, params, z, cond, ac, xla)
     before, after = float(eval_loss(zero)), float(eval_loss(res.lora))
     assert after < 0.9 * before, (before, after)
 
     save_dreambooth_lora(tmp_path / "pytorch_lora_weights.safetensors", res.lora)
     back = load_dreambooth_lora(tmp_path, params)
     x = jnp.asarray(rng.standard_normal((1, 8, 8, 4)).astype(np.float32))
-    run = jax.jit(lambda p: module.apply({"params": p}, x, jnp.int32(400), cond["encoder_hidden_states"],
-                                         added_cond={"text_embeds": cond["text_embeds"], "time_ids": cond["time_ids"]}))
+    run = _jit(lambda p: module.apply({"params": p}, x, jnp.int32(400), cond["encoder_hidden_states"],
+                                      added_cond={"text_embeds": cond["text_embeds"], "time_ids": cond["time_ids"]}),
+               xla)
     ours = np.asarray(run(merge_lora(params, res.lora)))
     np.testing.assert_array_equal(np.asarray(run(merge_lora(params, back))), ours)
 
@@ -83,7 +97,8 @@ def test_lora_training_reduces_loss_and_reloads_exactly(rng, tmp_path):
     assert np.abs(ours - base).max() > 1e-3  # the adapters changed the model
 
 
-def test_remat_bf16_and_prior_preservation(rng):
+@pytest.mark.parametrize("xla", XLA_PIPELINES)
+def test_remat_bf16_and_prior_preservation(rng, xla):
     _, _, (module, params) = TS.tiny_unet(micro=True)
     ac = jnp.asarray(alphas_cumprod_from_config(ScheduleConfig(**TS.SCHEDULER_CONFIG)))
     z = jnp.asarray(rng.standard_normal((8, 8, 4)).astype(np.float32))
@@ -92,8 +107,9 @@ def test_remat_bf16_and_prior_preservation(rng):
     ccond, _ = _cond(rng)
     key = jax.random.PRNGKey(4)
     args = (params, z, cond, ac, key, cls, ccond)
-    f32 = _jit_train(module, DreamBoothConfig(steps=1, grad_accumulation=2))(*args)
-    low = _jit_train(module, DreamBoothConfig(steps=1, grad_accumulation=2, remat=True, compute_dtype="bfloat16"))(*args)
+    f32 = _jit_train(module, DreamBoothConfig(steps=1, grad_accumulation=2), xla)(*args)
+    low = _jit_train(module, DreamBoothConfig(steps=1, grad_accumulation=2, remat=True, compute_dtype="bfloat16"),
+                     xla)(*args)
     l32, l16 = np.asarray(f32.losses), np.asarray(low.losses)
     assert np.isfinite(l16).all()
     np.testing.assert_allclose(l16[0], l32[0], rtol=5e-2)  # same draws, bf16 compute
