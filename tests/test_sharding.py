@@ -1,5 +1,9 @@
 """The device mesh and shardings: padding rules and device selection on one device here, and the
-three sharded stages on 4 forced host devices (one subprocess, ``multi_device_checks.py``)."""
+three sharded stages on 4 forced host devices (one subprocess, ``multi_device_checks.py``).
+
+The subprocess compiles six programs (each stage on one device and split), so `make test` runs it
+under XLA:CPU's cheap optimisation pipeline (less compile time) and `make test-slow` under the
+default one: each check compares the split program with the one-device program compiled alike."""
 
 import json
 import os
@@ -62,10 +66,17 @@ def test_cli_rejects_more_devices_than_present(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.fixture(scope="module")
-def four_devices():
-    """The measurements of ``multi_device_checks.py`` on 4 forced host devices."""
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", HF_HUB_OFFLINE="1",
+CHEAP_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+"""The subprocess's form of ``tests/models/fast_compile.FAST_COMPILE``."""
+
+
+@pytest.fixture(scope="module", params=[pytest.param(CHEAP_XLA_FLAGS, id="cheap-xla"),
+                                        pytest.param("", id="default-xla", marks=pytest.mark.slow)])
+def four_devices(request):
+    """The measurements of ``multi_device_checks.py`` on 4 forced host devices, under the XLA
+    pipeline of the parameter."""
+    flags = f"--xla_force_host_platform_device_count=4 {request.param}".strip()
+    env = dict(os.environ, XLA_FLAGS=flags, HF_HUB_OFFLINE="1",
                PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1])] + sys.path))
     r = subprocess.run([sys.executable, str(Path(__file__).with_name("multi_device_checks.py"))], env=env,
                        capture_output=True, text=True, timeout=3600)
