@@ -12,6 +12,7 @@ import torch
 from sculptjax.errors import WeightsError
 from sculptjax.nerf.sds import SDSConfig, ViewBatch
 from sculptjax.nerf.zero123 import check_zero123_folder, clip_preprocess, load_zero123_guidance
+from tests.models.fast_compile import jit as cheap_jit
 
 D = 32  # cross-attention / CLIP projection width (768 in the real model; cc_projection is D+4 -> D)
 
@@ -60,12 +61,13 @@ def _nchw(x):
     return torch.from_numpy(np.ascontiguousarray(np.transpose(np.asarray(x), (0, 3, 1, 2))))
 
 
-@jax.jit
+# a parity check against torch: XLA:CPU's cheap pipeline, as the model parity tests (tests/models/fast_compile.py)
+@cheap_jit
 def _eps(guidance, x_t, t, views):
     return guidance.eps(x_t, t, views)
 
 
-@jax.jit
+@cheap_jit
 def _sds_value_and_grad(guidance, images, views):
     """The SDS loss of ``images`` and its gradient, in one program (not op by op)."""
     return jax.value_and_grad(lambda im: guidance(im, views, jax.random.PRNGKey(0), 0))(images)
