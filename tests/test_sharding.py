@@ -20,6 +20,8 @@ from sculptjax.errors import ConfigError
 from sculptjax.sharding import (DATA_AXIS, batch_sharding, device_count, make_mesh, pad_batch, padded_size,
                                 replicated, select_devices, unpad_batch)
 
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py): the 4-device subprocess is long
+
 
 def test_pad_and_drop_round_trip():
     mesh = make_mesh(1)
