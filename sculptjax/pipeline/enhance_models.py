@@ -74,12 +74,14 @@ class EnhanceCache:
     process: each set of model folders is loaded once and each program (``make_enhance_fn``, one per
     ``program_settings`` and device count) built once, so a run with another traced knob
     (``tau_f``, ...), photo or seed neither reloads the weights nor recompiles. Folders are read
-    when first asked for: make a new cache after changing their files.
+    when first asked for: make a new cache after changing their files. ``compiler_options``: the
+    XLA compiler options of every program it builds (``make_enhance_fn``'s; default XLA's own).
     """
 
-    def __init__(self):
+    def __init__(self, compiler_options: Optional[dict] = None):
         self._weights: Dict[tuple, EnhanceWeights] = {}
         self._fns: Dict[tuple, object] = {}
+        self._compiler_options = compiler_options
 
     def weights(self, found: Dict[str, Path]) -> EnhanceWeights:
         """``load_enhance_weights(found)``, loaded on the first call for these folders."""
@@ -97,7 +99,8 @@ class EnhanceCache:
         key = (self._folders(found), json.dumps(program_settings(cfg), sort_keys=True, default=str), repr(devices))
         if key not in self._fns:
             m = self.weights(found)
-            self._fns[key] = make_enhance_fn(m.base, cfg, controlnet=m.controlnet, refiner=m.refiner, devices=devices)
+            self._fns[key] = make_enhance_fn(m.base, cfg, controlnet=m.controlnet, refiner=m.refiner, devices=devices,
+                                             compiler_options=self._compiler_options)
         return self._fns[key]
 
     @staticmethod

@@ -14,6 +14,7 @@ from sculptjax.pipeline.enhance_models import EnhanceCache
 from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
 from sculptjax.pipeline.stages import read_stage_log
 from sculptjax.sweep.cases import load_case_manifest
+from tests.models.fast_compile import FAST_COMPILE
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
@@ -32,11 +33,14 @@ def cases(builtin_cases):
     return {c.category: c for c in load_case_manifest(builtin_cases)}
 
 
-@pytest.fixture(scope="module")
-def enhance_cache():
+@pytest.fixture(scope="module", params=[pytest.param(FAST_COMPILE, id="cheap-xla"),
+                                        pytest.param(None, id="default-xla", marks=pytest.mark.slow)])
+def enhance_cache(request):
     """One EnhanceCache for the module: the tiny models are loaded and their one-setting program
-    compiled once, by the first enhanced run; later runs with other traced knobs reuse both."""
-    return EnhanceCache()
+    compiled once, by the first enhanced run; later runs with other traced knobs reuse both. Its
+    programs compile under XLA:CPU's cheap pipeline in `make test` (less compile time for these
+    plumbing checks) and under the default one in `make test-slow`."""
+    return EnhanceCache(compiler_options=request.param)
 
 
 def _run(case, run_dir, overrides, cache=None):
