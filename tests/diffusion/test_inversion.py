@@ -15,6 +15,7 @@ from sculptjax.diffusion.pnp import controlled_eps_fn
 from sculptjax.diffusion.sampling import ddim_sample
 from sculptjax.diffusion.schedules import ScheduleConfig
 from sculptjax.errors import InputError
+from tests.models.fast_compile import jit as cheap_jit
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
@@ -44,15 +45,16 @@ def test_inversion_matches_diffusers_and_reconstructs_as_well(rng):
     cfg = ScheduleConfig(**TS.SCHEDULER_CONFIG)
     z0 = (0.5 * rng.standard_normal((8, 8, 4))).astype(np.float32)
     cond = TS.random_cond(rng, 1)
-    # the UNet parameters are arguments of the two programs, not constants folded into them
-    inv = jax.jit(lambda p, z, c: invert_latent(TS.make_unet_fn(module, p), ddim_inverse_schedule(cfg, n), z, c))(
+    # the UNet parameters are arguments of the two programs, not constants folded into them; a
+    # parity check, so both compile under XLA:CPU's cheap pipeline (tests/models/fast_compile.py)
+    inv = cheap_jit(lambda p, z, c: invert_latent(TS.make_unet_fn(module, p), ddim_inverse_schedule(cfg, n), z, c))(
         params, jnp.asarray(z0), TS.to_jax_cond(cond))
 
     def reconstruct(p, x, c):
         eps_fn = controlled_eps_fn(TS.make_unet_fn(module, p), None, None, 0.0)
         return ddim_sample(lambda a, t, cc: eps_fn(a, t, cc), ddim_schedule(cfg, n), x, c, None).sample
 
-    rec = jax.jit(reconstruct)(params, inv[-1][None], TS.to_jax_cond(cond))[0]
+    rec = cheap_jit(reconstruct)(params, inv[-1][None], TS.to_jax_cond(cond))[0]
     ref_traj, ref_rec = _diffusers_invert_and_reconstruct(m, z0, cond, n)
     assert inv.shape == (n, 8, 8, 4)
     rel = np.abs(np.asarray(inv) - ref_traj).max() / np.abs(ref_traj).max()

@@ -14,6 +14,7 @@ from sculptjax.diffusion.pnp import BlendIn, controlled_eps_fn, injection_gates,
 from sculptjax.diffusion.sampling import ddim_sample
 from sculptjax.errors import InputError
 from sculptjax.models.injection import InjectionPlan
+from tests.models.fast_compile import jit as cheap_jit
 import pnp_standin as S
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
@@ -255,7 +256,7 @@ def test_pnp_matches_diffusers_hook_reference(rng):
         eps_fn = controlled_eps_fn(TS.make_unet_fn(module, p), None, None, 0.0)
         return pnp_sample(eps_fn, sched, s, c, plan=plan, tau_f=tf, tau_A=ta, guidance_scale=g).latent
 
-    run = jax.jit(sample)
+    run = cheap_jit(sample)  # a parity check: XLA:CPU's cheap pipeline (tests/models/fast_compile.py)
     for tau_f, tau_A in [(0.2, 0.5), (0.0, 0.0)]:
         ours = np.asarray(run(params, jnp.asarray(src), TS.to_jax_cond(cond), tau_f, tau_A, 5.0))
         ref = _torch_pnp_reference(m, src, cond, tsched, tau_f, tau_A, 5.0, res_sites, att_sites)
@@ -288,10 +289,11 @@ def test_pnp_with_depth_controlnet_matches_diffusers(rng):
     sites = module.site_names()
     res_sites = tuple(s for s in sites["resnets"] if s.startswith("up_blocks.0."))
     plan = pnp_plan(res_sites, sites["attentions"])
-    eps_fn = controlled_eps_fn(TS.make_unet_fn(module, params), TS.make_control_fn(cmod, cparams),
-                               jnp.asarray(depth), 0.5)
-    ours = np.asarray(pnp_sample(eps_fn, sched, jnp.asarray(src), TS.to_jax_cond(cond), plan=plan,
-                                 tau_f=0.2, tau_A=0.5, guidance_scale=5.0).latent)
+    def sample(p, cp, d, s, c):  # one program under the parity checks' cheap XLA pipeline
+        eps_fn = controlled_eps_fn(TS.make_unet_fn(module, p), TS.make_control_fn(cmod, cp), d, 0.5)
+        return pnp_sample(eps_fn, sched, s, c, plan=plan, tau_f=0.2, tau_A=0.5, guidance_scale=5.0).latent
+
+    ours = np.asarray(cheap_jit(sample)(params, cparams, jnp.asarray(depth), jnp.asarray(src), TS.to_jax_cond(cond)))
     img = torch.from_numpy(depth.transpose(0, 3, 1, 2).copy())
     ref = _torch_pnp_reference(m, src, cond, tsched, 0.2, 0.5, 5.0, res_sites, sites["attentions"],
                                control=(cn, img, 0.5))
