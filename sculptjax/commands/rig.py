@@ -3,7 +3,15 @@
 from __future__ import annotations
 
 
+# peak memory and wall time of `sculptjax rig --template humanoid` on the demo creature (10k
+# faces; 2 shared cores, start-up included; python -m benchmarks.cli_memory): the voxel work
+# grows with the cube of the resolution, and an open mesh's winding-number inside test is slower
+MAX_VOXEL_RESOLUTION = 256
+VOXEL_COST = {96: "0.4 GB, 26 s", 192: "0.5 GB, 48 s", 256: "0.6 GB, 61 s (an open mesh: 0.7 GB, 4 min)"}
+
+
 def add_parser(sub) -> None:
+    from sculptjax.cli_options import positive_int
     from sculptjax.deform.rig import RIG_TEMPLATES
 
     p = sub.add_parser(
@@ -20,8 +28,10 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, metavar="SKELETON.json", help="output skeleton JSON file")
     p.add_argument("--template", choices=RIG_TEMPLATES, default=None,
                    help="name the joints after a template (default: generic names)")
-    p.add_argument("--voxel-resolution", type=int, default=96,
-                   help="voxels along the mesh's longest side (default 96)")
+    p.add_argument("--voxel-resolution", type=positive_int(16, MAX_VOXEL_RESOLUTION), default=96, metavar="N",
+                   help=f"voxels along the mesh's longest side, 16..{MAX_VOXEL_RESOLUTION} (default 96). Memory "
+                        "and time grow with its cube; on the demo creature (10k faces, 2 cores) "
+                        + "; ".join(f"{n}: {cost}" for n, cost in VOXEL_COST.items()))
     p.set_defaults(func=run)
 
 
