@@ -15,16 +15,14 @@ from sculptjax.diffusion.dreambooth import (DreamBoothConfig, denoising_loss, lo
 from sculptjax.diffusion.schedules import ScheduleConfig, alphas_cumprod_from_config
 from sculptjax.errors import ConfigError, InputError
 from sculptjax.models.lora import merge_lora
-from tests.models.fast_compile import FAST_COMPILE
+from tests.models.fast_compile import XLA_PIPELINES
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 # Each training test runs its programs under XLA:CPU's cheap optimisation pipeline in `make test`
 # and under the default pipeline in `make test-slow`: the properties (the loss falls, exact reload,
 # diffusers parity, bf16 against float32 on the same draws) compare programs compiled alike, and
-# the default pipeline adds compile time, which dominates these tests.
-XLA_PIPELINES = [pytest.param(FAST_COMPILE, id="cheap-xla"),
-                 pytest.param(None, id="default-xla", marks=pytest.mark.slow)]
+# the default pipeline adds compile time, which dominates these tests (XLA_PIPELINES).
 
 
 def _jit(fn, compiler_options):

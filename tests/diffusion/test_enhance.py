@@ -14,7 +14,7 @@ import tiny_sdxl as TS
 from sculptjax.diffusion.enhance import (ABLATIONS, OFFICIAL_NEGATIVE_PROMPT, EnhanceConfig, ablation_config,
                                          select_injection_plan, view_of_azimuth, view_prompts)
 from sculptjax.errors import ConfigError, InputError
-from tests.models.fast_compile import FAST_COMPILE
+from tests.models.fast_compile import XLA_PIPELINES
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
@@ -85,8 +85,7 @@ CFG = EnhanceConfig(class_name="dog", num_inference_steps=10, mask_dilation=9, a
 GRID_TAUS, GRID_SCALES = [0.0, 0.4, 1.0], [5.0, 3.0, 5.0]
 
 
-@pytest.fixture(scope="module", params=[pytest.param(FAST_COMPILE, id="cheap-xla"),
-                                        pytest.param(None, id="default-xla", marks=pytest.mark.slow)])
+@pytest.fixture(scope="module", params=XLA_PIPELINES)
 def enhanced(request):
     """One enhancement program (ControlNet, refiner, ``CFG``'s 10 steps) built with ``make_enhance_fn``
     and run once over the knob grid, its three single settings and another seed and class, counting

@@ -14,7 +14,7 @@ from sculptjax.pipeline.enhance_models import EnhanceCache
 from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
 from sculptjax.pipeline.stages import read_stage_log
 from sculptjax.sweep.cases import load_case_manifest
-from tests.models.fast_compile import FAST_COMPILE
+from tests.models.fast_compile import XLA_PIPELINES
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
@@ -33,8 +33,7 @@ def cases(builtin_cases):
     return {c.category: c for c in load_case_manifest(builtin_cases)}
 
 
-@pytest.fixture(scope="module", params=[pytest.param(FAST_COMPILE, id="cheap-xla"),
-                                        pytest.param(None, id="default-xla", marks=pytest.mark.slow)])
+@pytest.fixture(scope="module", params=XLA_PIPELINES)
 def enhance_cache(request):
     """One EnhanceCache for the module: the tiny models are loaded and their one-setting program
     compiled once, by the first enhanced run; later runs with other traced knobs reuse both. Its
