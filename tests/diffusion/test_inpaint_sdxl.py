@@ -12,6 +12,8 @@ from sculptjax.diffusion import SDXLInpaintConfig, inpaint_background, inpaint_s
 from sculptjax.errors import InputError, WeightsError
 from sculptjax.models.pipeline import load_pipeline
 
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
+
 SIZE, STEPS = 32, 10  # pixels (the tiny VAE downsamples by 2: 16x16 latents), sampling steps
 PROMPT = "a photo of a cat sitting on a red chair"
 

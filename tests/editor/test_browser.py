@@ -18,6 +18,8 @@ import numpy as np
 import pytest
 import yaml
 
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py): one long test, a real browser
+
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 WAIT_MS = 300_000  # a render or a pose refresh on a loaded 2-core machine
 # drei's PivotControls ring colours (x, y, z), as viser draws its transform controls.

@@ -10,6 +10,8 @@ from sculptjax.editor import (add_fixed_region, add_primitive, drag_handle_by, e
                               set_drag_handle, set_joint_rotation, spec_text)
 from sculptjax.io import load_mesh
 
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
+
 
 @pytest.fixture(scope="module")
 def edited(demo_inputs):
