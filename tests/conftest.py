@@ -1,5 +1,5 @@
-"""Shared test fixtures: seeded PRNG keys, strict dtype promotion, offline Hugging Face, and the
-built-in cases (written once per pytest session: several pipeline and sweep modules read them)."""
+"""Shared test fixtures: seeded PRNG keys, strict dtype promotion, offline Hugging Face, and what
+several modules read, made once per pytest session: the built-in cases and the tiny metric models."""
 
 import os
 
@@ -51,3 +51,25 @@ def builtin_cases(tmp_path_factory):
     from sculptjax.demo.builtin_cases import write_builtin_cases
 
     return write_builtin_cases(tmp_path_factory.mktemp("builtin_cases"), size=64)
+
+
+@pytest.fixture(scope="session")
+def tiny_folders(tmp_path_factory):
+    """Tiny random DINO / CLIP / MiDaS folders, saved by transformers once per session:
+    ({name: folder}, {name: torch model}); read-only (the metric and pipeline tests share them)."""
+    from tests.metrics.helpers import clip_folder, dpt_folder, vit_folder
+
+    root = tmp_path_factory.mktemp("metric_models")
+    refs = {"dino": vit_folder(root / "dino", seed=1), "clip": clip_folder(root / "clip", seed=2),
+            "midas": dpt_folder(root / "midas", seed=3)}
+    return {k: str(root / k) for k in refs}, refs
+
+
+@pytest.fixture(scope="session")
+def tiny_models(tiny_folders):
+    """``tiny_folders`` loaded by sculptjax: {name: model}."""
+    from sculptjax.models import load_clip_vision, load_dino, load_midas
+
+    paths, _ = tiny_folders
+    return {"dino": load_dino(paths["dino"]), "clip": load_clip_vision(paths["clip"]),
+            "midas": load_midas(paths["midas"])}

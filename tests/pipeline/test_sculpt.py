@@ -82,8 +82,8 @@ def test_rerun_is_cached_and_a_changed_edit_reruns_downstream(cases, tmp_path):
 
 @pytest.fixture(scope="module")
 def tiny_weights(tmp_path_factory):
-    """DIR/stable-diffusion-xl-base-1.0 (tiny SDXL pipeline), DIR/controlnet-depth-sdxl-1.0, and tiny
-    DINO / CLIP / MiDaS folders, all random, saved by diffusers / transformers.
+    """DIR/stable-diffusion-xl-base-1.0 (tiny SDXL pipeline) and DIR/controlnet-depth-sdxl-1.0, random,
+    saved by diffusers.
 
     The UNet is the loader tests' tiny one with one layer per block: the runs test plumbing, and each
     layer costs compile time in every enhancement program (the inversion, PnP and ControlNet all
@@ -99,19 +99,15 @@ def tiny_weights(tmp_path_factory):
     # the tiny VAE downsamples by 2, so the condition embedding must too (two levels: one stride-2 conv)
     cn = ControlNetModel.from_unet(unet, conditioning_embedding_out_channels=(8, 16))
     cn.save_pretrained(root / "controlnet-depth-sdxl-1.0")
-    h = _load("_tiny_metric_helpers", TESTS / "metrics" / "helpers.py")
-    h.vit_folder(root / "dino")
-    h.clip_folder(root / "clip")
-    h.dpt_folder(root / "midas")
     return root
 
 
-def test_full_pipeline_with_tiny_models_and_tau_change_reruns_only_enhancement(cases, tiny_weights, enhance_cache,
-                                                                               tmp_path):
-    w = tiny_weights
+def test_full_pipeline_with_tiny_models_and_tau_change_reruns_only_enhancement(cases, tiny_weights, tiny_folders,
+                                                                               enhance_cache, tmp_path):
+    w, metric = tiny_weights, tiny_folders[0]  # the metric models of the session (tests/conftest.py)
     ov = [f"enhance.weights={w}", "enhance.size=32", "enhance.params.num_inference_steps=4",
           "enhance.params.use_refiner=false", "enhance.params.mask_dilation=3",
-          f"evaluate.dino={w / 'dino'}", f"evaluate.clip={w / 'clip'}", f"evaluate.midas={w / 'midas'}"]
+          f"evaluate.dino={metric['dino']}", f"evaluate.clip={metric['clip']}", f"evaluate.midas={metric['midas']}"]
     res = _run(cases["pose"], tmp_path, ov, enhance_cache)
     assert set(res.metrics) == {"dino", "clip_i", "d_rmse"}
     assert all(np.isfinite(v) for v in res.metrics.values())
