@@ -14,8 +14,9 @@ from sculptjax.pipeline.enhance_models import EnhanceCache
 from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
 from sculptjax.pipeline.stages import read_stage_log
 from sculptjax.sweep.cases import load_case_manifest
+from tests.models.fast_compile import XLA_PIPELINES
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 TESTS = Path(__file__).resolve().parents[1]
 
@@ -32,11 +33,13 @@ def cases(builtin_cases):
     return {c.category: c for c in load_case_manifest(builtin_cases)}
 
 
-@pytest.fixture(scope="module")
-def enhance_cache():
+@pytest.fixture(scope="module", params=XLA_PIPELINES)
+def enhance_cache(request):
     """One EnhanceCache for the module: the tiny models are loaded and their one-setting program
-    compiled once, by the first enhanced run; later runs with other traced knobs reuse both."""
-    return EnhanceCache()
+    compiled once, by the first enhanced run; later runs with other traced knobs reuse both. Its
+    programs compile under XLA:CPU's cheap pipeline in `make test` (less compile time for these
+    plumbing checks) and under the default one in `make test-slow`."""
+    return EnhanceCache(compiler_options=request.param)
 
 
 def _run(case, run_dir, overrides, cache=None):
@@ -79,8 +82,8 @@ def test_rerun_is_cached_and_a_changed_edit_reruns_downstream(cases, tmp_path):
 
 @pytest.fixture(scope="module")
 def tiny_weights(tmp_path_factory):
-    """DIR/stable-diffusion-xl-base-1.0 (tiny SDXL pipeline), DIR/controlnet-depth-sdxl-1.0, and tiny
-    DINO / CLIP / MiDaS folders, all random, saved by diffusers / transformers.
+    """DIR/stable-diffusion-xl-base-1.0 (tiny SDXL pipeline) and DIR/controlnet-depth-sdxl-1.0, random,
+    saved by diffusers.
 
     The UNet is the loader tests' tiny one with one layer per block: the runs test plumbing, and each
     layer costs compile time in every enhancement program (the inversion, PnP and ControlNet all
@@ -96,19 +99,15 @@ def tiny_weights(tmp_path_factory):
     # the tiny VAE downsamples by 2, so the condition embedding must too (two levels: one stride-2 conv)
     cn = ControlNetModel.from_unet(unet, conditioning_embedding_out_channels=(8, 16))
     cn.save_pretrained(root / "controlnet-depth-sdxl-1.0")
-    h = _load("_tiny_metric_helpers", TESTS / "metrics" / "helpers.py")
-    h.vit_folder(root / "dino")
-    h.clip_folder(root / "clip")
-    h.dpt_folder(root / "midas")
     return root
 
 
-def test_full_pipeline_with_tiny_models_and_tau_change_reruns_only_enhancement(cases, tiny_weights, enhance_cache,
-                                                                               tmp_path):
-    w = tiny_weights
+def test_full_pipeline_with_tiny_models_and_tau_change_reruns_only_enhancement(cases, tiny_weights, tiny_folders,
+                                                                               enhance_cache, tmp_path):
+    w, metric = tiny_weights, tiny_folders[0]  # the metric models of the session (tests/conftest.py)
     ov = [f"enhance.weights={w}", "enhance.size=32", "enhance.params.num_inference_steps=4",
           "enhance.params.use_refiner=false", "enhance.params.mask_dilation=3",
-          f"evaluate.dino={w / 'dino'}", f"evaluate.clip={w / 'clip'}", f"evaluate.midas={w / 'midas'}"]
+          f"evaluate.dino={metric['dino']}", f"evaluate.clip={metric['clip']}", f"evaluate.midas={metric['midas']}"]
     res = _run(cases["pose"], tmp_path, ov, enhance_cache)
     assert set(res.metrics) == {"dino", "clip_i", "d_rmse"}
     assert all(np.isfinite(v) for v in res.metrics.values())
