@@ -20,7 +20,8 @@ import jax.numpy as jnp
 
 from sculptjax.errors import ConfigError
 
-__all__ = ["PRECISION_NAMES", "Precision", "resolve_precision", "FP32"]
+__all__ = ["PRECISION_NAMES", "Precision", "resolve_precision", "FP32", "cast_floating", "floating_dtype",
+           "to_float32", "vae_precision", "param_dtype_of"]
 
 PRECISION_NAMES = ("auto", "fp32", "bf16", "fp16")
 """The values a ``precision`` option may take."""
@@ -74,3 +75,46 @@ def resolve_precision(name: "str | Precision" = "auto", backend: Optional[str] =
         backend = backend or jax.default_backend()
         return Precision("fp32" if backend == "cpu" else "bf16")
     return Precision(name)
+
+
+def cast_floating(tree, dtype):
+    """``tree`` with every floating leaf cast to ``dtype`` (integer and boolean leaves unchanged)."""
+    dtype = jnp.dtype(dtype)
+
+    def cast(a):
+        return a.astype(dtype) if jnp.issubdtype(jnp.result_type(a), jnp.floating) else a
+
+    return jax.tree_util.tree_map(cast, tree)
+
+
+def to_float32(tree):
+    """``cast_floating(tree, float32)``: the way into a float32 island of the policy (scheduler
+    arithmetic, the CFG combination, latents between steps)."""
+    return cast_floating(tree, jnp.float32)
+
+
+def floating_dtype(tree) -> jnp.dtype:
+    """The dtype of the first floating leaf of ``tree`` (a parameter tree's storage dtype);
+    float32 when it has none. Networks without a ``dtype`` field compute in it once their input is
+    cast to it (flax promotes a layer's input and parameters to one dtype)."""
+    for a in jax.tree_util.tree_leaves(tree):
+        if jnp.issubdtype(jnp.result_type(a), jnp.floating):
+            return jnp.dtype(jnp.result_type(a))
+    return jnp.dtype(jnp.float32)
+
+
+def vae_precision(precision: "str | Precision", force_upcast: bool = True) -> Precision:
+    """The precision the VAE runs in: fp32 under fp16 when ``force_upcast`` (the SDXL VAE's
+    activations overflow fp16's 65504; diffusers' ``force_upcast`` config flag does the same),
+    else ``precision`` itself (bf16 has float32's range)."""
+    p = resolve_precision(precision)
+    return FP32 if p.name == "fp16" and force_upcast else p
+
+
+def param_dtype_of(dtype_or_precision) -> jnp.dtype:
+    """The parameter dtype a loader's ``dtype`` argument names: a dtype itself, or a precision
+    ('fp32' | 'bf16' | 'fp16' | 'auto', or a ``Precision``) by its ``param_dtype``."""
+    if isinstance(dtype_or_precision, (str, Precision)) and (
+            isinstance(dtype_or_precision, Precision) or dtype_or_precision.lower() in PRECISION_NAMES):
+        return resolve_precision(dtype_or_precision).param_dtype
+    return jnp.dtype(dtype_or_precision)

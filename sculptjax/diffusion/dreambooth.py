@@ -14,9 +14,12 @@ data-parallel over the devices of ``devices`` (``sculptjax.sharding``: each devi
 in sequence, a ``psum`` adds the gradients across devices, parameters are replicated), padded
 with zero-weight micro-batches to a multiple of the device count. Defaults are
 the authors' reply in their tracker: 500 steps, lr 1e-4, rank 4, batch 1 with 4 accumulation
-steps (the paper says 800 steps at lr 1e-5). ``remat`` and ``compute_dtype='bfloat16'`` rebuild the
-UNet with activation checkpointing and bf16 compute (frozen params cast to bf16, LoRA and
-optimizer state kept in float32), which is how SDXL fits on one 80 GB GPU. The whole loop is one
+steps (the paper says 800 steps at lr 1e-5). ``remat`` and ``precision`` ('bf16' | 'fp16',
+``sculptjax.precision``) rebuild the UNet with activation checkpointing and reduced-precision
+compute (frozen params cast to it; the LoRA master weights, their gradients and the optimizer
+state stay float32). Under fp16 the loss is scaled by ``FP16_LOSS_SCALE`` before the backward
+pass and the gradients unscaled in float32 (static loss scaling, Micikevicius et al. 2018), so
+small gradients do not flush to zero in fp16's narrow range. The whole loop is one
 ``lax.scan``; the result saves in the diffusers LoRA format (``save_dreambooth_lora``) that
 ``pipe.load_lora_weights`` and :func:`sculptjax.models.lora.load_lora` read.
 """
@@ -36,10 +39,16 @@ from jaxtyping import Array, Float
 from sculptjax.diffusion.ddim import add_noise
 from sculptjax.errors import ConfigError, InputError
 from sculptjax.models.lora import ATTENTION_TARGETS, LoRA, init_lora, load_lora, merge_lora, save_lora
+from sculptjax.precision import PRECISION_NAMES, cast_floating, resolve_precision
 from sculptjax.sharding import DATA_AXIS, DeviceSpec, make_mesh, padded_size
 
-__all__ = ["DreamBoothConfig", "DreamBoothResult", "denoising_loss", "train_dreambooth", "save_dreambooth_lora",
+__all__ = ["FP16_LOSS_SCALE", "DreamBoothConfig", "DreamBoothResult", "denoising_loss", "train_dreambooth", "save_dreambooth_lora",
            "load_dreambooth_lora"]
+
+
+FP16_LOSS_SCALE = 2.0 ** 12
+"""The static loss scale of fp16 training: the denoising loss is O(1) and SDXL's activations
+stay well below fp16's maximum (65504) divided by it."""
 
 
 @dataclasses.dataclass
@@ -55,14 +64,14 @@ class DreamBoothConfig:
     prior_loss_weight: float = 1.0
     targets: tuple = ATTENTION_TARGETS
     remat: bool = False
-    compute_dtype: str = "float32"
+    precision: str = "fp32"
     seed: int = 0
 
     def __post_init__(self):
         if self.steps < 1 or self.grad_accumulation < 1 or self.rank < 1:
             raise ConfigError("dreambooth: steps, grad_accumulation and rank must be >= 1")
-        if self.compute_dtype not in ("float32", "bfloat16"):
-            raise ConfigError(f"dreambooth.compute_dtype={self.compute_dtype!r} must be 'float32' or 'bfloat16'")
+        if not isinstance(self.precision, str) or self.precision.lower() not in PRECISION_NAMES:
+            raise ConfigError(f"dreambooth.precision={self.precision!r} must be one of {', '.join(PRECISION_NAMES)}")
 
 
 class DreamBoothResult(NamedTuple):
@@ -97,9 +106,10 @@ def train_dreambooth(module, params, instance_latent: Float[Array, "h w C"], ins
         raise InputError(f"train_dreambooth: instance latent must be (h, w, C), got {instance_latent.shape}")
     if (class_latents is None) != (class_cond is None):
         raise InputError("train_dreambooth: prior preservation needs both class_latents and class_cond")
-    dt = jnp.bfloat16 if cfg.compute_dtype == "bfloat16" else jnp.float32
+    dt = resolve_precision(cfg.precision).compute_dtype
     mod = module.clone(dtype=dt, remat=cfg.remat)
-    frozen = jax.tree_util.tree_map(lambda a: a.astype(dt), params)
+    frozen = cast_floating(params, dt)
+    loss_scale = FP16_LOSS_SCALE if dt == jnp.float16 else 1.0
     k_init, k_loop = jax.random.split(key)
     lora = init_lora(k_init, params, cfg.rank, cfg.alpha, cfg.targets) if lora is None else lora
     opt = optax.adamw(cfg.learning_rate, weight_decay=cfg.weight_decay)
@@ -121,7 +131,7 @@ def train_dreambooth(module, params, instance_latent: Float[Array, "h w C"], ins
                                                jax.random.normal(k5, zc.shape), data["ac"])
         return loss
 
-    grads_fn = _data_parallel_grads(loss_fn, make_mesh(devices), cfg.grad_accumulation)
+    grads_fn = _data_parallel_grads(loss_fn, make_mesh(devices), cfg.grad_accumulation, loss_scale)
     data = {"frozen": frozen, "z": instance_latent, "cond": instance_cond, "ac": alphas_cumprod,
             "cls": class_latents, "cls_cond": class_cond}
 
@@ -138,17 +148,20 @@ def train_dreambooth(module, params, instance_latent: Float[Array, "h w C"], ins
     return DreamBoothResult(LoRA(weights, lora.scales), losses)
 
 
-def _data_parallel_grads(loss_fn, mesh, n_micro: int):
+def _data_parallel_grads(loss_fn, mesh, n_micro: int, loss_scale: float = 1.0):
     """(mean loss, mean gradient) of ``loss_fn(weights, data, key)`` over n_micro keys, the keys
-    split across ``mesh`` (each device scans its share; padding keys weigh 0), data replicated."""
+    split across ``mesh`` (each device scans its share; padding keys weigh 0), data replicated.
+    The backward pass sees the loss times ``loss_scale``; the gradients are divided by it again."""
     n = padded_size(n_micro, mesh)
     weight = (jnp.arange(n) < n_micro).astype(jnp.float32) / n_micro
+    scale = jnp.float32(loss_scale)
 
     def local(weights, data, keys, w):
         def micro(acc, kw):
             k, wk = kw
-            loss, g = jax.value_and_grad(loss_fn)(weights, data, k)
-            return jax.tree_util.tree_map(lambda a, b: a + wk * b, acc, g), wk * loss
+            scaled, g = jax.value_and_grad(lambda *a: loss_fn(*a) * scale)(weights, data, k)
+            return jax.tree_util.tree_map(lambda a, b: a + (wk / scale) * b.astype(jnp.float32), acc, g), \
+                wk * scaled / scale
 
         zero = jax.tree_util.tree_map(jnp.zeros_like, weights)
         g, losses = lax.scan(micro, zero, (keys, w))

@@ -40,6 +40,7 @@ from sculptjax.diffusion.schedules import ScheduleConfig, discrete_timesteps
 from sculptjax.diffusion.sdedit import sdedit_sample
 from sculptjax.errors import ConfigError, InputError
 from sculptjax.models.injection import InjectionPlan
+from sculptjax.precision import to_float32
 
 __all__ = [
     "EnhanceConfig", "ABLATIONS", "ablation_config", "OFFICIAL_NEGATIVE_PROMPT", "view_of_azimuth",
@@ -149,12 +150,16 @@ def _added(cond):
 
 
 def sdxl_unet_fn(unet) -> Any:
-    """unet_fn(x, t, cond, *, down_residuals, mid_residual, injection) over a UNet Component."""
+    """unet_fn(x, t, cond, *, down_residuals, mid_residual, injection) over a UNet Component.
+
+    The UNet runs in its module's dtype; eps comes back in float32 (the CFG combination and the
+    scheduler arithmetic are float32 whatever the precision; captured features keep the UNet's dtype)."""
     module, params = unet
 
     def unet_fn(x, t, cond, *, down_residuals=None, mid_residual=None, injection=None):
-        return module.apply({"params": params}, x, t, cond["encoder_hidden_states"], added_cond=_added(cond),
-                            down_residuals=down_residuals, mid_residual=mid_residual, injection=injection)
+        out = module.apply({"params": params}, x, t, cond["encoder_hidden_states"], added_cond=_added(cond),
+                           down_residuals=down_residuals, mid_residual=mid_residual, injection=injection)
+        return (to_float32(out[0]), out[1]) if isinstance(out, tuple) else to_float32(out)
 
     return unet_fn
 
@@ -236,6 +241,8 @@ def enhance_latents(models: EnhanceModels, conds: EnhanceConds, cfg: EnhanceConf
     tau_A = cfg.tau_A if tau_A is None else tau_A
     g = cfg.guidance_scale if guidance_scale is None else guidance_scale
     s_c = cfg.controlnet_scale if controlnet_scale is None else controlnet_scale
+    z0 = to_float32(z0)  # the inversion trajectory and the sampled latents are float32
+    bg_latent = None if bg_latent is None else to_float32(bg_latent)
     h, w = z0.shape[:2]
     use_control = cfg.use_depth_control and models.control_fn is not None
     if cfg.use_depth_control and models.control_fn is not None and control_image is None:

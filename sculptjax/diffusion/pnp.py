@@ -155,7 +155,8 @@ def pnp_sample(eps_fn: Callable, schedule: DDIMSchedule, source_latents: Float[A
         src = source_latents[N - 1 - i]
         x = jnp.stack([src, z, z])
         eps = eps_fn(x, t, cond, Injection(plan, f_on, a_on))
-        e = eps[1] + g.astype(eps.dtype) * (eps[2] - eps[1])
+        eps = eps.astype(jnp.float32)  # the CFG combination is float32 whatever the UNet's dtype
+        e = eps[1] + g * (eps[2] - eps[1])
         z_new = ddim_step(schedule, i, z, e.astype(z.dtype)).prev_sample
         if blend is not None:
             prev_t = t - schedule.step_ratio

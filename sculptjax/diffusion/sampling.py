@@ -61,6 +61,7 @@ def guided_eps(eps_fn: EpsFn, x: Float[Array, "B H W C"], t, cond, uncond, guida
     both = jax.tree_util.tree_map(lambda u, c: jnp.concatenate([u, c], axis=0), uncond, cond)
     out = eps_fn(jnp.concatenate([xin, xin], axis=0), t, both)
     b = x.shape[0]
+    out = out.astype(jnp.promote_types(out.dtype, jnp.float32))  # the CFG combination in float32 at least
     eps_u, eps_c = out[:b], out[b:]
     g = jnp.asarray(guidance_scale, out.dtype)
     eps = eps_u + g * (eps_c - eps_u)

@@ -251,6 +251,9 @@ def load_text_encoder(path, dtype=jnp.float32, *, subfolder: str = "text_encoder
     from sculptjax.models.convert import torch_to_flax
     from sculptjax.models.load_unet import find_component_dir, read_diffusers_weights
 
+    from sculptjax.precision import param_dtype_of
+
+    dtype = param_dtype_of(dtype)
     folder = find_component_dir(path, subfolder)
     cfg = read_clip_text_config(folder, with_projection)
     module = CLIPTextEncoder(cfg, dtype=dtype)

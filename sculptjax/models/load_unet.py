@@ -20,6 +20,7 @@ from sculptjax.io.weights import load_weights, resolve_model_dir
 from sculptjax.models.convert import torch_to_flax
 from sculptjax.models.unet import UNet2DCondition
 from sculptjax.models.unet_config import UNetConfig
+from sculptjax.precision import param_dtype_of
 
 __all__ = ["find_component_dir", "read_diffusers_weights", "load_unet", "load_controlnet", "unet_from_config"]
 
@@ -79,6 +80,7 @@ def _template(module, init_args, init_kwargs):
 def load_unet(path, dtype=jnp.float32, *, variant: Optional[str] = None, allow_pickle: bool = False,
               remat: bool = False) -> Tuple[UNet2DCondition, Dict[str, Any]]:
     """Load a diffusers ``UNet2DConditionModel`` folder. -> (module, params) with params in ``dtype``."""
+    dtype = param_dtype_of(dtype)
     folder = find_component_dir(path, "unet")
     cfg = UNetConfig.from_file(folder / "config.json")
     module = UNet2DCondition(cfg, dtype=dtype, remat=remat)
@@ -92,6 +94,7 @@ def load_controlnet(path, dtype=jnp.float32, *, variant: Optional[str] = None, a
     """Load a diffusers ``ControlNetModel`` folder. -> (module, params)."""
     from sculptjax.models.controlnet import ControlNet
 
+    dtype = param_dtype_of(dtype)
     folder = find_component_dir(path, "controlnet")
     cfg_path = folder / "config.json"
     cfg = UNetConfig.from_dict(read_config_json(cfg_path, "ControlNet config"), source=str(cfg_path),

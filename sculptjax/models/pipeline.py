@@ -27,6 +27,7 @@ import jax.numpy as jnp
 
 from sculptjax.errors import ConfigError, InputError, MissingWeightsError
 from sculptjax.io.config_json import read_config_json
+from sculptjax.precision import to_float32
 
 __all__ = ["Component", "Pipeline", "load_pipeline", "SDXLPromptEmbeds", "encode_prompt_sdxl", "encode_prompt",
            "sdxl_time_ids", "sdxl_refiner_time_ids", "sdxl_conditioning", "unet_eps_fn"]
@@ -76,14 +77,18 @@ def load_pipeline(path_or_repo_id, dtype=jnp.float32, *, variant: Optional[str] 
                   allow_pickle: bool = False) -> Pipeline:
     """Load a diffusers pipeline folder (or a repo id from the local HF cache, offline).
 
-    Every present component is loaded in ``dtype`` through its loader (``load_unet``, ``load_vae``,
-    ``load_text_encoder``, ``load_tokenizer``, ``load_controlnet``); errors name the file or key.
+    Every present component is loaded in ``dtype`` (a dtype or a ``sculptjax.precision`` name)
+    through its loader (``load_unet``, ``load_vae``, ``load_text_encoder``, ``load_tokenizer``,
+    ``load_controlnet``), but the VAE under float16 when its config says ``force_upcast`` (the
+    SDXL VAE overflows fp16): float32 then, as diffusers upcasts it. ``variant='fp16'`` reads the
+    ``*.fp16.safetensors`` files. Errors name the file or key.
     """
     from sculptjax.io.weights import resolve_model_dir
     from sculptjax.models.clip_text import load_text_encoder
     from sculptjax.models.load_unet import load_controlnet, load_unet
     from sculptjax.models.tokenizer import load_tokenizer
-    from sculptjax.models.vae import load_vae
+    from sculptjax.models.vae import load_vae, read_vae_config
+    from sculptjax.precision import param_dtype_of
 
     folder = resolve_model_dir(str(path_or_repo_id))
     mi = folder / "model_index.json"
@@ -93,18 +98,21 @@ def load_pipeline(path_or_repo_id, dtype=jnp.float32, *, variant: Optional[str] 
     index = read_config_json(mi, "pipeline index")
     if not _present(index, "unet", folder):
         raise ConfigError(f"{mi} names no unet; sculptjax pipelines need one")
-    kw = dict(dtype=dtype, variant=variant, allow_pickle=allow_pickle)
+    dtype = param_dtype_of(dtype)
+    kw = dict(variant=variant, allow_pickle=allow_pickle)
     sub = lambda n: folder / n  # noqa: E731
 
-    def comp(name, loader, **extra):
+    def comp(name, loader, dt=dtype):
         if not _present(index, name, folder):
             return None
         if not sub(name).is_dir():
             raise MissingWeightsError(f"{mi} names component {name!r} but {sub(name)} does not exist")
-        return Component(*loader(sub(name), **kw, **extra))
+        return Component(*loader(sub(name), dt, **kw))
 
     unet = comp("unet", load_unet)
-    vae = comp("vae", load_vae)
+    vae_upcast = (dtype == jnp.float16 and _present(index, "vae", folder) and (sub("vae") / "config.json").is_file()
+                  and read_vae_config(sub("vae")).force_upcast)
+    vae = comp("vae", load_vae, jnp.float32 if vae_upcast else dtype)
     te = comp("text_encoder", load_text_encoder)
     te2 = comp("text_encoder_2", load_text_encoder)
     tok = load_tokenizer(sub("tokenizer")) if _present(index, "tokenizer", folder) else None
@@ -222,13 +230,14 @@ def sdxl_conditioning(embeds: SDXLPromptEmbeds, time_ids: jax.Array,
 
 def unet_eps_fn(unet: Component):
     """eps_fn(x, t, cond) for the sampling loops: x (B, H, W, C), t () timestep, cond as
-    ``sdxl_conditioning`` makes (``text_embeds``/``time_ids`` only for text_time UNets)."""
+    ``sdxl_conditioning`` makes (``text_embeds``/``time_ids`` only for text_time UNets). The UNet
+    runs in its module's dtype; eps comes back in float32 for the sampler's float32 arithmetic."""
     module, params = unet
 
     def eps_fn(x, t, cond):
         added = None
         if "text_embeds" in cond:
             added = {"text_embeds": cond["text_embeds"], "time_ids": cond["time_ids"]}
-        return module.apply({"params": params}, x, t, cond["encoder_hidden_states"], added_cond=added)
+        return to_float32(module.apply({"params": params}, x, t, cond["encoder_hidden_states"], added_cond=added))
 
     return eps_fn

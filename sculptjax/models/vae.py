@@ -27,6 +27,7 @@ from sculptjax.io.config_json import check_config_types, read_config_json
 from sculptjax.models.attention import scaled_dot_product_attention
 from sculptjax.models.layers import Downsample2D, GroupNorm, Upsample2D, activation, conv2d
 from sculptjax.models.resnet import ResnetBlock2D
+from sculptjax.precision import to_float32
 
 __all__ = ["VAEConfig", "AutoencoderKL", "DiagonalGaussian", "vae_encode", "vae_decode",
            "to_diffusion_latent", "from_diffusion_latent", "encode_diffusion_latent", "decode_diffusion_latent",
@@ -304,19 +305,22 @@ def from_diffusion_latent(cfg: VAEConfig, z: jax.Array) -> jax.Array:
 
 
 def vae_encode(module: AutoencoderKL, params, x: Float[Array, "B H W Ci"]) -> DiagonalGaussian:
-    """Posterior q(z|x) of images x in [-1, 1] (raw latent space; see ``to_diffusion_latent``)."""
+    """Posterior q(z|x) of images x in [-1, 1] (raw latent space; see ``to_diffusion_latent``);
+    the encoder runs in the module's dtype, mean and logvar come back in float32."""
     f = module.cfg.downscale
     if x.ndim != 4 or x.shape[-1] != module.cfg.in_channels or x.shape[1] % f or x.shape[2] % f:
         raise InputError(f"vae_encode: expected (B, H, W, {module.cfg.in_channels}) with H, W multiples of {f}, "
                          f"got {x.shape}")
-    return module.apply({"params": params}, x, method=AutoencoderKL.encode)
+    post = module.apply({"params": params}, x, method=AutoencoderKL.encode)
+    return DiagonalGaussian(*(to_float32(a) for a in post))  # latents are float32 whatever the precision
 
 
 def vae_decode(module: AutoencoderKL, params, z: Float[Array, "B h w c"]) -> Float[Array, "B H W Co"]:
-    """Decode raw latents z (B, h, w, c) -> images (B, h·f, w·f, out_channels) in about [-1, 1]."""
+    """Decode raw latents z (B, h, w, c) -> images (B, h·f, w·f, out_channels) in about [-1, 1],
+    float32 (the decoder runs in the module's dtype)."""
     if z.ndim != 4 or z.shape[-1] != module.cfg.latent_channels:
         raise InputError(f"vae_decode: expected (B, h, w, {module.cfg.latent_channels}), got {z.shape}")
-    return module.apply({"params": params}, z, method=AutoencoderKL.decode)
+    return to_float32(module.apply({"params": params}, z, method=AutoencoderKL.decode))
 
 
 def encode_diffusion_latent(module: AutoencoderKL, params, x: Float[Array, "B H W Ci"]) -> Float[Array, "B h w c"]:
@@ -347,12 +351,17 @@ def load_vae(path, dtype=jnp.float32, *, variant: Optional[str] = None,
              allow_pickle: bool = False) -> Tuple[AutoencoderKL, dict]:
     """Load a diffusers ``AutoencoderKL`` folder (or a pipeline folder's ``vae/``, or a cached repo id).
 
-    -> (module, params), params in ``dtype``. A missing config.json, an unknown block type, a
+    -> (module, params), params and activations in ``dtype`` (a dtype or a ``sculptjax.precision``
+    name). Load it in float32 under fp16 where the VAE overflows (``precision.vae_precision``;
+    ``load_pipeline`` does). A missing config.json, an unknown block type, a
     missing/unexpected/mis-shaped key or a pickle file raises a sculptjax error naming it.
     """
     from sculptjax.models.convert import torch_to_flax
     from sculptjax.models.load_unet import find_component_dir, read_diffusers_weights
 
+    from sculptjax.precision import param_dtype_of
+
+    dtype = param_dtype_of(dtype)
     folder = find_component_dir(path, "vae")
     cfg = read_vae_config(folder)
     module = AutoencoderKL(cfg, dtype=dtype)

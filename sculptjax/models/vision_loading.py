@@ -87,6 +87,9 @@ def convert_state_dict(module, state_dict, example_shape: Tuple[int, ...], where
                        key_map: Optional[Callable[[str], Optional[str]]] = None,
                        ignore: Sequence[str] = (), dtype=jnp.float32, method=None):
     """Params for ``module`` from a torch state dict, via the strict shared converter."""
+    from sculptjax.precision import param_dtype_of
+
+    dtype = param_dtype_of(dtype)
     x = jax.ShapeDtypeStruct(example_shape, jnp.float32)
     init = (lambda k, a: module.init(k, a, method=method)) if method is not None else module.init
     template = jax.eval_shape(init, jax.random.PRNGKey(0), x)["params"]

@@ -93,7 +93,7 @@ def test_remat_bf16_and_prior_preservation(rng):
     key = jax.random.PRNGKey(4)
     args = (params, z, cond, ac, key, cls, ccond)
     f32 = _jit_train(module, DreamBoothConfig(steps=1, grad_accumulation=2))(*args)
-    low = _jit_train(module, DreamBoothConfig(steps=1, grad_accumulation=2, remat=True, compute_dtype="bfloat16"))(*args)
+    low = _jit_train(module, DreamBoothConfig(steps=1, grad_accumulation=2, remat=True, precision="bf16"))(*args)
     l32, l16 = np.asarray(f32.losses), np.asarray(low.losses)
     assert np.isfinite(l16).all()
     np.testing.assert_allclose(l16[0], l32[0], rtol=5e-2)  # same draws, bf16 compute
@@ -105,7 +105,7 @@ def test_remat_bf16_and_prior_preservation(rng):
 
 def test_dreambooth_errors():
     with pytest.raises(ConfigError):
-        DreamBoothConfig(compute_dtype="float16")
+        DreamBoothConfig(precision="float16")
     with pytest.raises(ConfigError):
         DreamBoothConfig(steps=0)
     _, _, (module, params) = TS.tiny_unet(micro=True)

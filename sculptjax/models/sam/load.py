@@ -20,6 +20,7 @@ from sculptjax.models.sam.config import SamConfig
 from sculptjax.models.sam.model import SamModel
 from sculptjax.models.sam.processing import SamProcessorConfig
 from sculptjax.models.vision_loading import load_hf_folder
+from sculptjax.precision import param_dtype_of
 
 __all__ = ["Sam", "load_sam", "sam_key_to_disk", "SAM_REPO_IDS"]
 
@@ -59,7 +60,10 @@ def _template(module: SamModel, cfg: SamConfig):
 
 
 def load_sam(path="facebook/sam-vit-base", *, dtype=jnp.float32, allow_pickle: bool = False) -> Sam:
-    """Load a transformers ``SamModel`` folder (or cached repo id) -> :class:`Sam`.
+    """Load a transformers ``SamModel`` folder (or cached repo id) -> :class:`Sam`, params in ``dtype``
+    (a dtype or a ``sculptjax.precision`` name / ``Precision``: its ``param_dtype``). The image
+    encoder computes in that dtype (``embed_image`` casts the pixels to it); the prompt encoder
+    and the mask decoder promote to float32 with the float32 prompts.
 
     Raises MissingWeightsError (nothing there: shows the expected layout and the repo id),
     WeightsError (another model type, or keys that do not fit, named) or ConfigError (a config
@@ -70,5 +74,6 @@ def load_sam(path="facebook/sam-vit-base", *, dtype=jnp.float32, allow_pickle: b
                                          allow_pickle=allow_pickle)
     cfg = SamConfig.from_dict(cfg_dict)
     module = SamModel(cfg)
+    dtype = param_dtype_of(dtype)
     params = torch_to_flax(sd, _template(module, cfg), file=where, key_map=sam_key_to_disk, dtype=dtype)
     return Sam(module, params, SamProcessorConfig.from_folder(where, cfg.vision.image_size))

@@ -17,6 +17,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from sculptjax.errors import InputError
+from sculptjax.precision import floating_dtype, to_float32
 from sculptjax.models.sam.load import Sam
 from sculptjax.models.sam.model import SamModel
 from sculptjax.models.sam.processing import postprocess_masks, preprocess_image, scale_coordinates
@@ -34,13 +35,17 @@ class SamImageEmbedding(NamedTuple):
 
 @functools.partial(jax.jit, static_argnames=("module",))
 def _encode(module: SamModel, params, pixels):
-    return module.apply({"params": params}, pixels[None], method=SamModel.image_embeddings)[0]
+    # the encoder computes in its parameters' dtype (the precision it was loaded in)
+    x = pixels[None].astype(floating_dtype(params))
+    return module.apply({"params": params}, x, method=SamModel.image_embeddings)[0]
 
 
 @functools.partial(jax.jit, static_argnames=("module", "multimask"))
 def _decode(module: SamModel, params, embedding, points, labels, boxes, mask, multimask):
-    return module.apply({"params": params}, embedding, points, labels, boxes, mask, multimask,
-                        method=SamModel.decode)
+    # float32 prompts promote the small decoder to float32: the logits are thresholded at 0
+    low, iou = module.apply({"params": params}, embedding, points, labels, boxes, mask, multimask,
+                            method=SamModel.decode)
+    return to_float32(low), to_float32(iou)
 
 
 def embed_image(sam: Sam, image: Float[Array, "H W 3"]) -> SamImageEmbedding:
