@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["finite_float", "positive_int"]
+__all__ = ["finite_float", "positive_int", "add_precision_option"]
 
 
 def finite_float(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
@@ -48,3 +48,14 @@ def positive_int(lo: int = 1, hi: int | None = None):
 
     parse.__name__ = "positive_int"
     return parse
+
+
+PRECISION_CHOICES = ("auto", "fp32", "bf16", "fp16")  # sculptjax.precision.PRECISION_NAMES, without importing jax
+
+
+def add_precision_option(p, default: str | None = "auto", what: str = "the networks") -> None:
+    """``--precision auto|fp32|bf16|fp16`` on parser ``p`` (``sculptjax.precision``; auto: bf16 on a
+    GPU or TPU, fp32 on the CPU)."""
+    shown = "the config's" if default is None else default
+    p.add_argument("--precision", choices=PRECISION_CHOICES, default=default,
+                   help=f"dtype of {what} (auto: bf16 on a GPU/TPU, fp32 on the CPU; default {shown})")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from sculptjax.cli_options import finite_float, positive_int
+from sculptjax.cli_options import add_precision_option, finite_float, positive_int
 from sculptjax.pipeline.enhance_models import SDXL_FOLDERS, find_enhance_weights
 
 
@@ -34,6 +34,7 @@ def add_parser(sub) -> None:
     p.add_argument("--ablation", default="ours", help="baseline / ablation name (default: ours)")
     p.add_argument("--config", default=None, help="YAML file of EnhanceConfig")
     p.add_argument("--devices", type=positive_int(0), default=0, help="local devices to split the work across (0: all)")
+    add_precision_option(p, "auto", "the SDXL networks and the LoRA training (the VAE in fp32 under fp16)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="EnhanceConfig overrides")
     p.set_defaults(func=run)
@@ -61,6 +62,7 @@ def run(args) -> int:
     from sculptjax.diffusion.enhance import ABLATIONS, EnhanceConfig
     from sculptjax.errors import ConfigError
     from sculptjax.io.atomic import atomic_output_set, atomic_path, check_output_dir
+    from sculptjax.precision import resolve_precision
     from sculptjax.sharding import make_mesh
 
     if args.ablation not in ABLATIONS:
@@ -83,6 +85,7 @@ def run(args) -> int:
         pmask = (palpha if palpha is not None else prgb[..., 0]).astype(np.float32)
     background = _load(args.background, "--background")[0] if args.background else None
     mesh = make_mesh(args.devices)
+    precision = resolve_precision(args.precision).name
     found = find_enhance_weights(args.weights, cfg)
     out = check_output_dir(args.out)
 
@@ -92,13 +95,13 @@ def run(args) -> int:
     from sculptjax.io.images import save_image
 
     t0 = time.perf_counter()
-    base, controlnet, refiner = load_enhance_weights(found)
+    base, controlnet, refiner = load_enhance_weights(found, precision)
     with atomic_output_set(out) as stage:
         lora = None
         if args.lora:
             lora = load_dreambooth_lora(args.lora, base.unet.params)
         elif args.train_lora:
-            lora = train_photo_lora(base, photo, cfg, DreamBoothConfig(seed=cfg.seed), devices=mesh)
+            lora = train_photo_lora(base, photo, cfg, DreamBoothConfig(seed=cfg.seed, precision=precision), devices=mesh)
             save_dreambooth_lora(stage / "lora" / "pytorch_lora_weights.safetensors", lora)
         if cfg.mode == "dreambooth" and lora is None:
             raise ConfigError("--ablation dreambooth needs a LoRA: pass --lora FILE or --train-lora")
@@ -108,7 +111,7 @@ def run(args) -> int:
         save_image(stage / "enhanced.png", res.image)
         save_image(stage / "background.png", res.background)
         report = {"prompt": res.prompt, "negative_prompt": res.negative_prompt, "ablation": args.ablation,
-                  "seconds": round(time.perf_counter() - t0, 2), "config": config_to_dict(cfg),
+                  "seconds": round(time.perf_counter() - t0, 2), "config": config_to_dict(cfg), "precision": precision,
                   "weights": {k: str(v) for k, v in found.items()}, "lora": args.lora or bool(args.train_lora)}
         with atomic_path(stage / "enhance.json") as tmp:
             tmp.write_text(json.dumps(report, indent=1))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from sculptjax.cli_options import add_precision_option
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
@@ -22,6 +24,7 @@ def add_parser(sub) -> None:
                    help="what transparent pixels of RGBA images are composited onto")
     p.add_argument("--metrics", default="dino,clip_i,d_rmse", help="comma-separated subset to compute")
     p.add_argument("--batch-size", type=int, default=8, help="images per network call")
+    add_precision_option(p, "fp32", "the metrics networks (fp32 keeps scores comparable)")
     p.add_argument("--allow-pickle", action="store_true",
                    help="also read pytorch_model.bin (torch weights_only) from folders without safetensors")
     p.set_defaults(func=run)
@@ -39,7 +42,7 @@ def run(args) -> int:
     check_output_dir(args.out)
     rows = evaluate(examples, dino=args.dino, clip=args.clip, midas=args.midas, depth_scaling=args.depth_scaling,
                     background=args.background, metrics=metrics, batch_size=args.batch_size,
-                    allow_pickle=args.allow_pickle)
+                    allow_pickle=args.allow_pickle, precision=args.precision)
     paths = write_tables(rows, args.out)
     print(summary_markdown(rows), end="")
     for name, path in paths.items():

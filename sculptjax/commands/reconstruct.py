@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from sculptjax.cli_options import positive_int
+from sculptjax.cli_options import add_precision_option, positive_int
 
 
 def add_parser(sub) -> None:
@@ -22,6 +22,7 @@ def add_parser(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in OUT")
     p.add_argument("--no-export", action="store_true", help="skip the mesh export")
     p.add_argument("--devices", type=positive_int(0), default=0, help="local devices to split the rays across (0: all)")
+    add_precision_option(p, "auto", "the Zero-1-to-3 guidance networks (the field and its gradients stay fp32)")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
                    help="config overrides right after IMAGE, e.g. steps=500 guidance.guidance_scale=5")
     p.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE", dest="set_overrides",
@@ -41,20 +42,24 @@ def run(args) -> int:
     from sculptjax.nerf.config import ReconstructConfig
     from sculptjax.nerf.train import train_guided
     from sculptjax.nerf.zero123 import load_zero123_guidance
+    from sculptjax.precision import resolve_precision
     from sculptjax.sharding import make_mesh
 
     console = Console(stderr=True)
     cfg = load_config(ReconstructConfig, args.config, list(args.overrides) + list(args.set_overrides)).validate()
     mesh = make_mesh(args.devices)
+    precision = resolve_precision(args.precision).name
     rgb, mask = load_masked_image(args.image, args.mask)
     check_output_dir(args.out)
     r = cfg.reference
     guidance = load_zero123_guidance(cfg.guidance.model, rgb, mask, elevation=r.elevation, azimuth=r.azimuth,
                                      distance=r.distance, guidance_scale=cfg.guidance.guidance_scale,
-                                     sds=cfg.guidance.sds_config())
+                                     sds=cfg.guidance.sds_config(), precision=precision)
     out = ensure_writable_dir(args.out)
     with atomic_path(out / "config.yaml") as tmp:
         tmp.write_text(config_to_yaml(cfg))
+    with atomic_path(out / "run.json") as tmp:
+        tmp.write_text(json.dumps({"precision": precision, "guidance": str(cfg.guidance.model)}))
     state, history = train_guided(cfg, rgb, mask, guidance, out_dir=out, resume=args.resume, devices=mesh)
     with atomic_path(out / "losses.json") as tmp:
         tmp.write_text(json.dumps(history))

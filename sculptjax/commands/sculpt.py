@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sculptjax.cli_options import positive_int
+from sculptjax.cli_options import add_precision_option, positive_int
 
 
 def add_parser(sub) -> None:
@@ -30,6 +30,7 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, help="run folder")
     p.add_argument("--devices", type=positive_int(0), default=None, help="local devices one run uses (0: all; the same as "
                                                              "the override devices=N)")
+    add_precision_option(p, None, "every stage's networks but the metrics' (the same as the override precision=P)")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. enhance.params.tau_f=0.3")
     p.set_defaults(func=run)
 
@@ -41,6 +42,7 @@ def run(args) -> int:
     from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
 
     extra = [] if args.devices is None else [f"devices={args.devices}"]
+    extra += [] if args.precision is None else [f"precision={args.precision}"]
     cfg = load_pipeline_config(args.config, list(args.overrides) + extra)
     for key in ("point", "box"):
         v = parse_numbers(getattr(args, key), 2 if key == "point" else 4, f"--{key}")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import List, Optional
 
+from sculptjax.cli_options import add_precision_option
+
 
 def parse_numbers(text: Optional[str], n: int, flag: str) -> Optional[List[float]]:
     """'X,Y' -> [x, y] (n numbers, comma-separated) for the option ``flag``; None stays None."""
@@ -35,6 +37,7 @@ def add_parser(sub) -> None:
     p.add_argument("--box", default=None, metavar="X0,Y0,X1,Y1", help="a box around the object")
     p.add_argument("--weights", default=None, metavar="SAM_DIR",
                    help="a transformers SamModel folder (or a repo id in the local cache)")
+    add_precision_option(p, "auto", "SAM's image encoder")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
@@ -49,6 +52,7 @@ def run(args) -> int:
     from sculptjax.io import atomic_path, ensure_writable_dir, load_image, save_image
     from sculptjax.pipeline.config import MaskConfig
     from sculptjax.pipeline.segment import object_mask
+    from sculptjax.precision import resolve_precision
 
     point = parse_numbers(args.point, 2, "--point")
     box = parse_numbers(args.box, 4, "--box")
@@ -57,13 +61,16 @@ def run(args) -> int:
     rgb, _ = load_image(args.image)
     out = ensure_writable_dir(args.out)
     method = "sam" if (args.weights or point or box) else "auto"
-    m, how = object_mask(MaskConfig(method=method, weights=args.weights, point=point, box=box), rgb)
+    precision = resolve_precision(args.precision).name
+    m, how = object_mask(MaskConfig(method=method, weights=args.weights, point=point, box=box, precision=precision),
+                         rgb)
     m = (np.asarray(m) > 0.5).astype(np.float32)
     save_image(out / "mask.png", (m * 255).astype(np.uint8))
     tint = np.array([1.0, 0.2, 0.2], np.float32)
     save_image(out / "overlay.png", np.where(m[..., None] > 0, 0.5 * rgb + 0.5 * tint, 0.6 * rgb))
     record = {"method": how["method"], "prompt": how.get("prompt"), "iou": how.get("iou"),
-              "weights": how.get("weights"), "area": float(m.mean())}
+              "weights": how.get("weights"), "area": float(m.mean()),
+              "precision": precision if how["method"] == "sam" else None}
     with atomic_path(out / "segment.json") as tmp:
         tmp.write_text(json.dumps(record, indent=2))
     which = f"SAM ({how['weights']})" if how["method"] == "sam" else "the classical clean-background method (no SAM folder found)"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from sculptjax.cli_options import add_precision_option
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser(
@@ -19,6 +21,8 @@ def add_parser(sub) -> None:
     p.add_argument("--address", default=None, help="Ray cluster address to join (ray executor)")
     p.add_argument("--run-root", default=None, help="override the sweep file's run_root")
     p.add_argument("--run-fn", default=None, help=argparse_suppress())
+    add_precision_option(p, None, "every run's networks (the override precision=P; a sweep file may also sweep "
+                         "precision)")
     p.set_defaults(func=run)
 
 
@@ -35,7 +39,8 @@ def run(args) -> int:
     from sculptjax.sweep.runner import DEFAULT_RUN_FN, run_sweep
     from sculptjax.sweep.spec import load_sweep
 
-    spec = load_sweep(args.sweep, parse_overrides(args.overrides))
+    overrides = list(args.overrides) + ([] if args.precision is None else [f"precision={args.precision}"])
+    spec = load_sweep(args.sweep, parse_overrides(overrides))
     console = Console(stderr=True)
     results = run_sweep(spec, resume=args.resume, executor=args.executor, address=args.address,
                         run_fn=args.run_fn or DEFAULT_RUN_FN, run_root=args.run_root, console=console)

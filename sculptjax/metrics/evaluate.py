@@ -66,12 +66,13 @@ def _name(x) -> str:
 
 def evaluate(pairs: Sequence, *, dino=None, clip=None, midas=None, depth_scaling: str = "raw",
              background: str = "white", metrics: Sequence[str] = METRICS,
-             batch_size: int = 8, allow_pickle: bool = False) -> List[Dict[str, object]]:
+             batch_size: int = 8, allow_pickle: bool = False, precision="fp32") -> List[Dict[str, object]]:
     """Compute DINO, CLIP-I and D-RMSE for every example; one model load per network.
 
     pairs: examples (see :func:`as_examples`). dino / clip / midas: as the ``model`` argument of
     the single metrics (None: the default repo ids in the local HF cache); ``allow_pickle`` lets
-    folders with only ``pytorch_model.bin`` load. Every image is read
+    folders with only ``pytorch_model.bin`` load; ``precision`` (default fp32, so that scores stay
+    comparable) the dtype the networks given as folders load and compute in. Every image is read
     and checked before any network runs, so a bad file fails fast with its name.
     Returns one dict per example: input, coarse, enhanced, category, method and the metric values.
     """
@@ -87,14 +88,14 @@ def evaluate(pairs: Sequence, *, dino=None, clip=None, midas=None, depth_scaling
     for kind, key in (("dino", "dino"), ("clip", "clip_i")):
         if key not in metrics:
             continue
-        m = resolve(dino if kind == "dino" else clip, kind, background, allow_pickle)
+        m = resolve(dino if kind == "dino" else clip, kind, background, allow_pickle, precision)
         # Each side in its own batches, as in dino_score / clip_i_score (same values bit for bit).
         ea = embed_batch(m, prepare(rgb["input"], m.spec), batch_size)
         eb = embed_batch(m, prepare(rgb["enhanced"], m.spec), batch_size)
         for r, v in zip(rows, cosine_similarity(ea, eb)):
             r[key] = float(v)
     if "d_rmse" in metrics:
-        m = resolve(midas, "midas", background, allow_pickle)
+        m = resolve(midas, "midas", background, allow_pickle, precision)
         dc = depth_batch(m, prepare(rgb["coarse"], m.spec), batch_size)
         de = depth_batch(m, prepare(rgb["enhanced"], m.spec), batch_size)
         for r, v in zip(rows, np.asarray(depth_rmse(dc, de, depth_scaling))):

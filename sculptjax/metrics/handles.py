@@ -17,6 +17,7 @@ import numpy as np
 
 from sculptjax.errors import ConfigError
 from sculptjax.metrics.preprocess import CLIP_SPEC, DINO_SPEC, PreprocessSpec, dpt_spec
+from sculptjax.precision import floating_dtype
 
 __all__ = ["MetricModel", "resolve", "DEFAULT_REPOS", "embed_batch", "depth_batch"]
 
@@ -55,10 +56,14 @@ def _spec(kind: str, module, background: str) -> PreprocessSpec:
     return dataclasses.replace(spec, background=background)
 
 
-def resolve(model, kind: str, background: str = "white", allow_pickle: bool = False) -> MetricModel:
+def resolve(model, kind: str, background: str = "white", allow_pickle: bool = False,
+            precision="fp32") -> MetricModel:
     """``model``: None (the default repo id in the local HF cache), a path / repo id, a
     ``(module, params)`` pair from the loaders, or a MetricModel. ``kind``: 'dino', 'clip', 'midas'.
-    ``allow_pickle`` lets the loader read a ``pytorch_model.bin`` when a folder has no safetensors."""
+    ``allow_pickle`` lets the loader read a ``pytorch_model.bin`` when a folder has no safetensors.
+    ``precision`` ('fp32' by default, so that scores stay comparable across machines; see
+    ``sculptjax.precision``): the dtype a folder or repo id is loaded in; the network then computes
+    in its parameters' dtype and its outputs come back float32."""
     from sculptjax.models import load_clip_vision, load_dino, load_midas
 
     loaders = {"dino": load_dino, "clip": load_clip_vision, "midas": load_midas}
@@ -67,7 +72,8 @@ def resolve(model, kind: str, background: str = "white", allow_pickle: bool = Fa
     if isinstance(model, MetricModel):
         module, params = model.module, model.params
     elif model is None or isinstance(model, (str, Path)):
-        module, params = loaders[kind](DEFAULT_REPOS[kind] if model is None else model, allow_pickle=allow_pickle)
+        module, params = loaders[kind](DEFAULT_REPOS[kind] if model is None else model, allow_pickle=allow_pickle,
+                                       dtype=precision)
     elif isinstance(model, tuple) and len(model) == 2:
         module, params = model
     else:
@@ -105,7 +111,8 @@ def _chunked(fn, m: MetricModel, x: jax.Array, batch_size: int) -> np.ndarray:
         k = xb.shape[0]
         if k < batch_size and n > batch_size:
             xb = jnp.concatenate([xb, jnp.zeros((batch_size - k,) + xb.shape[1:], xb.dtype)])
-        outs.append(np.asarray(fn(m.module, m.params, xb))[:k])
+        xb = xb.astype(floating_dtype(m.params))  # the network computes in its parameters' dtype
+        outs.append(np.asarray(fn(m.module, m.params, xb), np.float32)[:k])
     return np.concatenate(outs)
 
 

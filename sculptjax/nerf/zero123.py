@@ -31,6 +31,7 @@ from sculptjax.errors import WeightsError
 from sculptjax.io.config_json import read_config_json
 from sculptjax.nerf.sds import (SDSConfig, ViewBatch, ddpm_alphas_cumprod, resize_for_guidance,
                                 sample_timesteps, sds_loss, sds_weight)
+from sculptjax.precision import resolve_precision, to_float32, vae_precision
 
 __all__ = ["Zero123Guidance", "relative_pose", "check_zero123_folder", "load_zero123_guidance",
            "clip_preprocess", "load_cc_projection"]
@@ -92,7 +93,7 @@ class Zero123Guidance:
                                 jnp.concatenate([x_t, cat], -1)], 0)
         ctx = jnp.concatenate([jnp.zeros_like(c), c], 0)
         out = self.unet.apply({"params": self.unet_params}, x_in, jnp.concatenate([t, t]), ctx)
-        out = getattr(out, "sample", out)
+        out = to_float32(getattr(out, "sample", out))  # the CFG combination and SDS in float32
         uncond, cond = out[:b], out[b:]
         return uncond + self.guidance_scale * (cond - uncond)
 
@@ -153,23 +154,29 @@ def load_cc_projection(folder) -> tuple:
 
 def load_zero123_guidance(path, image: Float[Array, "H W 3"], mask: Float[Array, "H W"], *,
                           elevation: float = 0.0, azimuth: float = 0.0, distance: float = 3.8,
-                          guidance_scale: float = 3.0, sds: SDSConfig = SDSConfig()) -> Zero123Guidance:
+                          guidance_scale: float = 3.0, sds: SDSConfig = SDSConfig(),
+                          precision="fp32") -> Zero123Guidance:
     """Load the guidance from a Zero-1-to-3 folder and precompute the input view's conditioning.
 
     image (H, W, 3) in [0, 1] and mask (H, W) of the object; the input is composited on white.
+    precision (``sculptjax.precision``): the UNet's and the CLIP image encoder's, the VAE's by
+    ``vae_precision`` (float32 under fp16). Latents, the CFG combination, the SDS loss and so the
+    gradients reaching the field stay float32.
     """
     from sculptjax.models import load_clip_vision, load_unet, load_vae, vae_encode
 
+    p = resolve_precision(precision)
     root = check_zero123_folder(path)
-    unet, unet_params = load_unet(root / "unet")
-    vae, vae_params = load_vae(root / "vae")
-    clip, clip_params = load_clip_vision(str(root / "image_encoder"))
+    unet, unet_params = load_unet(root / "unet", p)
+    vae, vae_params = load_vae(root / "vae", vae_precision(p))
+    clip, clip_params = load_clip_vision(str(root / "image_encoder"), dtype=p)
     cc_k, cc_b = load_cc_projection(root / "cc_projection")
     img = jnp.asarray(image, jnp.float32)
     m = jnp.asarray(mask, jnp.float32)[..., None]
     rgb = (img * m + (1.0 - m))[None]
     rgb = jnp.clip(jax.image.resize(rgb, (1, sds.resolution, sds.resolution, 3), "linear", antialias=True), 0, 1)
-    emb = clip.embed(clip_params, clip_preprocess(rgb, clip.cfg.image_size))[:, None, :]
+    emb = clip.embed(clip_params, clip_preprocess(rgb, clip.cfg.image_size).astype(p.compute_dtype))
+    emb = to_float32(emb)[:, None, :]
     if emb.shape[-1] + 4 != cc_k.shape[0]:
         raise WeightsError(f"{root}: image_encoder gives {emb.shape[-1]}-d embeddings but cc_projection takes "
                            f"{cc_k.shape[0]} = D + 4 inputs")

@@ -8,14 +8,16 @@ steps, guidance 5, ControlNet scale 0.5, refiner for the last 10 %).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
-from typing import List, Optional
+from typing import Dict, List, Optional
 
 from sculptjax.diffusion.enhance import EnhanceConfig
 from sculptjax.diffusion.inpaint_sdxl import SDXLInpaintConfig
 
 __all__ = ["PipelineConfig", "MaskConfig", "RecenterConfig", "ReconstructConfig", "ExtractStageConfig",
-           "RenderConfig", "InpaintConfig", "EnhanceStageConfig", "EvaluateConfig", "METHODS"]
+           "RenderConfig", "InpaintConfig", "EnhanceStageConfig", "EvaluateConfig", "METHODS",
+           "NETWORK_STAGES", "resolve_stage_precisions", "stage_precisions", "stage_precision"]
 
 # Table 1's rows: 'coarse' is the coarse rendering composited on the background (no diffusion);
 # the others are sculptjax.diffusion.enhance.ABLATIONS names.
@@ -38,6 +40,7 @@ class MaskConfig:
     weights: Optional[str] = None
     point: Optional[List[float]] = None
     box: Optional[List[float]] = None
+    precision: Optional[str] = None  # SAM's; None: the pipeline's
 
 
 @dataclass
@@ -50,11 +53,13 @@ class RecenterConfig:
 class ReconstructConfig:
     """config: a reconstruct YAML (configs/reconstruct/*.yaml), None for the schema defaults (the
     official zero123 run, which configs/reconstruct/zero123.yaml spells out); guidance: the
-    Zero-1-to-3 folder or repo id; overrides: key=value for the reconstruct config."""
+    Zero-1-to-3 folder or repo id; overrides: key=value for the reconstruct config; precision:
+    the guidance networks' (None: the pipeline's; the field and its gradients stay float32)."""
 
     config: Optional[str] = None
     guidance: str = "bennyguo/zero123-xl-diffusers"
     overrides: List[str] = field(default_factory=list)
+    precision: Optional[str] = None
 
 
 @dataclass
@@ -82,13 +87,15 @@ class InpaintConfig:
     """The background fill under the dilated mask (a case's own background wins). method: 'auto'
     (SDXL inpainting when its folder is found, else ``classical``), 'sdxl', 'biharmonic' or 'telea';
     weights: the SDXL inpainting folder or repo id (``pipeline/inpaint_stage.py`` says where it is
-    looked for otherwise); sdxl: its prompts and knobs."""
+    looked for otherwise); sdxl: its prompts and knobs; precision: the SDXL inpainting networks'
+    (None: the pipeline's)."""
 
     method: str = "auto"
     classical: str = "biharmonic"
     dilation: int = 15
     weights: Optional[str] = None
     sdxl: SDXLInpaintConfig = field(default_factory=SDXLInpaintConfig)
+    precision: Optional[str] = None
 
 
 @dataclass
@@ -97,7 +104,8 @@ class EnhanceStageConfig:
     stable-diffusion-xl-base-1.0/, controlnet-depth-sdxl-1.0/, stable-diffusion-xl-refiner-1.0/
     (as ``sculptjax enhance --weights``); lora: a DreamBooth LoRA file, or train_lora to fit one on
     the photo first (lora_steps); size: the square size the diffusion runs at (1024 for SDXL);
-    params: the enhancement's own knobs (tau_f, tau_A, guidance_scale, ...)."""
+    params: the enhancement's own knobs (tau_f, tau_A, guidance_scale, ...); precision: the SDXL
+    networks' and DreamBooth's (None: the pipeline's)."""
 
     method: str = "ours"
     weights: Optional[str] = None
@@ -106,24 +114,34 @@ class EnhanceStageConfig:
     lora_steps: int = 500
     size: int = 1024
     params: EnhanceConfig = field(default_factory=EnhanceConfig)
+    precision: Optional[str] = None
 
 
 @dataclass
 class EvaluateConfig:
+    """precision: the metrics networks' ('fp32' whatever the pipeline's, so that scores stay
+    comparable across runs and machines; set it to measure in reduced precision)."""
+
     enabled: bool = True
     dino: str = "facebook/dino-vits16"
     clip: str = "openai/clip-vit-base-patch32"
     midas: str = "Intel/dpt-hybrid-midas"
     depth_scaling: str = "raw"
+    precision: str = "fp32"
 
 
 @dataclass
 class PipelineConfig:
     """devices: how many local devices of the default backend one run uses (0: all; see
-    ``sculptjax.sharding``); it changes where the work runs, not its result, so no stage hashes it."""
+    ``sculptjax.sharding``); it changes where the work runs, not its result, so no stage hashes it.
+    precision: auto | fp32 | bf16 | fp16 (``sculptjax.precision``; auto: bf16 on a GPU or TPU,
+    fp32 on the CPU), the networks' of every stage whose own ``precision`` is None;
+    ``resolve_stage_precisions`` writes the resolved name into each stage's config, so it is part
+    of the stage's hash."""
 
     seed: int = 0
     devices: int = 0
+    precision: str = "auto"
     stop_after: Optional[str] = None
     mask: MaskConfig = field(default_factory=MaskConfig)
     recenter: RecenterConfig = field(default_factory=RecenterConfig)
@@ -133,3 +151,36 @@ class PipelineConfig:
     inpaint: InpaintConfig = field(default_factory=InpaintConfig)
     enhance: EnhanceStageConfig = field(default_factory=EnhanceStageConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+
+
+NETWORK_STAGES = ("mask", "reconstruct", "inpaint", "enhance", "evaluate")
+"""The stages that run networks: each config has a ``precision`` field."""
+
+
+def resolve_stage_precisions(cfg: PipelineConfig, backend: Optional[str] = None) -> PipelineConfig:
+    """A copy of ``cfg`` whose stages' ``precision`` fields hold resolved names ('fp32' | 'bf16' |
+    'fp16'): a stage's own value, else the pipeline's, 'auto' resolved for ``backend`` (default
+    the default backend). Raises ConfigError naming the field of an unknown precision."""
+    from sculptjax.errors import ConfigError
+    from sculptjax.precision import resolve_precision
+
+    def resolved(value, where):
+        try:
+            return resolve_precision(value, backend).name
+        except ConfigError as e:
+            raise ConfigError(f"{where}: {e}") from None
+
+    top = resolved(cfg.precision, "precision")
+    stages = {name: dataclasses.replace(getattr(cfg, name), precision=resolved(
+        getattr(cfg, name).precision or top, f"{name}.precision")) for name in NETWORK_STAGES}
+    return dataclasses.replace(cfg, **stages)
+
+
+def stage_precisions(cfg: PipelineConfig) -> Dict[str, str]:
+    """{stage: precision} of a config from ``resolve_stage_precisions`` (the run manifest's record)."""
+    return {name: getattr(cfg, name).precision for name in NETWORK_STAGES}
+
+
+def stage_precision(cfg: PipelineConfig, stage: str) -> str:
+    """The resolved precision stage ``stage`` of ``cfg`` runs in (``cfg`` resolved or not)."""
+    return getattr(resolve_stage_precisions(cfg), stage).precision

@@ -56,14 +56,15 @@ def find_enhance_weights(weights, cfg) -> Dict[str, Path]:
     return found
 
 
-def load_enhance_weights(found: Dict[str, Path]) -> EnhanceWeights:
-    """Load the folders ``find_enhance_weights`` returned."""
+def load_enhance_weights(found: Dict[str, Path], precision="fp32") -> EnhanceWeights:
+    """Load the folders ``find_enhance_weights`` returned, in ``precision`` (``sculptjax.precision``;
+    the VAEs by ``load_pipeline``'s rule: float32 under fp16)."""
     from sculptjax.models.load_unet import load_controlnet
     from sculptjax.models.pipeline import Component, load_pipeline
 
-    base = load_pipeline(found["base"])
-    controlnet = Component(*load_controlnet(found["controlnet"])) if "controlnet" in found else None
-    refiner = load_pipeline(found["refiner"]) if "refiner" in found else None
+    base = load_pipeline(found["base"], precision)
+    controlnet = Component(*load_controlnet(found["controlnet"], precision)) if "controlnet" in found else None
+    refiner = load_pipeline(found["refiner"], precision) if "refiner" in found else None
     return EnhanceWeights(base, controlnet, refiner)
 
 
@@ -81,22 +82,23 @@ class EnhanceCache:
         self._weights: Dict[tuple, EnhanceWeights] = {}
         self._fns: Dict[tuple, object] = {}
 
-    def weights(self, found: Dict[str, Path]) -> EnhanceWeights:
-        """``load_enhance_weights(found)``, loaded on the first call for these folders."""
-        key = self._folders(found)
+    def weights(self, found: Dict[str, Path], precision="fp32") -> EnhanceWeights:
+        """``load_enhance_weights(found, precision)``, loaded on the first call for these folders and precision."""
+        key = self._folders(found) + (str(precision),)
         if key not in self._weights:
-            self._weights[key] = load_enhance_weights(found)
+            self._weights[key] = load_enhance_weights(found, precision)
         return self._weights[key]
 
-    def enhance_fn(self, found: Dict[str, Path], cfg, devices=None):
-        """The ``EnhanceFn`` of the models in ``found`` for ``cfg`` (an EnhanceConfig) on ``devices``."""
+    def enhance_fn(self, found: Dict[str, Path], cfg, devices=None, precision="fp32"):
+        """The ``EnhanceFn`` of the models in ``found`` (in ``precision``) for ``cfg`` (an EnhanceConfig) on ``devices``."""
         import json
 
         from sculptjax.pipeline.enhance_fn import make_enhance_fn, program_settings
 
-        key = (self._folders(found), json.dumps(program_settings(cfg), sort_keys=True, default=str), repr(devices))
+        key = (self._folders(found), json.dumps(program_settings(cfg), sort_keys=True, default=str), repr(devices),
+               str(precision))
         if key not in self._fns:
-            m = self.weights(found)
+            m = self.weights(found, precision)
             self._fns[key] = make_enhance_fn(m.base, cfg, controlnet=m.controlnet, refiner=m.refiner, devices=devices)
         return self._fns[key]
 

@@ -14,7 +14,7 @@ from typing import Dict
 import numpy as np
 
 from sculptjax.io.images import load_image, load_mask, save_image
-from sculptjax.pipeline.config import PipelineConfig
+from sculptjax.pipeline.config import PipelineConfig, stage_precision
 
 __all__ = ["stage_enhance", "enhance_weights", "enhance_params", "enhance_inputs", "resize_image"]
 
@@ -66,7 +66,8 @@ def enhance_inputs(cfg: PipelineConfig, case: dict, files: Dict[str, str], d: Pa
 
     params = enhance_params(cfg, case)
     found = enhance_weights(cfg, params)
-    models = load_enhance_weights(found) if cache is None else cache.weights(found)
+    precision = stage_precision(cfg, "enhance")
+    models = load_enhance_weights(found, precision) if cache is None else cache.weights(found, precision)
     photo, _ = load_image(files["image"])
     S = cfg.enhance.size
 
@@ -78,7 +79,8 @@ def enhance_inputs(cfg: PipelineConfig, case: dict, files: Dict[str, str], d: Pa
         lora = load_dreambooth_lora(cfg.enhance.lora, models.base.unet.params)
     elif cfg.enhance.train_lora:
         lora = train_photo_lora(models.base, rs(photo), params,
-                                DreamBoothConfig(seed=params.seed, steps=cfg.enhance.lora_steps), devices=cfg.devices)
+                                DreamBoothConfig(seed=params.seed, steps=cfg.enhance.lora_steps, precision=precision),
+                                devices=cfg.devices)
         save_dreambooth_lora(d / "lora" / "pytorch_lora_weights.safetensors", lora)
     kwargs = dict(base=models.base, controlnet=models.controlnet, refiner=models.refiner, lora=lora,
                   photo=rs(photo), coarse=rs(load_image(files["coarse"])[0]),
@@ -86,7 +88,7 @@ def enhance_inputs(cfg: PipelineConfig, case: dict, files: Dict[str, str], d: Pa
                   mask=(rs(load_mask(files["render_mask"]), Image.NEAREST) > 0.5).astype(np.float32),
                   photo_mask=(rs(load_mask(files["mask"]), Image.NEAREST) > 0.5).astype(np.float32),
                   background=rs(load_image(files["background"])[0]), devices=cfg.devices,
-                  enhance_fn=None if cache is None else cache.enhance_fn(found, params, cfg.devices))
+                  enhance_fn=None if cache is None else cache.enhance_fn(found, params, cfg.devices, precision))
     return kwargs, params, photo.shape[:2]
 
 

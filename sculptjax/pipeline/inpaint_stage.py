@@ -18,6 +18,7 @@ from sculptjax.diffusion.inpaint import CLASSICAL_INPAINT_METHODS
 from sculptjax.diffusion.inpaint_sdxl import SDXL_INPAINT_REPO
 from sculptjax.errors import ConfigError, MissingWeightsError
 from sculptjax.io.images import load_image, load_mask, save_image
+from sculptjax.pipeline.config import stage_precision
 
 __all__ = ["SDXL_INPAINT_FOLDER", "INPAINT_STAGE_METHODS", "find_inpaint_weights", "inpaint_method", "stage_inpaint"]
 
@@ -80,8 +81,13 @@ def stage_inpaint(cfg, background, mask_files, method: str, folder: Optional[Pat
         rgb, _ = load_image(mask_files["image"])
         m = load_mask(mask_files["mask"])
         ic = cfg.inpaint
-        bg = inpaint_background(rgb, m, method=method, dilation=ic.dilation,
-                                weights=None if folder is None else str(folder), seed=cfg.seed, sdxl=ic.sdxl)
+        weights = None if folder is None else str(folder)
+        if weights is not None and method == "sdxl":
+            from sculptjax.models.pipeline import load_pipeline
+
+            weights = load_pipeline(weights, stage_precision(cfg, "inpaint"))
+        bg = inpaint_background(rgb, m, method=method, dilation=ic.dilation, weights=weights, seed=cfg.seed,
+                                sdxl=ic.sdxl)
         summary = {"method": method, "source": method}
         if folder is not None:
             summary["weights"] = str(folder)

@@ -25,7 +25,8 @@ from sculptjax.config import config_to_dict
 from sculptjax.errors import ConfigError, InputError, MissingWeightsError
 from sculptjax.io.atomic import atomic_path, ensure_writable_dir
 from sculptjax.io.images import load_image, load_mask, load_masked_image, save_image
-from sculptjax.pipeline.config import METHODS, PipelineConfig
+from sculptjax.pipeline.config import (METHODS, PipelineConfig, resolve_stage_precisions, stage_precision,
+                                       stage_precisions)
 from sculptjax.pipeline.enhance_stage import enhance_params, enhance_weights, stage_enhance
 from sculptjax.pipeline.inpaint_stage import inpaint_method, stage_inpaint
 from sculptjax.pipeline.stages import StageResult, file_digest, run_stage
@@ -42,6 +43,7 @@ class SculptResult:
     stopped: Optional[str] = None  # the message of a stop for missing weights
     metrics: Dict[str, float] = field(default_factory=dict)
     files: Dict[str, str] = field(default_factory=dict)  # the files later stages read (image, mask, coarse, ...)
+    precision: Dict[str, str] = field(default_factory=dict)  # the precision each network stage runs in
 
 
 def load_pipeline_config(path=None, overrides: Sequence[str] = ()) -> PipelineConfig:
@@ -52,6 +54,7 @@ def load_pipeline_config(path=None, overrides: Sequence[str] = ()) -> PipelineCo
         raise ConfigError(f"enhance.method={cfg.enhance.method!r} is not one of {list(METHODS)}")
     if cfg.stop_after is not None and cfg.stop_after not in STAGES:
         raise ConfigError(f"stop_after={cfg.stop_after!r} is not one of {list(STAGES)}")
+    resolve_stage_precisions(cfg)  # an unknown precision name fails here, before any stage
     return cfg
 
 
@@ -117,7 +120,8 @@ def _stage_reconstruct(cfg, case_mesh, recenter_files):
         r = rcfg.reference
         guidance = load_zero123_guidance(cfg.reconstruct.guidance, rgb, m, elevation=r.elevation,
                                          azimuth=r.azimuth, distance=r.distance,
-                                         guidance_scale=rcfg.guidance.guidance_scale, sds=rcfg.guidance.sds_config())
+                                         guidance_scale=rcfg.guidance.guidance_scale, sds=rcfg.guidance.sds_config(),
+                                         precision=stage_precision(cfg, "reconstruct"))
         state, history = train_guided(rcfg, rgb, m, guidance, out_dir=d, resume=True, devices=cfg.devices)
         from sculptjax.pipeline.logging import write_losses
 
@@ -194,7 +198,8 @@ def _stage_evaluate(cfg, case, files):
         e = cfg.evaluate
         rows = evaluate([{"input": files["image"], "coarse": files["coarse"], "enhanced": files["enhanced"],
                           "category": case.get("category", ""), "method": cfg.enhance.method}],
-                        dino=e.dino, clip=e.clip, midas=e.midas, depth_scaling=e.depth_scaling)
+                        dino=e.dino, clip=e.clip, midas=e.midas, depth_scaling=e.depth_scaling,
+                        precision=e.precision)
         metrics = {k: float(rows[0][k]) for k in ("dino", "clip_i", "d_rmse") if k in rows[0]}
         with atomic_path(d / "metrics.json") as tmp:
             tmp.write_text(json.dumps(metrics, indent=1))
@@ -261,7 +266,9 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
                         category=category)
     run_dir = ensure_writable_dir(run_dir)
     console.print(f"sculpt -> {run_dir}")
+    cfg = resolve_stage_precisions(cfg)  # resolved names: part of each stage's hash and the manifest
     case, out = {"class": class_name, "category": category}, SculptResult(Path(run_dir))
+    out.precision = stage_precisions(cfg)
     c, files = config_to_dict(cfg), out.files
 
     def stage(name, inputs, fn):
@@ -331,7 +338,7 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
 def _write_manifest(out: SculptResult, files: Dict[str, str]) -> None:
     man = {"stages": {k: {"ran": v.ran, "digest": v.digest, "files": v.files, "summary": v.summary}
                       for k, v in out.stages.items()},
-           "stopped": out.stopped, "metrics": out.metrics}
+           "stopped": out.stopped, "metrics": out.metrics, "precision": out.precision}
     with atomic_path(out.run_dir / "manifest.json") as tmp:
         tmp.write_text(json.dumps(man, indent=1, default=str))
 

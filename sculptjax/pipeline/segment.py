@@ -161,5 +161,6 @@ def object_mask(cfg, image: Float[np.ndarray, "H W 3"], *, given: Optional[np.nd
     if cfg.box is not None:
         prompt["box"] = list(map(float, cfg.box))
     prompt = prompt or default_prompt(image)
-    m, iou = segment(image, prompt.get("points"), prompt.get("labels"), prompt.get("box"), sam=load_sam(folder))
+    sam = load_sam(folder, dtype=getattr(cfg, "precision", None) or "auto")
+    m, iou = segment(image, prompt.get("points"), prompt.get("labels"), prompt.get("box"), sam=sam)
     return m, {"method": "sam", "weights": str(folder), "prompt": prompt, "iou": iou}

@@ -174,3 +174,22 @@ def build_tiny_sdxl_inpaint(root):
     pipe.set_progress_bar_config(disable=True)
     pipe.save_pretrained(root / "inpaint")
     return pipe
+
+
+@functools.lru_cache(maxsize=None)
+def tiny_micro_controlnet(seed: int = 5):
+    """(flax module, params) of a depth ControlNet made from the micro UNet (``tiny_unet(micro=True)``)."""
+    from diffusers import ControlNetModel
+
+    from sculptjax.models.load_unet import load_controlnet
+
+    m, _, _ = tiny_unet(micro=True)
+    torch.manual_seed(seed)
+    cn = ControlNetModel.from_unet(m, conditioning_embedding_out_channels=(8, 16, 16, 32))
+    with torch.no_grad():
+        for p in cn.parameters():
+            if float(p.abs().max()) == 0.0:
+                p.normal_(0.0, 0.05)
+    d = tempfile.mkdtemp(prefix="tiny_micro_controlnet_")
+    cn.save_pretrained(d)
+    return load_controlnet(d)
