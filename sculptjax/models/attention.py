@@ -41,7 +41,7 @@ def _add_rel_pos(logits: Float[Array, "... N M"], rel_pos) -> Float[Array, "... 
     """logits + rel_h[..., n, i] + rel_w[..., n, j] at key m = i * Kw + j (None: logits unchanged)."""
     if rel_pos is None:
         return logits
-    rh, rw = rel_pos
+    rh, rw = (r.astype(logits.dtype) for r in rel_pos)  # the bias joins the float32 logits
     grid = logits.shape[:-1] + (rh.shape[-1], rw.shape[-1])
     return (logits.reshape(grid) + rh[..., :, None] + rw[..., None, :]).reshape(logits.shape)
 

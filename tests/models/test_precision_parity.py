@@ -207,7 +207,8 @@ clip_bigg_case = functools.lru_cache(maxsize=None)(lambda: _clip_case(True))
 
 @functools.lru_cache(maxsize=None)
 def sam_case():
-    from sculptjax.models.sam import load_sam
+    from sculptjax.models.sam import SamModel, load_sam
+    from sculptjax.precision import to_float32
 
     d = tempfile.mkdtemp(prefix="parity_sam_")
     ref, _ = tiny_sam_folder(d)
@@ -224,8 +225,10 @@ def sam_case():
         sam = load_sam(d, dtype=name)
         dt = DTYPES[name][0]
 
-        def run(p, a):
-            low, iou = sam.module.apply({"params": p}, a["pixels"].astype(dt), a["points"], a["labels"])
+        def run(p, a):  # as embed_image and predict_masks run it
+            emb = sam.module.apply({"params": p}, a["pixels"].astype(dt), method=SamModel.image_embeddings)
+            low, iou = sam.module.apply({"params": to_float32(p)}, to_float32(emb[0]), a["points"], a["labels"],
+                                        method=SamModel.decode)
             return {"masks": low, "iou": iou}
 
         return jit(run)(sam.params, inputs), sam.params

@@ -37,7 +37,7 @@ def relative_position_table(rel_pos: Float[Array, "L Dh"], q_size: int, k_size: 
     """
     n = 2 * max(q_size, k_size) - 1
     if rel_pos.shape[0] != n:
-        m = jnp.asarray(resize_matrix(rel_pos.shape[0], n, "bilinear", align_corners=False))
+        m = jnp.asarray(resize_matrix(rel_pos.shape[0], n, "bilinear", align_corners=False), rel_pos.dtype)
         rel_pos = jnp.dot(m, rel_pos)
     qc = np.arange(q_size)[:, None] * max(k_size / q_size, 1.0)
     kc = np.arange(k_size)[None, :] * max(q_size / k_size, 1.0)

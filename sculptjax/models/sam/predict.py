@@ -42,9 +42,10 @@ def _encode(module: SamModel, params, pixels):
 
 @functools.partial(jax.jit, static_argnames=("module", "multimask"))
 def _decode(module: SamModel, params, embedding, points, labels, boxes, mask, multimask):
-    # float32 prompts promote the small decoder to float32: the logits are thresholded at 0
-    low, iou = module.apply({"params": params}, embedding, points, labels, boxes, mask, multimask,
-                            method=SamModel.decode)
+    # the small prompt encoder and mask decoder run in float32 (their weights as loaded, widened):
+    # the logits are thresholded at 0. Only their weights are read, so only they are cast.
+    low, iou = module.apply({"params": to_float32(params)}, to_float32(embedding), points, labels, boxes, mask,
+                            multimask, method=SamModel.decode)
     return to_float32(low), to_float32(iou)
 
 
