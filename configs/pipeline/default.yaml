@@ -1,6 +1,7 @@
 # The pipeline's defaults (sculptjax/pipeline/config.py holds the schema; every key is optional).
 seed: 0
 devices: 0              # local devices one run uses (0: all of the default backend); not part of any stage hash
+precision: auto         # auto | fp32 | bf16 | fp16 for every stage's networks (auto: bf16 on a GPU/TPU, fp32 on the CPU); docs/precision.md
 mask:
   method: auto          # given mask, else the image's alpha, else SAM (a SAM folder found), else classical
 recenter:

@@ -98,6 +98,13 @@ def test_remat_bf16_and_prior_preservation(rng):
     assert np.isfinite(l16).all()
     np.testing.assert_allclose(l16[0], l32[0], rtol=5e-2)  # same draws, bf16 compute
     assert jax.tree_util.tree_leaves(low.lora.weights)[0].dtype == jnp.float32  # master weights stay f32
+    # fp16 with static loss scaling: the same loss, and AdamW's first step (the sign of each gradient
+    # entry, 0 where it flushed to zero) agrees with fp32's
+    half = _jit_train(module, DreamBoothConfig(steps=1, grad_accumulation=2, precision="fp16"))(*args)
+    np.testing.assert_allclose(np.asarray(half.losses)[0], l32[0], rtol=2e-2)
+    up32 = np.concatenate([np.asarray(w["up"]).ravel() for w in f32.lora.weights.values()])
+    up16 = np.concatenate([np.asarray(w["up"]).ravel() for w in half.lora.weights.values()])
+    assert np.isfinite(up16).all() and np.mean(np.sign(up16) == np.sign(up32)) >= 0.9
     # accumulation: one optimizer step over 2 micro-steps; the adapters moved
     moved = [np.abs(np.asarray(w["up"])).max() for w in low.lora.weights.values()]
     assert max(moved) > 0
