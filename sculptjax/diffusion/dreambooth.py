@@ -42,8 +42,8 @@ from sculptjax.models.lora import ATTENTION_TARGETS, LoRA, init_lora, load_lora,
 from sculptjax.precision import PRECISION_NAMES, cast_floating, resolve_precision
 from sculptjax.sharding import DATA_AXIS, DeviceSpec, make_mesh, padded_size
 
-__all__ = ["FP16_LOSS_SCALE", "DreamBoothConfig", "DreamBoothResult", "denoising_loss", "train_dreambooth", "save_dreambooth_lora",
-           "load_dreambooth_lora"]
+__all__ = ["FP16_LOSS_SCALE", "DreamBoothConfig", "DreamBoothResult", "denoising_loss", "train_dreambooth",
+           "save_dreambooth_lora", "load_dreambooth_lora"]
 
 
 FP16_LOSS_SCALE = 2.0 ** 12

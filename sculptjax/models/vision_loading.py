@@ -35,8 +35,11 @@ def expected_layout(repo_id: str, class_name: str) -> str:
 
 
 def load_hf_folder(path, repo_id: str, model_types: Sequence[str], class_name: str, *,
-                   allow_pickle: bool = False) -> Tuple[dict, Dict[str, np.ndarray], str]:
+                   allow_pickle: bool = False, variant: Optional[str] = None) -> Tuple[dict, Dict[str, np.ndarray], str]:
     """Resolve ``path`` (folder or cached repo id) -> ``(config dict, state dict, folder name)``.
+
+    ``variant`` ('fp16', ...) reads ``model.<variant>.safetensors`` (or its sharded index), as
+    transformers' ``save_pretrained(variant=...)`` writes it.
 
     Raises MissingWeightsError with the expected layout and ``repo_id`` when nothing is there, and
     WeightsError when the folder's ``config.json`` names a model type not in ``model_types``.
@@ -56,14 +59,18 @@ def load_hf_folder(path, repo_id: str, model_types: Sequence[str], class_name: s
         raise WeightsError(f"{folder} holds a {mt!r} model (config.json model_type) but a {class_name} "
                            f"(model_type {' or '.join(repr(t) for t in model_types)}, e.g. {repo_id}) "
                            f"was expected: check which folder you passed")
-    return cfg, _read_state_dict(folder, repo_id, class_name, allow_pickle), str(folder)
+    return cfg, _read_state_dict(folder, repo_id, class_name, allow_pickle, variant), str(folder)
 
 
-def _read_state_dict(folder: Path, repo_id: str, class_name: str, allow_pickle: bool) -> Dict[str, np.ndarray]:
-    single = folder / "model.safetensors"
+def _read_state_dict(folder: Path, repo_id: str, class_name: str, allow_pickle: bool,
+                     variant: Optional[str] = None) -> Dict[str, np.ndarray]:
+    stem = "model" if not variant else f"model.{variant}"
+    single = folder / f"{stem}.safetensors"
     if single.is_file():
         return load_safetensors(single)
-    index = folder / "model.safetensors.index.json"
+    index = folder / f"{stem}.safetensors.index.json"
+    if variant and not index.is_file():
+        raise MissingWeightsError(f"{folder} has no {stem}.safetensors (nor a sharded index) for variant={variant!r}")
     if index.is_file():
         try:
             shards = sorted(set(json.loads(index.read_text())["weight_map"].values()))

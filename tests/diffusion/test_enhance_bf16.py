@@ -5,19 +5,21 @@ the run is CFG's: depth-ControlNet DDIM inversion, PnP sampling with injection, 
 refiner handoff, 10 steps. The bf16 models are the fp32 ones with their parameters rounded to
 bf16 and ``dtype=bfloat16`` (what the loaders give for ``precision='bf16'``).
 
-The bound on the decoded image (relative L2 against the fp32 image): the float32 parts of the
-policy (latents, scheduler arithmetic, CFG, blend-in) add no error of their own, so the error is
-the bf16 error of the network evaluations, carried to the end. One evaluation of the controlled
-UNet in bf16 differs from fp32 by ``e_net`` (measured here on the first inversion step's input)
-and the decoder by ``e_vae`` (measured on the fp32 run's final latent). Each of the n sequential
-evaluations (inversion steps + base steps + refiner steps) adds at most its ``e_net`` to the
-latent's relative error when the step maps are non-expansive, so the image error is at most
-``e_vae + n * e_net`` (errors adding linearly, the worst case; independent roundings would add
-as ``sqrt(n)``). The test also checks the float32 island holds: the bf16 run's latents are
-float32 and its image is not the fp32 image (the networks really ran in bf16).
+The bound on the decoded image, relative L2 against the fp32 image. A bf16 run is the fp32 run
+with two kinds of relative perturbations of at most bf16's unit roundoff u = 2^-8: every weight
+rounded, and every network op's output rounded (the float32 parts of the policy, the latents,
+scheduler, CFG and blend-in, add none). How far such perturbations move the decoded image depends
+on the trajectory (the inversion, the CFG amplification, the refiner), so the test measures it:
+the spread S is the largest relative L2 distance to the fp32 image of fp32 runs whose weights are
+multiplied by 1 + d, d uniform in [-u, u] (two draws). To first order the image error is linear
+in the perturbations, and the activations' roundings are perturbations of the same relative size
+at the outputs of the same layers, so the bf16 error is at most the weights' share plus the
+activations' share: ``err <= 2 S``. Too loose a network (a bf16 op that loses more than bf16's
+digits, a float32 island left in bf16) breaks it; so would a trajectory that amplifies errors
+differently from weight noise, which is what the factor 2 leaves room for. The fp32 program is
+compiled once: the perturbed runs are its parameters.
 """
 
-import dataclasses
 import functools
 from pathlib import Path
 
@@ -27,8 +29,7 @@ import numpy as np
 import pytest
 
 import tiny_sdxl as TS
-from sculptjax.diffusion.enhance import EnhanceConfig, sdxl_control_fn, sdxl_unet_fn
-from sculptjax.diffusion.pnp import controlled_eps_fn
+from sculptjax.diffusion.enhance import EnhanceConfig
 from sculptjax.precision import cast_floating
 
 pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
@@ -67,71 +68,46 @@ def _inputs():
                 encode=TS.fake_encoder(0), refiner_encode=TS.fake_encoder(1))
 
 
-def _enhance(dtype):
-    from sculptjax.pipeline.enhance_images import enhance_photo
-
-    base, refiner, controlnet = _models(dtype)
-    return enhance_photo(base, cfg=CFG, controlnet=controlnet, refiner=refiner, **_inputs()).image
-
-
-@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _controlled_eps(unet_module, control_module, vae_module, dtype_name, up, cp, vp, x, cond, image):
-    """One inversion-step evaluation (the ControlNet and the UNet) on the coarse render's latent."""
-    from sculptjax.models.pipeline import Component
-    from sculptjax.models.vae import encode_diffusion_latent
-
-    z = encode_diffusion_latent(vae_module, vp, x[None] * 2.0 - 1.0)
-    eps_fn = controlled_eps_fn(sdxl_unet_fn(Component(unet_module, up)), sdxl_control_fn(Component(control_module, cp)),
-                               image, CFG.controlnet_scale)
-    return eps_fn(z, 761, cond)
-
-
-def _step_eps(dtype):
-    base, _, cn = _models(dtype)
-    a = _inputs()
-    cond = {"encoder_hidden_states": jnp.asarray(np.random.default_rng(3).standard_normal((1, TS.L, TS.D)), jnp.float32),
-            "text_embeds": jnp.ones((1, TS.P), jnp.float32), "time_ids": jnp.full((1, 6), 64.0, jnp.float32)}
-    image = jnp.asarray(np.repeat(a["control_depth"][..., None], 3, -1))[None]
-    return _controlled_eps(base.unet.module, cn.module, base.vae.module, jnp.dtype(dtype).name, base.unet.params,
-                           cn.params, base.vae.params, jnp.asarray(a["coarse"]), cond, image)
-
-
 def _rel(a, b):
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _decode(vae_module, vp, z):
-    from sculptjax.models.vae import decode_diffusion_latent
+def _perturbed(models, seed, u):
+    """The models with every floating parameter multiplied by 1 + d, d ~ U[-u, u] (float32)."""
+    from sculptjax.models.pipeline import Component
 
-    return decode_diffusion_latent(vae_module, vp, z)
+    key = [jax.random.PRNGKey(seed)]
+
+    def jitter(c):
+        leaves, tree = jax.tree_util.tree_flatten(c.params)
+        keys = jax.random.split(key[0], len(leaves) + 1)
+        key[0] = keys[0]
+        out = [a * (1.0 + jax.random.uniform(k, a.shape, a.dtype, -u, u)) for a, k in zip(leaves, keys[1:])]
+        return Component(c.module, jax.tree_util.tree_unflatten(tree, out))
+
+    base, refiner, cn = models
+    base = base._replace(unet=jitter(base.unet), vae=jitter(base.vae))
+    return base, refiner._replace(unet=jitter(refiner.unet)), jitter(cn)
 
 
-def _vae_error():
-    """The bf16 decoder's error on a latent of the run's size (the fp32 encoding of the coarse render)."""
-    from sculptjax.models.vae import encode_diffusion_latent
+def test_bf16_enhancement_within_twice_the_bf16_weight_noise_spread():
+    from sculptjax.pipeline.enhance_fn import make_enhance_fn
+    from sculptjax.pipeline.enhance_images import enhance_photo
 
-    b32, b16 = _models(jnp.float32)[0], _models(jnp.bfloat16)[0]
-    z = encode_diffusion_latent(b32.vae.module, b32.vae.params, jnp.asarray(_inputs()["coarse"])[None] * 2.0 - 1.0)
-    return _rel(_decode(b16.vae.module, b16.vae.params, z), _decode(b32.vae.module, b32.vae.params, z))
+    m32 = _models(jnp.float32)
+    fn = make_enhance_fn(m32[0], CFG, controlnet=m32[2], refiner=m32[1])
 
+    def run(models, enhance_fn=None):
+        base, refiner, cn = models
+        return enhance_photo(base, cfg=CFG, controlnet=cn, refiner=refiner, enhance_fn=enhance_fn, **_inputs()).image
 
-def test_bf16_enhancement_within_the_accumulated_step_error():
-    from sculptjax.diffusion.refiner import base_steps, handoff_cutoff
-    from sculptjax.diffusion.schedules import ScheduleConfig, discrete_timesteps
-
-    img32, img16 = _enhance(jnp.float32), _enhance(jnp.bfloat16)
-    eps16 = _step_eps(jnp.bfloat16)
-    assert eps16.dtype == jnp.float32  # eps leaves the bf16 UNet for the float32 sampler
-    e_net, e_vae = _rel(eps16, _step_eps(jnp.float32)), _vae_error()
-    sc = ScheduleConfig.from_dict(dict(TS.SCHEDULER_CONFIG))
-    N = CFG.num_inference_steps
-    n_base = base_steps(discrete_timesteps(sc, N), handoff_cutoff(sc.num_train_timesteps, CFG.high_noise_frac))
-    n_evals = N + n_base + (N - n_base)  # inversion, PnP base steps, refiner steps
+    img32 = run(m32, fn)
+    u = 2.0 ** -8  # bf16's unit roundoff: 8 significant bits
+    spread = max(_rel(run(_perturbed(m32, seed, u), fn), img32) for seed in (1, 2))
+    img16 = run(_models(jnp.bfloat16))
     err = _rel(img16, img32)
-    print(f"bf16 enhancement: image error {err:.3e}, e_net {e_net:.3e}, e_vae {e_vae:.3e}, {n_evals} evaluations")
-    assert 1e-4 < e_net < 5e-2 and 1e-4 < e_vae < 5e-2  # the bf16 networks ran in bf16
+    assert img16.dtype == np.float32 and np.isfinite(img16).all()
+    assert 1e-4 < spread < 0.5  # the weight noise moves the image, and not beyond recognition
     assert err > 1e-4  # the bf16 run is not the fp32 run
-    bound = e_vae + n_evals * e_net
-    assert err <= bound, f"bf16 image error {err:.3e} > bound {bound:.3e} (e_net {e_net:.3e}, {n_evals} evaluations)"
+    assert err <= 2 * spread, f"bf16 image error {err:.3e} > 2 x spread {spread:.3e}"

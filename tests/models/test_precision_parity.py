@@ -2,7 +2,7 @@
 
 For each network a tiny random diffusers / transformers model is saved (``save_pretrained``; the
 UNet also with ``variant="fp16"``, whose fp16 file the fp16 run loads) and loaded through our
-loader in bf16 and in fp16. Both implementations run the same inputs with the same rounded
+loader in bf16 and in fp16 (SAM's fp16 run too reads its ``variant="fp16"`` file). Both implementations run the same inputs with the same rounded
 weights; each is compared with the torch model in float64 (``.double()``) on the same inputs.
 The error is the relative L2 error ||y - y64|| / ||y64||, the largest over a network's outputs;
 ours must be at most ``RATIO`` times torch's own (``.to(torch.bfloat16)`` / ``.half()`` on the
@@ -212,6 +212,7 @@ def sam_case():
 
     d = tempfile.mkdtemp(prefix="parity_sam_")
     ref, _ = tiny_sam_folder(d)
+    copy.deepcopy(ref).half().save_pretrained(d, variant="fp16")
     rng = np.random.default_rng(4)
     inputs = {"pixels": rng.standard_normal((1, 64, 64, 3)).astype(np.float32),
               "points": np.array([[[20.0, 41.0], [50.0, 12.0]]], np.float32), "labels": np.array([[1, 0]], np.int32)}
@@ -222,7 +223,7 @@ def sam_case():
         return {"masks": _np(out.pred_masks[0]), "iou": _np(out.iou_scores[0])}
 
     def ours(name):
-        sam = load_sam(d, dtype=name)
+        sam = load_sam(d, dtype=name, variant="fp16" if name == "fp16" else None)
         dt = DTYPES[name][0]
 
         def run(p, a):  # as embed_image and predict_masks run it

@@ -59,19 +59,20 @@ def _template(module: SamModel, cfg: SamConfig):
     return jax.eval_shape(lambda k, *a: module.init(k, *a), jax.random.PRNGKey(0), *args)["params"]
 
 
-def load_sam(path="facebook/sam-vit-base", *, dtype=jnp.float32, allow_pickle: bool = False) -> Sam:
+def load_sam(path="facebook/sam-vit-base", *, dtype=jnp.float32, allow_pickle: bool = False,
+             variant: Optional[str] = None) -> Sam:
     """Load a transformers ``SamModel`` folder (or cached repo id) -> :class:`Sam`, params in ``dtype``
     (a dtype or a ``sculptjax.precision`` name / ``Precision``: its ``param_dtype``). The image
     encoder computes in that dtype (``embed_image`` casts the pixels to it); the prompt encoder
-    and the mask decoder promote to float32 with the float32 prompts.
+    and the mask decoder run in float32 (``predict_masks`` widens their weights).
 
     Raises MissingWeightsError (nothing there: shows the expected layout and the repo id),
     WeightsError (another model type, or keys that do not fit, named) or ConfigError (a config
     whose sizes disagree). ``allow_pickle``: also read ``pytorch_model.bin`` when there is no
-    safetensors file.
+    safetensors file; ``variant='fp16'`` reads ``model.fp16.safetensors``.
     """
     cfg_dict, sd, where = load_hf_folder(path, "facebook/sam-vit-base", ("sam",), "SamModel",
-                                         allow_pickle=allow_pickle)
+                                         allow_pickle=allow_pickle, variant=variant)
     cfg = SamConfig.from_dict(cfg_dict)
     module = SamModel(cfg)
     dtype = param_dtype_of(dtype)
