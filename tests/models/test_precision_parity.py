@@ -1,9 +1,10 @@
 """bf16 / fp16 parity with the reference libraries, network by network.
 
 For each network a tiny random diffusers / transformers model is saved (``save_pretrained``; the
-UNet also with ``variant="fp16"``, whose fp16 file the fp16 run loads) and loaded through our
-loader in bf16 and in fp16 (SAM's fp16 run too reads its ``variant="fp16"`` file). Both implementations run the same inputs with the same rounded
-weights; each is compared with the torch model in float64 (``.double()``) on the same inputs.
+UNet and SAM also with ``variant="fp16"``, whose fp16 file their fp16 run loads) and loaded
+through our loader in bf16 and in fp16. Both implementations run the same inputs with the same
+rounded weights; each is compared with the torch model in float64 (``.double()``) on the same
+inputs.
 The error is the relative L2 error ||y - y64|| / ||y64||, the largest over a network's outputs;
 ours must be at most ``RATIO`` times torch's own (``.to(torch.bfloat16)`` / ``.half()`` on the
 CPU, which runs every op of these networks in both dtypes).
