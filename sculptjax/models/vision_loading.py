@@ -35,7 +35,8 @@ def expected_layout(repo_id: str, class_name: str) -> str:
 
 
 def load_hf_folder(path, repo_id: str, model_types: Sequence[str], class_name: str, *,
-                   allow_pickle: bool = False, variant: Optional[str] = None) -> Tuple[dict, Dict[str, np.ndarray], str]:
+                   allow_pickle: bool = False,
+                   variant: Optional[str] = None) -> Tuple[dict, Dict[str, np.ndarray], str]:
     """Resolve ``path`` (folder or cached repo id) -> ``(config dict, state dict, folder name)``.
 
     ``variant`` ('fp16', ...) reads ``model.<variant>.safetensors`` (or its sharded index), as

@@ -90,7 +90,8 @@ class EnhanceCache:
         return self._weights[key]
 
     def enhance_fn(self, found: Dict[str, Path], cfg, devices=None, precision="fp32"):
-        """The ``EnhanceFn`` of the models in ``found`` (in ``precision``) for ``cfg`` (an EnhanceConfig) on ``devices``."""
+        """The ``EnhanceFn`` of the models in ``found`` (loaded in ``precision``) for ``cfg`` (an
+        EnhanceConfig) on ``devices``."""
         import json
 
         from sculptjax.pipeline.enhance_fn import make_enhance_fn, program_settings

@@ -120,3 +120,26 @@ def test_wrong_folders(folder, tmp_path):
     (tmp_path / "unet" / "config.json").write_text(json.dumps({"in_channels": 4}))
     with pytest.raises(WeightsError, match="in_channels=4"):
         check_zero123_folder(tmp_path)
+
+
+def test_bf16_guidance_near_fp32_with_float32_gradients(folder, rng):
+    """precision='bf16': the UNet, CLIP and VAE in bf16; eps, the SDS loss and the gradient that
+    reaches the field's images stay float32, within bf16's few digits of the fp32 guidance."""
+    root = folder[0]
+    img = rng.uniform(0, 1, (48, 48, 3)).astype(np.float32)
+    mask = np.zeros((48, 48), np.float32); mask[8:40, 12:36] = 1
+    kw = dict(elevation=5.0, azimuth=10.0, distance=3.8, guidance_scale=3.0, sds=SDSConfig(resolution=32))
+    g32 = load_zero123_guidance(root, img, mask, **kw)
+    g16 = load_zero123_guidance(root, img, mask, precision="bf16", **kw)
+    assert g16.unet.dtype == jnp.bfloat16 and g16.vae.dtype == jnp.bfloat16
+    assert g16.clip_embed.dtype == g16.cond_latent.dtype == jnp.float32
+    views = ViewBatch(jnp.array([30.0, -5.0]), jnp.array([100.0, -60.0]), jnp.array([3.8, 4.2]))
+    x_t = jnp.asarray(rng.standard_normal((2, 8, 8, 4)), jnp.float32)
+    t = jnp.array([300, 720], jnp.int32)
+    e32, e16 = np.asarray(_eps(g32, x_t, t, views)), _eps(g16, x_t, t, views)
+    assert e16.dtype == jnp.float32
+    rel = np.linalg.norm(np.asarray(e16) - e32) / np.linalg.norm(e32)
+    assert 1e-4 < rel < 5e-2  # bf16 ran, with bf16's ~3 significant digits
+    images = jnp.asarray(rng.uniform(0, 1, (2, 16, 16, 3)), jnp.float32)
+    loss, grad = _sds_value_and_grad(g16, images, views)
+    assert grad.dtype == jnp.float32 and np.isfinite(float(loss)) and float(jnp.abs(grad).max()) > 0
