@@ -32,7 +32,7 @@ from jaxtyping import Array, Int
 
 from sculptjax.errors import ConfigError, MissingWeightsError
 from sculptjax.io.config_json import read_config_json
-from sculptjax.models.layers import activation
+from sculptjax.models.layers import LayerNorm, activation
 
 __all__ = ["CLIPTextConfig", "CLIPTextEncoder", "CLIPTextOutput", "load_text_encoder", "read_clip_text_config",
            "clip_text_forward"]
@@ -139,8 +139,7 @@ class _Layer(nn.Module):
 
     @nn.compact
     def __call__(self, x, bias):
-        ln = lambda name: nn.LayerNorm(self.cfg.layer_norm_eps, dtype=self.dtype, use_fast_variance=False,
-                                           name=name)  # noqa: E731
+        ln = lambda name: LayerNorm(self.cfg.layer_norm_eps, dtype=self.dtype, name=name)  # noqa: E731
         x = x + _Attention(self.cfg, self.dtype, name="self_attn")(ln("layer_norm1")(x), bias)
         return x + _MLP(self.cfg, self.dtype, name="mlp")(ln("layer_norm2")(x))
 
@@ -184,8 +183,7 @@ class _TextTransformer(nn.Module):
         bias = jnp.where(causal, jnp.float32(0.0), neg)
         h = _Embeddings(self.cfg, self.dtype, name="embeddings")(ids)
         hs = _Encoder(self.cfg, self.dtype, name="encoder")(h, bias)
-        last = nn.LayerNorm(self.cfg.layer_norm_eps, dtype=self.dtype, use_fast_variance=False,
-                            name="final_layer_norm")(hs[-1])
+        last = LayerNorm(self.cfg.layer_norm_eps, dtype=self.dtype, name="final_layer_norm")(hs[-1])
         if self.cfg.eos_token_id == 2:
             pos = jnp.argmax(ids, axis=-1)
         else:

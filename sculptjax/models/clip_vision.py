@@ -23,6 +23,7 @@ from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
 from sculptjax.models.attention import scaled_dot_product_attention
+from sculptjax.models.layers import LayerNorm
 from sculptjax.models.vit import DenseParams, activation, fused_dense, interpolate_pos_embed
 
 __all__ = ["CLIPVisionConfig", "CLIPVisionModelWithProjection", "load_clip_vision"]
@@ -86,9 +87,9 @@ class CLIPEncoderLayer(nn.Module):
     def __call__(self, x: Float[Array, "B T D"]) -> Float[Array, "B T D"]:
         eps = self.cfg.layer_norm_eps
         x = x + _CLIPAttention(self.cfg, name="self_attn")(
-            nn.LayerNorm(epsilon=eps, use_fast_variance=False, name="layer_norm1")(x))
+            LayerNorm(eps, dtype=None, name="layer_norm1")(x))
         return x + _CLIPMLP(self.cfg, name="mlp")(
-            nn.LayerNorm(epsilon=eps, use_fast_variance=False, name="layer_norm2")(x))
+            LayerNorm(eps, dtype=None, name="layer_norm2")(x))
 
 
 class _CLIPEmbeddings(nn.Module):
@@ -126,9 +127,9 @@ class _CLIPVisionTransformer(nn.Module):
     def __call__(self, pixels):
         eps = self.cfg.layer_norm_eps
         x = _CLIPEmbeddings(self.cfg, name="embeddings")(pixels)
-        x = nn.LayerNorm(epsilon=eps, use_fast_variance=False, name="pre_layrnorm")(x)
+        x = LayerNorm(eps, dtype=None, name="pre_layrnorm")(x)
         x = _CLIPEncoder(self.cfg, name="encoder")(x)
-        pooled = nn.LayerNorm(epsilon=eps, use_fast_variance=False, name="post_layernorm")(x[:, 0])
+        pooled = LayerNorm(eps, dtype=None, name="post_layernorm")(x[:, 0])
         return x, pooled
 
 

@@ -30,6 +30,7 @@ from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError, InputError
 from sculptjax.models.bit import BitBackbone, BitConfig
+from sculptjax.models.layers import LayerNorm
 from sculptjax.models.vit import ViTConfig, ViTEncoder, activation, interpolate_pos_embed, resize_torch
 
 __all__ = ["DPTConfig", "DPTForDepthEstimation", "load_midas"]
@@ -195,7 +196,7 @@ class _DPTModel(nn.Module):
         x, residual_maps = emb_cls(c, name="embeddings")(pixels)
         outs = ViTEncoder(c.vit(), name="encoder")(x)
         # DPTModel's final LayerNorm feeds only the pooled output, not the depth neck.
-        nn.LayerNorm(epsilon=c.layer_norm_eps, use_fast_variance=False, name="layernorm")(outs[-1][:, :1])
+        LayerNorm(c.layer_norm_eps, dtype=None, name="layernorm")(outs[-1][:, :1])
         if c.is_hybrid:
             return list(residual_maps) + [outs[i] for i in c.backbone_out_indices[2:]]
         return [outs[i] for i in c.backbone_out_indices]

@@ -69,11 +69,14 @@ class GroupNorm(nn.Module):
 
 
 class LayerNorm(nn.Module):
-    """``torch.nn.LayerNorm(C, eps)`` over the last axis; statistics in float32. Params ``scale``, ``bias``."""
+    """``torch.nn.LayerNorm(C, eps)`` over the last axis; statistics and the affine map in float32,
+    the output in ``dtype`` (None: the input's). Params ``scale``, ``bias``. (flax's LayerNorm
+    reduces in float32 too, but mixes its float32 statistics with reduced-precision parameters
+    implicitly, which strict dtype promotion refuses.)"""
 
     epsilon: float = 1e-5
     use_affine: bool = True
-    dtype: jnp.dtype = jnp.float32
+    dtype: Optional[jnp.dtype] = jnp.float32
 
     @nn.compact
     def __call__(self, x: Float[Array, "... C"]) -> Float[Array, "... C"]:
@@ -85,7 +88,7 @@ class LayerNorm(nn.Module):
             c = x.shape[-1]
             y = y * self.param("scale", nn.initializers.ones, (c,), jnp.float32).astype(jnp.float32)
             y = y + self.param("bias", nn.initializers.zeros, (c,), jnp.float32).astype(jnp.float32)
-        return y.astype(self.dtype)
+        return y.astype(x.dtype if self.dtype is None else self.dtype)
 
 
 def gelu_erf(x: Array) -> Array:

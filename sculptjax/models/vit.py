@@ -27,7 +27,7 @@ from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
 from sculptjax.models.attention import scaled_dot_product_attention
-from sculptjax.models.layers import gelu_erf
+from sculptjax.models.layers import LayerNorm, gelu_erf
 
 __all__ = [
     "ViTConfig",
@@ -221,9 +221,9 @@ class ViTLayer(nn.Module):
     @nn.compact
     def __call__(self, x: Float[Array, "B T D"]) -> Float[Array, "B T D"]:
         c = self.cfg
-        h = nn.LayerNorm(epsilon=c.layer_norm_eps, use_fast_variance=False, name="layernorm_before")(x)
+        h = LayerNorm(c.layer_norm_eps, dtype=None, name="layernorm_before")(x)
         x = x + _Attention(c, name="attention")(h)
-        h = nn.LayerNorm(epsilon=c.layer_norm_eps, use_fast_variance=False, name="layernorm_after")(x)
+        h = LayerNorm(c.layer_norm_eps, dtype=None, name="layernorm_after")(x)
         h = activation(c.hidden_act)(_Dense(c.intermediate_size, name="intermediate")(h))
         return x + _Dense(c.hidden_size, name="output")(h)
 
@@ -297,7 +297,7 @@ class ViTModel(nn.Module):
     def __call__(self, pixels: Float[Array, "B H W C"], return_all: bool = False):
         x = ViTEmbeddings(self.cfg, name="embeddings")(pixels)
         outs = ViTEncoder(self.cfg, name="encoder")(x)
-        y = nn.LayerNorm(epsilon=self.cfg.layer_norm_eps, use_fast_variance=False, name="layernorm")(outs[-1])
+        y = LayerNorm(self.cfg.layer_norm_eps, dtype=None, name="layernorm")(outs[-1])
         return (y, outs) if return_all else y
 
     def embed(self, params, pixels: Float[Array, "B H W C"]) -> Float[Array, "B D"]:

@@ -21,7 +21,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from sculptjax.models.attention import scaled_dot_product_attention
-from sculptjax.models.layers import conv2d
+from sculptjax.models.layers import LayerNorm, conv2d
 from sculptjax.models.sam.config import SamVisionConfig
 from sculptjax.models.vit import activation, resize_matrix
 
@@ -110,7 +110,7 @@ class SamVisionLayer(nn.Module):
     @nn.compact
     def __call__(self, x: Float[Array, "B g g D"]) -> Float[Array, "B g g D"]:
         c = self.cfg
-        h = nn.LayerNorm(epsilon=c.layer_norm_eps, use_fast_variance=False, name="layer_norm1")(x)
+        h = LayerNorm(c.layer_norm_eps, dtype=None, name="layer_norm1")(x)
         attn = SamVisionAttention(c, self.window, name="attn")
         if self.window > 0:
             win, padded = window_partition(h, self.window)
@@ -118,7 +118,7 @@ class SamVisionLayer(nn.Module):
         else:
             h = attn(h)
         x = x + h
-        h = nn.LayerNorm(epsilon=c.layer_norm_eps, use_fast_variance=False, name="layer_norm2")(x)
+        h = LayerNorm(c.layer_norm_eps, dtype=None, name="layer_norm2")(x)
         return x + _MLP(c.mlp_hidden, c.hidden_size, c.hidden_act, name="mlp")(h)
 
 
@@ -128,10 +128,10 @@ class _Neck(nn.Module):
     @nn.compact
     def __call__(self, x):
         oc = self.cfg.output_channels
-        x = conv2d(oc, 1, use_bias=False, name="conv1")(x)
-        x = nn.LayerNorm(epsilon=1e-6, use_fast_variance=False, name="layer_norm1")(x)
-        x = conv2d(oc, 3, use_bias=False, name="conv2")(x)
-        return nn.LayerNorm(epsilon=1e-6, use_fast_variance=False, name="layer_norm2")(x)
+        x = conv2d(oc, 1, use_bias=False, dtype=x.dtype, name="conv1")(x)
+        x = LayerNorm(1e-6, dtype=None, name="layer_norm1")(x)
+        x = conv2d(oc, 3, use_bias=False, dtype=x.dtype, name="conv2")(x)
+        return LayerNorm(1e-6, dtype=None, name="layer_norm2")(x)
 
 
 class _PatchEmbed(nn.Module):

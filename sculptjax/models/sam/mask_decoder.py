@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from sculptjax.models.attention import scaled_dot_product_attention
-from sculptjax.models.layers import gelu_erf
+from sculptjax.models.layers import LayerNorm, gelu_erf
 from sculptjax.models.sam.config import SamMaskDecoderConfig
 from sculptjax.models.vit import activation
 
@@ -31,7 +31,7 @@ __all__ = ["SamMaskDecoder", "ConvTranspose2x2"]
 
 
 def _ln(name: str, eps: float):
-    return nn.LayerNorm(epsilon=eps, use_fast_variance=False, name=name)
+    return LayerNorm(eps, dtype=None, name=name)
 
 
 class ConvTranspose2x2(nn.Module):

@@ -22,7 +22,7 @@ import flax.linen as nn
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from sculptjax.models.layers import conv2d
+from sculptjax.models.layers import LayerNorm, conv2d
 from sculptjax.models.sam.config import SamPromptEncoderConfig
 from sculptjax.models.vit import activation
 
@@ -60,9 +60,9 @@ class _MaskEmbedding(nn.Module):
         c = self.cfg
         act = activation(c.hidden_act)
         x = conv2d(c.mask_input_channels // 4, 2, stride=2, padding=0, name="conv1")(mask)
-        x = act(nn.LayerNorm(epsilon=c.layer_norm_eps, use_fast_variance=False, name="layer_norm1")(x))
+        x = act(LayerNorm(c.layer_norm_eps, dtype=None, name="layer_norm1")(x))
         x = conv2d(c.mask_input_channels, 2, stride=2, padding=0, name="conv2")(x)
-        x = act(nn.LayerNorm(epsilon=c.layer_norm_eps, use_fast_variance=False, name="layer_norm2")(x))
+        x = act(LayerNorm(c.layer_norm_eps, dtype=None, name="layer_norm2")(x))
         return conv2d(c.hidden_size, 1, name="conv3")(x)
 
 
