@@ -3,6 +3,7 @@
 function."""
 
 from sculptjax.pipeline.config import PipelineConfig
+from sculptjax.pipeline.config import resolve_stage_precisions, stage_precision, stage_precisions
 from sculptjax.pipeline.enhance_fn import TRACED_KNOBS, EnhanceFn, make_enhance_fn, program_settings, run_enhance_fn
 from sculptjax.pipeline.enhance_images import (EnhancedImage, enhance_photo, enhance_photo_grid, image_latent,
                                                prompt_conds)
@@ -28,4 +29,6 @@ __all__ = [
     "PipelineConfig", "STAGES", "SculptResult", "sculpt", "check_sculpt_inputs", "load_pipeline_config",
     "StageResult", "file_digest", "read_stage_log", "run_stage",
     "GROUPED_KEYS", "sculpt_group", "traced_group_key", "sculpt_run",
+    # the precision each network stage runs in (docs/precision.md)
+    "resolve_stage_precisions", "stage_precision", "stage_precisions",
 ]
