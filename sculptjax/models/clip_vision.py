@@ -165,18 +165,21 @@ def _clip_key(key: str) -> Optional[str]:
     return key
 
 
-def load_clip_vision(path="openai/clip-vit-base-patch32", *, dtype=jnp.float32, allow_pickle: bool = False):
+def load_clip_vision(path="openai/clip-vit-base-patch32", *, dtype=jnp.float32, allow_pickle: bool = False,
+                     variant: Optional[str] = None):
     """Load a CLIP vision tower with projection -> ``(CLIPVisionModelWithProjection, params)``.
 
     ``path``: a transformers folder (``clip_vision_model`` or full ``clip``) or a cached repo id.
     ``allow_pickle``: also read a ``pytorch_model.bin`` (torch ``weights_only=True``) when the folder
-    has no safetensors. Raises MissingWeightsError (layout + repo id) or WeightsError (wrong model type,
+    has no safetensors; ``variant='fp16'`` reads ``model.fp16.safetensors``. ``dtype``: a dtype or a
+    precision name. Raises MissingWeightsError (layout + repo id) or WeightsError (wrong model type,
     bad keys).
     """
     from sculptjax.models.vision_loading import convert_state_dict, load_hf_folder
 
     cfg_dict, sd, where = load_hf_folder(path, "openai/clip-vit-base-patch32", ("clip_vision_model", "clip"),
-                                         "CLIPVisionModelWithProjection", allow_pickle=allow_pickle)
+                                         "CLIPVisionModelWithProjection", allow_pickle=allow_pickle,
+                                         variant=variant)
     cfg = CLIPVisionConfig.from_dict(cfg_dict)
     if cfg.hidden_size % cfg.num_attention_heads:
         raise ConfigError(f"{where}: hidden_size {cfg.hidden_size} is not a multiple of "

@@ -331,20 +331,22 @@ class DPTForDepthEstimation(nn.Module):
         return _Head(c, name="head")(feats[c.head_in_index])
 
 
-def load_midas(path="Intel/dpt-hybrid-midas", *, dtype=jnp.float32, allow_pickle: bool = False):
+def load_midas(path="Intel/dpt-hybrid-midas", *, dtype=jnp.float32, allow_pickle: bool = False,
+               variant: Optional[str] = None):
     """Load a transformers DPT depth folder -> ``(DPTForDepthEstimation, params)``.
 
     ``path``: a ``DPTForDepthEstimation`` folder (model_type 'dpt'; DPT-Hybrid ``Intel/dpt-hybrid-midas``
     by default, DPT-Large ``Intel/dpt-large`` also works) or a cached repo id.
     ``allow_pickle``: also read a ``pytorch_model.bin`` (torch ``weights_only=True``) when the folder
-    has no safetensors. Raises MissingWeightsError (layout + repo id) or WeightsError (wrong model type,
+    has no safetensors; ``variant='fp16'`` reads ``model.fp16.safetensors``. ``dtype``: a dtype or a
+    precision name. Raises MissingWeightsError (layout + repo id) or WeightsError (wrong model type,
     bad keys).
     """
     from sculptjax.models.vision_loading import convert_state_dict, load_hf_folder
     from sculptjax.models.vit import vit_key_to_disk
 
     cfg_dict, sd, where = load_hf_folder(path, "Intel/dpt-hybrid-midas", ("dpt",), "DPTForDepthEstimation",
-                                         allow_pickle=allow_pickle)
+                                         allow_pickle=allow_pickle, variant=variant)
     cfg = DPTConfig.from_dict(cfg_dict)
     module = DPTForDepthEstimation(cfg)
 

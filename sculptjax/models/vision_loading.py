@@ -40,7 +40,8 @@ def load_hf_folder(path, repo_id: str, model_types: Sequence[str], class_name: s
     """Resolve ``path`` (folder or cached repo id) -> ``(config dict, state dict, folder name)``.
 
     ``variant`` ('fp16', ...) reads ``model.<variant>.safetensors`` (or its sharded index), as
-    transformers' ``save_pretrained(variant=...)`` writes it.
+    transformers' ``save_pretrained(variant=...)`` writes it; without one, a folder holding only
+    ``model.fp16.safetensors`` is read too.
 
     Raises MissingWeightsError with the expected layout and ``repo_id`` when nothing is there, and
     WeightsError when the folder's ``config.json`` names a model type not in ``model_types``.
@@ -81,6 +82,8 @@ def _read_state_dict(folder: Path, repo_id: str, class_name: str, allow_pickle: 
         for s in shards:
             sd.update(load_safetensors(folder / s))
         return sd
+    if not variant and (folder / "model.fp16.safetensors").is_file():
+        return load_safetensors(folder / "model.fp16.safetensors")  # a folder shipping only fp16 weights
     pickle = folder / "pytorch_model.bin"
     if pickle.is_file():
         if not allow_pickle:

@@ -340,18 +340,20 @@ def vit_key_to_disk(key: str, prefix: str = "") -> Optional[str]:
     return key
 
 
-def load_dino(path="facebook/dino-vits16", *, dtype=jnp.float32, allow_pickle: bool = False):
+def load_dino(path="facebook/dino-vits16", *, dtype=jnp.float32, allow_pickle: bool = False,
+              variant: Optional[str] = None):
     """Load a transformers ViT folder (DINO ViT-S/16 by default) -> ``(ViTModel, params)``.
 
     ``path``: a folder with ``config.json`` (model_type 'vit' or 'dino') and ``model.safetensors``,
     or a repo id found in the local Hugging Face cache. Raises MissingWeightsError (showing the
     expected layout and the repo id) or WeightsError (wrong model type, bad keys). ``allow_pickle``:
-    also read a ``pytorch_model.bin`` (torch ``weights_only=True``) when there is no safetensors file.
+    also read a ``pytorch_model.bin`` (torch ``weights_only=True``) when there is no safetensors file;
+    ``variant='fp16'`` reads ``model.fp16.safetensors``. ``dtype``: a dtype or a precision name.
     """
     from sculptjax.models.vision_loading import load_hf_folder
 
     cfg_dict, sd, where = load_hf_folder(path, "facebook/dino-vits16", ("vit", "dino", "vit_msn"), "ViTModel",
-                                         allow_pickle=allow_pickle)
+                                         allow_pickle=allow_pickle, variant=variant)
     cfg = ViTConfig.from_dict(cfg_dict)
     prefix = "vit." if any(k.startswith("vit.") for k in sd) else ""
     module = ViTModel(cfg)
