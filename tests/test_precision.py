@@ -94,3 +94,24 @@ def test_cli_precision_option(command, capsys):
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices[command]
     opt = next(a for a in sub._actions if "--precision" in a.option_strings)
     assert tuple(opt.choices) == PRECISION_NAMES
+
+
+def test_the_precision_sweep_runs_each_precision_in_its_own_group():
+    from pathlib import Path
+
+    from sculptjax.pipeline.group import traced_group_key
+    from sculptjax.pipeline.sculpt import load_pipeline_config
+    from sculptjax.sweep.spec import load_sweep, override_sets
+
+    spec = load_sweep(Path(__file__).resolve().parents[1] / "configs" / "sweeps" / "precision.yaml")
+    sets = [ov for _, ov, _ in override_sets(spec)]
+    assert sets == [("precision=fp32",), ("precision=bf16",), ("precision=fp16",)]
+    case = {"name": "dog", "image": "dog.png"}
+    keys = set()
+    for ov in sets:
+        cfg = load_pipeline_config(spec.base, [*spec.overrides, *ov])
+        got = stage_precisions(resolve_stage_precisions(cfg, "gpu"))
+        name = ov[0].split("=")[1]
+        assert got == {"mask": name, "reconstruct": name, "inpaint": name, "enhance": name, "evaluate": "fp32"}
+        keys.add(traced_group_key(case, spec.base, [*spec.overrides, *ov]))
+    assert len(keys) == 3 and None not in keys  # never one vmapped call across precisions
