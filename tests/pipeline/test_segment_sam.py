@@ -127,6 +127,23 @@ def test_segment_command(folder, tmp_path, no_cache, capsys):
         assert err.startswith("sculptjax segment: error:") and "\n" not in err
 
 
+def test_segment_command_precision(folder, tmp_path, no_cache):
+    """--precision loads SAM in it and segment.json records it; auto is fp32 on the CPU."""
+    img, _ = _photo()
+    path = tmp_path / "photo.png"
+    Image.fromarray((img * 255).astype(np.uint8)).save(path)
+    recs = {}
+    for p in ("auto", "bf16"):
+        assert main(["segment", str(path), "--weights", str(folder), "--point", "50,25", "--precision", p,
+                     "--out", str(tmp_path / p)]) == 0
+        recs[p] = json.loads((tmp_path / p / "segment.json").read_text())
+    assert recs["auto"]["precision"] == "fp32" and recs["bf16"]["precision"] == "bf16"
+    assert recs["bf16"]["iou"] != recs["auto"]["iou"]  # the encoder really ran in bf16
+    assert abs(recs["bf16"]["iou"] - recs["auto"]["iou"]) < 0.05 * max(1.0, abs(recs["auto"]["iou"]))
+    assert main(["segment", str(path), "--out", str(tmp_path / "c"), "--precision", "bf16"]) == 0
+    assert json.loads((tmp_path / "c" / "segment.json").read_text())["precision"] is None  # no network ran
+
+
 def test_sculpt_mask_stage_records_the_method(folder, tmp_path, no_cache):
     from sculptjax.pipeline.sculpt import load_pipeline_config, sculpt
     from sculptjax.pipeline.stages import read_stage_log
