@@ -2,8 +2,9 @@
 
 In a bf16 / fp16 network the matrix products and convolutions run in that dtype, while every
 exponential (the attention softmax), every sine and cosine (the timestep embedding) and every
-sum and max (normalisation statistics, the softmax's row sums and shifts) runs in float32
-(docs/precision.md). The jaxpr of each network, sub-programs included, must show both.
+sum and max (normalisation statistics, the softmax's row sums and shifts) runs in float32, and
+the attention logits QK^T are reduced-precision products accumulated into float32
+(docs/precision.md). The jaxpr of each network, sub-programs included, must show all three.
 """
 
 import jax
@@ -28,12 +29,19 @@ def _eqns(jaxpr):
                     yield from _eqns(inner)
 
 
+def _floating(vs):
+    return {str(v.aval.dtype) for v in vs
+            if hasattr(getattr(v, "aval", None), "dtype") and jnp.issubdtype(v.aval.dtype, jnp.floating)}
+
+
 def _dtypes_by_primitive(fn, *args):
-    out = {}
+    """{primitive name: floating operand dtypes}, and under "dot_general->" the (operands, result)
+    dtype pairs of the matrix products."""
+    out = {"dot_general->": set()}
     for eqn in _eqns(jax.make_jaxpr(fn)(*args).jaxpr):
-        dts = {str(v.aval.dtype) for v in eqn.invars
-               if hasattr(getattr(v, "aval", None), "dtype") and jnp.issubdtype(v.aval.dtype, jnp.floating)}
-        out.setdefault(eqn.primitive.name, set()).update(dts)
+        out.setdefault(eqn.primitive.name, set()).update(_floating(eqn.invars))
+        if eqn.primitive.name == "dot_general":
+            out["dot_general->"].add((tuple(sorted(_floating(eqn.invars))), tuple(_floating(eqn.outvars))))
     return out
 
 
@@ -96,3 +104,4 @@ def test_statistics_and_softmax_in_float32_products_in_the_precision(network, dt
     assert all(d == {"float32"} for d in islands.values()), islands
     products = set().union(*(seen.get(p, set()) for p in LOW_PRIMITIVES))
     assert low in products, products  # the matrix products really run in the reduced dtype
+    assert ((low,), ("float32",)) in seen["dot_general->"], seen["dot_general->"]  # QK^T into float32
