@@ -11,7 +11,7 @@ import json
 import os
 import struct
 from pathlib import Path
-from typing import Dict
+from typing import Dict, List, Optional, Tuple
 
 import ml_dtypes
 import numpy as np
@@ -19,7 +19,7 @@ import numpy as np
 from sculptjax.errors import MissingWeightsError, WeightsError
 
 __all__ = ["load_safetensors", "save_safetensors", "load_weights", "resolve_model_dir", "hf_cache_dir",
-           "check_finite_weights"]
+           "check_finite_weights", "find_safetensors"]
 
 # Set to 1 to load weights that hold NaN or inf (they are refused by default).
 ALLOW_NONFINITE_ENV = "SCULPTJAX_ALLOW_NONFINITE_WEIGHTS"
@@ -107,6 +107,31 @@ def save_safetensors(path, tensors: Dict[str, np.ndarray], metadata: Dict[str, s
     arrays = {k: np.ascontiguousarray(np.asarray(v)) for k, v in tensors.items()}
     with atomic_path(path) as tmp:
         save_file(arrays, str(tmp), metadata=metadata)
+
+
+def find_safetensors(folder, stem: str, variant: Optional[str] = None) -> Optional[Tuple[List[Path], Path]]:
+    """The safetensors files of ``stem`` (``model``, ``diffusion_pytorch_model``) in ``folder`` ->
+    ``(files, where)``: one file, or the shards of its index (``where``); None when there are none.
+
+    ``variant`` ('fp16') names the files ``save_pretrained(variant=...)`` writes: ``stem.fp16.safetensors``,
+    or shards ``stem.fp16-0000k-of-0000n.safetensors`` listed in ``stem.safetensors.index.fp16.json``
+    (diffusers and transformers put the variant before the index's ``.json``;
+    ``stem.fp16.safetensors.index.json`` is read too). Raises WeightsError for an unreadable index.
+    """
+    folder = Path(folder)
+    single = folder / (f"{stem}.{variant}.safetensors" if variant else f"{stem}.safetensors")
+    if single.is_file():
+        return [single], single
+    names = ([f"{stem}.safetensors.index.{variant}.json", f"{stem}.{variant}.safetensors.index.json"] if variant
+             else [f"{stem}.safetensors.index.json"])
+    for index in (folder / n for n in names):
+        if index.is_file():
+            try:
+                shards = sorted(set(json.loads(index.read_text())["weight_map"].values()))
+            except (ValueError, KeyError, TypeError, AttributeError) as e:
+                raise WeightsError(f"{index} is not a valid safetensors index: {e}") from None
+            return [folder / f for f in shards], index
+    return None
 
 
 def load_weights(path, allow_pickle: bool = False, allow_nonfinite: bool | None = None) -> Dict[str, np.ndarray]:

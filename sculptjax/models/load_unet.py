@@ -7,7 +7,6 @@ repo id in the local Hugging Face cache (offline only). Safetensors only unless
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, Dict, Optional, Tuple
 
@@ -16,7 +15,7 @@ import jax.numpy as jnp
 
 from sculptjax.errors import MissingWeightsError, WeightsError
 from sculptjax.io.config_json import read_config_json
-from sculptjax.io.weights import load_weights, resolve_model_dir
+from sculptjax.io.weights import find_safetensors, load_weights, resolve_model_dir
 from sculptjax.models.convert import torch_to_flax
 from sculptjax.models.unet import UNet2DCondition
 from sculptjax.models.unet_config import UNetConfig
@@ -40,31 +39,29 @@ def find_component_dir(path_or_repo_id, subfolder: str) -> Path:
 
 def read_diffusers_weights(folder: Path, *, variant: Optional[str] = None,
                            allow_pickle: bool = False) -> Tuple[Dict[str, Any], str]:
-    """All tensors of a diffusers component folder (single or sharded safetensors). -> (state, file)."""
+    """All tensors of a diffusers component folder (single or sharded safetensors). -> (state, file).
+
+    ``variant`` ('fp16') reads the files ``save_pretrained(variant=...)`` writes
+    (``sculptjax.io.find_safetensors``); without one, fp16 files are read where they are the only ones.
+    """
     folder = Path(folder)
-    suffix = f".{variant}.safetensors" if variant else ".safetensors"
-    for stem in _NAMES:
-        f = folder / f"{stem}{suffix}"
-        if f.is_file():
-            return load_weights(f), str(f)
-        idx = folder / f"{stem}{suffix}.index.json"
-        if idx.is_file():
-            shards = sorted(set(json.loads(idx.read_text())["weight_map"].values()))
-            sd: Dict[str, Any] = {}
-            for s in shards:
-                sd.update(load_weights(folder / s))
-            return sd, str(idx)
-    if not variant:
-        fp16 = sorted(folder.glob("*.fp16.safetensors"))
-        if fp16:
-            return load_weights(fp16[0]), str(fp16[0])
+    for v in (variant,) if variant else (None, "fp16"):  # a folder shipping only fp16 files is read too
+        for stem in _NAMES:
+            found = find_safetensors(folder, stem, v)
+            if found is not None:
+                files, where = found
+                sd: Dict[str, Any] = {}
+                for f in files:
+                    sd.update(load_weights(f))
+                return sd, str(where)
     pickles = sorted(folder.glob("*.bin")) + sorted(folder.glob("*.ckpt"))
     if pickles:
         if not allow_pickle:
             raise WeightsError(f"{folder} holds only pickle weights ({pickles[0].name}); pickles can run code. "
                                "Convert to safetensors, or pass allow_pickle=True if you trust the file")
         return load_weights(pickles[0], allow_pickle=True), str(pickles[0])
-    raise MissingWeightsError(f"{folder} has no {_NAMES[0]}{suffix} (nor a sharded index)")
+    name = f"{_NAMES[0]}.{variant}.safetensors" if variant else f"{_NAMES[0]}.safetensors"
+    raise MissingWeightsError(f"{folder} has no {name} (nor a sharded index)")
 
 
 def unet_from_config(config: Dict[str, Any] | UNetConfig, dtype=jnp.float32, remat: bool = False) -> UNet2DCondition:

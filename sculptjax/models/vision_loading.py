@@ -8,7 +8,6 @@ given as DINO fails with a clear message instead of a list of missing keys.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Callable, Dict, Optional, Sequence, Tuple
 
@@ -18,7 +17,7 @@ import numpy as np
 
 from sculptjax.errors import MissingWeightsError, WeightsError
 from sculptjax.io.config_json import read_config_json
-from sculptjax.io.weights import load_safetensors, load_weights, resolve_model_dir
+from sculptjax.io.weights import find_safetensors, load_safetensors, load_weights, resolve_model_dir
 from sculptjax.models.convert import torch_to_flax
 
 __all__ = ["load_hf_folder", "convert_state_dict", "expected_layout"]
@@ -66,24 +65,16 @@ def load_hf_folder(path, repo_id: str, model_types: Sequence[str], class_name: s
 
 def _read_state_dict(folder: Path, repo_id: str, class_name: str, allow_pickle: bool,
                      variant: Optional[str] = None) -> Dict[str, np.ndarray]:
-    stem = "model" if not variant else f"model.{variant}"
-    single = folder / f"{stem}.safetensors"
-    if single.is_file():
-        return load_safetensors(single)
-    index = folder / f"{stem}.safetensors.index.json"
-    if variant and not index.is_file():
-        raise MissingWeightsError(f"{folder} has no {stem}.safetensors (nor a sharded index) for variant={variant!r}")
-    if index.is_file():
-        try:
-            shards = sorted(set(json.loads(index.read_text())["weight_map"].values()))
-        except (ValueError, KeyError) as e:
-            raise WeightsError(f"{index} is not a valid safetensors index: {e}") from None
-        sd: Dict[str, np.ndarray] = {}
-        for s in shards:
-            sd.update(load_safetensors(folder / s))
-        return sd
-    if not variant and (folder / "model.fp16.safetensors").is_file():
-        return load_safetensors(folder / "model.fp16.safetensors")  # a folder shipping only fp16 weights
+    for v in (variant,) if variant else (None, "fp16"):  # a folder shipping only fp16 files is read too
+        found = find_safetensors(folder, "model", v)
+        if found is not None:
+            sd: Dict[str, np.ndarray] = {}
+            for f in found[0]:
+                sd.update(load_safetensors(f))
+            return sd
+    if variant:
+        raise MissingWeightsError(f"{folder} has no model.{variant}.safetensors (nor a sharded index) for "
+                                  f"variant={variant!r}")
     pickle = folder / "pytorch_model.bin"
     if pickle.is_file():
         if not allow_pickle:

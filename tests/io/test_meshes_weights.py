@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 import trimesh
@@ -78,3 +80,22 @@ def test_resolve_model_dir(tmp_path, monkeypatch):
     (tmp_path / "hub" / "models--someone--model" / "refs" / "main").write_text("abc")
     assert resolve_model_dir("someone/model", "unet") == snap
     assert resolve_model_dir(str(snap)) == snap
+
+
+def test_find_safetensors_single_shards_variant_and_bad_index(tmp_path):
+    from sculptjax.io import find_safetensors
+
+    w = {"a": np.ones(2, np.float32)}
+    assert find_safetensors(tmp_path, "model") is None
+    save_safetensors(tmp_path / "model.safetensors", w)
+    assert find_safetensors(tmp_path, "model") == ([tmp_path / "model.safetensors"], tmp_path / "model.safetensors")
+    assert find_safetensors(tmp_path, "model", "fp16") is None  # the fp32 file is not the variant
+    shards = ["model.fp16-00002-of-00002.safetensors", "model.fp16-00001-of-00002.safetensors"]
+    for s in shards:
+        save_safetensors(tmp_path / s, w)
+    index = tmp_path / "model.safetensors.index.fp16.json"  # where save_pretrained(variant="fp16") puts it
+    index.write_text(json.dumps({"weight_map": {"a": shards[0], "b": shards[1]}}))
+    assert find_safetensors(tmp_path, "model", "fp16") == ([tmp_path / s for s in sorted(shards)], index)
+    index.write_text("{not json")
+    with pytest.raises(WeightsError, match="index"):
+        find_safetensors(tmp_path, "model", "fp16")

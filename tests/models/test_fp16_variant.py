@@ -1,7 +1,8 @@
 """Every loader reads fp16 weight files (``variant="fp16"``) as well as fp32 ones.
 
 Each tiny reference model is saved in float32 and, beside it, as ``save_pretrained(variant="fp16")``
-of its ``.half()`` copy; a second folder holds only the fp16 files (as some official repos ship).
+of its ``.half()`` copy (one file, or shards); a second folder holds only the fp16 files (as some
+official repos ship).
 Loading in fp16 must give the same bits from all three ways in: the fp32 file rounded once, the
 fp16 variant named, and the fp16-only folder without a variant. Naming a variant the folder lacks
 fails with a message naming it.
@@ -100,7 +101,7 @@ def _fp16_only(both, dest):
     """A copy of folder ``both`` without its fp32 weight files."""
     shutil.copytree(both, dest)
     for f in dest.glob("*.safetensors"):
-        if ".fp16." not in f.name:
+        if ".fp16." not in f.name and ".fp16-" not in f.name:
             f.unlink()
     return dest
 
@@ -131,6 +132,21 @@ def test_fp16_variant_files_load_as_the_fp32_ones_rounded(kind, tmp_path):
     assert not _same_bits(wide, full)
     with pytest.raises(MissingWeightsError, match="bf16"):
         load(both, "fp16", "bf16")
+
+
+@pytest.mark.parametrize("kind", ["vae", "clip_l", "dino"])
+def test_sharded_fp16_variant(kind, tmp_path):
+    """Shards ``stem.fp16-0000k-of-0000n.safetensors`` listed in ``stem.safetensors.index.fp16.json``,
+    as diffusers and transformers write a large fp16 variant, with the variant named or alone."""
+    both = tmp_path / "both"
+    model = BUILDERS[kind](both)
+    copy.deepcopy(model).half().save_pretrained(both, variant="fp16", max_shard_size="4KB")
+    assert list(both.glob("*.safetensors.index.fp16.json")) and len(list(both.glob("*.fp16-*.safetensors"))) > 1
+    only = _fp16_only(both, tmp_path / "fp16_only")
+    load = _load(kind)
+    from_fp32 = load(both, "fp16", None)
+    assert _same_bits(load(both, "fp16", "fp16"), from_fp32)
+    assert _same_bits(load(only, "fp16", None), from_fp32)
 
 
 def test_pipeline_fp16_variant(tmp_path):
