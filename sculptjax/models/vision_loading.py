@@ -8,7 +8,6 @@ given as DINO fails with a clear message instead of a list of missing keys.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Callable, Dict, Optional, Sequence, Tuple
 
@@ -18,7 +17,7 @@ import numpy as np
 
 from sculptjax.errors import MissingWeightsError, WeightsError
 from sculptjax.io.config_json import read_config_json
-from sculptjax.io.weights import load_safetensors, load_weights, resolve_model_dir
+from sculptjax.io.weights import find_safetensors, load_safetensors, load_weights, resolve_model_dir
 from sculptjax.models.convert import torch_to_flax
 
 __all__ = ["load_hf_folder", "convert_state_dict", "expected_layout"]
@@ -35,8 +34,13 @@ def expected_layout(repo_id: str, class_name: str) -> str:
 
 
 def load_hf_folder(path, repo_id: str, model_types: Sequence[str], class_name: str, *,
-                   allow_pickle: bool = False) -> Tuple[dict, Dict[str, np.ndarray], str]:
+                   allow_pickle: bool = False,
+                   variant: Optional[str] = None) -> Tuple[dict, Dict[str, np.ndarray], str]:
     """Resolve ``path`` (folder or cached repo id) -> ``(config dict, state dict, folder name)``.
+
+    ``variant`` ('fp16', ...) reads ``model.<variant>.safetensors`` (or its sharded index), as
+    transformers' ``save_pretrained(variant=...)`` writes it; without one, a folder holding only
+    ``model.fp16.safetensors`` is read too.
 
     Raises MissingWeightsError with the expected layout and ``repo_id`` when nothing is there, and
     WeightsError when the folder's ``config.json`` names a model type not in ``model_types``.
@@ -56,23 +60,21 @@ def load_hf_folder(path, repo_id: str, model_types: Sequence[str], class_name: s
         raise WeightsError(f"{folder} holds a {mt!r} model (config.json model_type) but a {class_name} "
                            f"(model_type {' or '.join(repr(t) for t in model_types)}, e.g. {repo_id}) "
                            f"was expected: check which folder you passed")
-    return cfg, _read_state_dict(folder, repo_id, class_name, allow_pickle), str(folder)
+    return cfg, _read_state_dict(folder, repo_id, class_name, allow_pickle, variant), str(folder)
 
 
-def _read_state_dict(folder: Path, repo_id: str, class_name: str, allow_pickle: bool) -> Dict[str, np.ndarray]:
-    single = folder / "model.safetensors"
-    if single.is_file():
-        return load_safetensors(single)
-    index = folder / "model.safetensors.index.json"
-    if index.is_file():
-        try:
-            shards = sorted(set(json.loads(index.read_text())["weight_map"].values()))
-        except (ValueError, KeyError) as e:
-            raise WeightsError(f"{index} is not a valid safetensors index: {e}") from None
-        sd: Dict[str, np.ndarray] = {}
-        for s in shards:
-            sd.update(load_safetensors(folder / s))
-        return sd
+def _read_state_dict(folder: Path, repo_id: str, class_name: str, allow_pickle: bool,
+                     variant: Optional[str] = None) -> Dict[str, np.ndarray]:
+    for v in (variant,) if variant else (None, "fp16"):  # a folder shipping only fp16 files is read too
+        found = find_safetensors(folder, "model", v)
+        if found is not None:
+            sd: Dict[str, np.ndarray] = {}
+            for f in found[0]:
+                sd.update(load_safetensors(f))
+            return sd
+    if variant:
+        raise MissingWeightsError(f"{folder} has no model.{variant}.safetensors (nor a sharded index) for "
+                                  f"variant={variant!r}")
     pickle = folder / "pytorch_model.bin"
     if pickle.is_file():
         if not allow_pickle:
@@ -87,6 +89,9 @@ def convert_state_dict(module, state_dict, example_shape: Tuple[int, ...], where
                        key_map: Optional[Callable[[str], Optional[str]]] = None,
                        ignore: Sequence[str] = (), dtype=jnp.float32, method=None):
     """Params for ``module`` from a torch state dict, via the strict shared converter."""
+    from sculptjax.precision import param_dtype_of
+
+    dtype = param_dtype_of(dtype)
     x = jax.ShapeDtypeStruct(example_shape, jnp.float32)
     init = (lambda k, a: module.init(k, a, method=method)) if method is not None else module.init
     template = jax.eval_shape(init, jax.random.PRNGKey(0), x)["params"]

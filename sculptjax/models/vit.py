@@ -27,7 +27,7 @@ from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
 from sculptjax.models.attention import scaled_dot_product_attention
-from sculptjax.models.layers import gelu_erf
+from sculptjax.models.layers import LayerNorm, gelu_erf
 
 __all__ = [
     "ViTConfig",
@@ -221,9 +221,9 @@ class ViTLayer(nn.Module):
     @nn.compact
     def __call__(self, x: Float[Array, "B T D"]) -> Float[Array, "B T D"]:
         c = self.cfg
-        h = nn.LayerNorm(epsilon=c.layer_norm_eps, use_fast_variance=False, name="layernorm_before")(x)
+        h = LayerNorm(c.layer_norm_eps, dtype=None, name="layernorm_before")(x)
         x = x + _Attention(c, name="attention")(h)
-        h = nn.LayerNorm(epsilon=c.layer_norm_eps, use_fast_variance=False, name="layernorm_after")(x)
+        h = LayerNorm(c.layer_norm_eps, dtype=None, name="layernorm_after")(x)
         h = activation(c.hidden_act)(_Dense(c.intermediate_size, name="intermediate")(h))
         return x + _Dense(c.hidden_size, name="output")(h)
 
@@ -297,7 +297,7 @@ class ViTModel(nn.Module):
     def __call__(self, pixels: Float[Array, "B H W C"], return_all: bool = False):
         x = ViTEmbeddings(self.cfg, name="embeddings")(pixels)
         outs = ViTEncoder(self.cfg, name="encoder")(x)
-        y = nn.LayerNorm(epsilon=self.cfg.layer_norm_eps, use_fast_variance=False, name="layernorm")(outs[-1])
+        y = LayerNorm(self.cfg.layer_norm_eps, dtype=None, name="layernorm")(outs[-1])
         return (y, outs) if return_all else y
 
     def embed(self, params, pixels: Float[Array, "B H W C"]) -> Float[Array, "B D"]:
@@ -340,18 +340,20 @@ def vit_key_to_disk(key: str, prefix: str = "") -> Optional[str]:
     return key
 
 
-def load_dino(path="facebook/dino-vits16", *, dtype=jnp.float32, allow_pickle: bool = False):
+def load_dino(path="facebook/dino-vits16", *, dtype=jnp.float32, allow_pickle: bool = False,
+              variant: Optional[str] = None):
     """Load a transformers ViT folder (DINO ViT-S/16 by default) -> ``(ViTModel, params)``.
 
     ``path``: a folder with ``config.json`` (model_type 'vit' or 'dino') and ``model.safetensors``,
     or a repo id found in the local Hugging Face cache. Raises MissingWeightsError (showing the
     expected layout and the repo id) or WeightsError (wrong model type, bad keys). ``allow_pickle``:
-    also read a ``pytorch_model.bin`` (torch ``weights_only=True``) when there is no safetensors file.
+    also read a ``pytorch_model.bin`` (torch ``weights_only=True``) when there is no safetensors file;
+    ``variant='fp16'`` reads ``model.fp16.safetensors``. ``dtype``: a dtype or a precision name.
     """
     from sculptjax.models.vision_loading import load_hf_folder
 
     cfg_dict, sd, where = load_hf_folder(path, "facebook/dino-vits16", ("vit", "dino", "vit_msn"), "ViTModel",
-                                         allow_pickle=allow_pickle)
+                                         allow_pickle=allow_pickle, variant=variant)
     cfg = ViTConfig.from_dict(cfg_dict)
     prefix = "vit." if any(k.startswith("vit.") for k in sd) else ""
     module = ViTModel(cfg)
