@@ -9,6 +9,8 @@ from sculptjax.deform.edit_spec import (OPS, EditOp, EditResult, EditSpec, apply
                                         parse_edit_spec, spec_camera)
 from sculptjax.deform.cage import cage_deform, mean_value_coordinates
 from sculptjax.deform.edit_outputs import write_edit_outputs
+from sculptjax.deform.edit_params import EditParams, edit_params
+from sculptjax.deform.edit_fn import EditProgram, build_edit_program, make_edit_fn
 from sculptjax.deform.lattice import ffd, lattice_rest, lattice_weights
 from sculptjax.deform.rigid import (apply_transform, axis_vector, rotation_transform, scale_transform,
                                     surface_centroid, translation_transform)
@@ -30,4 +32,5 @@ __all__ = ["ArapData", "ArapResult", "arap", "arap_energy", "arap_precompute", "
            "lattice_weights", "apply_transform", "axis_vector", "rotation_transform", "scale_transform",
            "surface_centroid", "translation_transform", "MOLDS", "carve", "mold_mesh", "to_manifold",
            "PRIMITIVES", "add_object", "merge_meshes", "primitive_mesh", "OPS", "EditOp", "EditResult",
-           "EditSpec", "apply_edits", "load_edit_spec", "parse_edit_spec", "spec_camera", "write_edit_outputs"]
+           "EditSpec", "apply_edits", "load_edit_spec", "parse_edit_spec", "spec_camera", "write_edit_outputs",
+           "EditParams", "edit_params", "EditProgram", "build_edit_program", "make_edit_fn"]

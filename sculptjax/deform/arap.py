@@ -47,7 +47,7 @@ from sculptjax.errors import InputError, NumericalError
 from sculptjax.geometry.cotangent_laplacian import (EDGE_CORNERS, cotangent_weights, cotangent_weights_numpy,
                                                     laplacian_apply, laplacian_from_weights_scipy)
 
-__all__ = ["ArapData", "ArapResult", "arap", "arap_precompute", "arap_solve", "arap_energy",
+__all__ = ["ArapData", "ArapResult", "arap", "arap_precompute", "arap_solve", "arap_energy", "check_handles",
            "arap_rotations"]
 
 
@@ -151,7 +151,8 @@ class ArapResult(NamedTuple):
     iterations: Int[Array, ""]
 
 
-def _check_handles(handle_ids, num_vertices: int) -> np.ndarray:
+def check_handles(handle_ids, num_vertices: int) -> np.ndarray:
+    """Validated (B,) int32 handle ids: 1-D, integer, in range, distinct, not every vertex."""
     h = np.asarray(handle_ids)
     if h.ndim != 1 or h.size == 0:
         raise InputError(f"handle_ids must be a non-empty 1-D list of vertex indices, got shape {h.shape}")
@@ -178,7 +179,7 @@ def arap_precompute(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"], han
     if not np.all(np.isfinite(v)):
         raise InputError("vertices contain NaN or inf")
     f = validate_faces(faces, v.shape[0])
-    h = _check_handles(handle_ids, v.shape[0])
+    h = check_handles(handle_ids, v.shape[0])
     dtype = jnp.asarray(vertices).dtype if jnp.issubdtype(jnp.asarray(vertices).dtype, jnp.floating) else jnp.float32
     v64 = v.astype(np.float64)
     f64 = f.astype(np.int64)

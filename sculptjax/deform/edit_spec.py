@@ -28,15 +28,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, List, Optional, Tuple
 
-import jax.numpy as jnp
-import numpy as np
 import yaml
 
 from sculptjax.core.camera import Camera
 from sculptjax.core.mesh import Mesh
 from sculptjax.core.scene import SceneObject
 from sculptjax.core.skeleton import Skeleton
-from sculptjax.errors import ConfigError, SculptError
+from sculptjax.errors import ConfigError
 
 __all__ = ["EditOp", "EditSpec", "EditResult", "OPS", "parse_edit_spec", "load_edit_spec", "apply_edits",
            "spec_camera"]
@@ -299,26 +297,8 @@ class EditResult:
 
 def apply_edits(spec: EditSpec, mesh: Mesh, *, skeleton: Optional[Skeleton] = None,
                 camera: Optional[Camera] = None) -> EditResult:
-    """Apply every op of ``spec`` in order to ``mesh`` (and its skeleton, for pose ops)."""
-    from sculptjax.deform import edit_ops
+    """Apply every op of ``spec`` in order to ``mesh`` (and its skeleton, for pose ops): the
+    function of ``make_edit_fn`` at the spec's own numbers, with one log line per op."""
+    from sculptjax.deform.edit_fn import build_edit_program
 
-    state = edit_ops.State([SceneObject(mesh, jnp.eye(4, dtype=jnp.float32), "main")], skeleton,
-                         camera if camera is not None else spec_camera(spec, 64), spec.base_dir)
-    i = 0
-    while i < len(spec.ops):
-        op = spec.ops[i]
-        try:
-            if op.op == "pose":  # consecutive pose ops form one pose (one set of weights)
-                j = i
-                while j < len(spec.ops) and spec.ops[j].op == "pose":
-                    j += 1
-                edit_ops.pose(state, spec.ops[i:j])
-                i = j
-                continue
-            getattr(edit_ops, op.op)(state, op)
-        except ConfigError:
-            raise
-        except SculptError as e:
-            raise op.error(str(e)) from None
-        i += 1
-    return EditResult(tuple(state.objects), state.skeleton, state.log)
+    return build_edit_program(spec, mesh, skeleton=skeleton, camera=camera).reference

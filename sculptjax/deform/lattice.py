@@ -26,13 +26,13 @@ def _check_res(resolution):
     return res
 
 
-def lattice_rest(lo, hi, resolution=(2, 2, 2)) -> Float[Array, "L M N 3"]:
+def lattice_rest(lo, hi, resolution=(2, 2, 2), *, dtype=jnp.float32) -> Float[Array, "L M N 3"]:
     """Control points (l+1, m+1, n+1, 3) of the undeformed lattice over the box [lo, hi]."""
     l, m, n = _check_res(resolution)
-    lo = jnp.asarray(lo, jnp.float32)
-    hi = jnp.asarray(hi, jnp.float32)
-    g = jnp.stack(jnp.meshgrid(jnp.linspace(0, 1, l + 1), jnp.linspace(0, 1, m + 1),
-                               jnp.linspace(0, 1, n + 1), indexing="ij"), -1)
+    lo = jnp.asarray(lo, dtype)
+    hi = jnp.asarray(hi, dtype)
+    g = jnp.stack(jnp.meshgrid(jnp.linspace(0, 1, l + 1, dtype=dtype), jnp.linspace(0, 1, m + 1, dtype=dtype),
+                               jnp.linspace(0, 1, n + 1, dtype=dtype), indexing="ij"), -1)
     return lo + g * (hi - lo)
 
 

@@ -37,47 +37,49 @@ def surface_centroid(vertices: Float[Array, "V 3"], faces: Optional[Int[Array, "
     return jnp.sum(a[:, None] * p.mean(1), 0) / jnp.sum(a)
 
 
-def axis_vector(axis: Union[str, Float[Array, "3"]], camera: Optional[Camera] = None) -> Float[Array, "3"]:
+def axis_vector(axis: Union[str, Float[Array, "3"]], camera: Optional[Camera] = None, *,
+                dtype=jnp.float32) -> Float[Array, "3"]:
     """Unit world-space axis from a name or vector, optionally given in the camera's frame."""
     if isinstance(axis, str):
         key = axis.lower()
         if key not in _NAMED:
             raise InputError(f"axis must be 'x', 'y', 'z' or a 3-vector, got {axis!r}")
-        a = jnp.asarray(_NAMED[key], jnp.float32)
+        a = jnp.asarray(_NAMED[key], dtype)
     else:
-        a = jnp.asarray(axis, jnp.float32)
+        a = jnp.asarray(axis, dtype)
         if a.shape != (3,):
             raise InputError(f"axis must be a 3-vector, got shape {a.shape}")
         if not isinstance(a, jax.core.Tracer) and not np.any(np.asarray(a) != 0):
             raise InputError("axis must be non-zero")
     if camera is not None:
-        a = camera.world_to_camera[:3, :3].T @ a  # camera axis in world coordinates
+        a = camera.world_to_camera[:3, :3].T.astype(dtype) @ a  # camera axis in world coordinates
     return a / jnp.linalg.norm(a)
 
 
-def rotation_transform(axis, degrees, center: Float[Array, "3"], camera: Optional[Camera] = None) -> Float[Array, "4 4"]:
+def rotation_transform(axis, degrees, center: Float[Array, "3"], camera: Optional[Camera] = None, *,
+                       dtype=jnp.float32) -> Float[Array, "4 4"]:
     """4x4 rotation by ``degrees`` (traced is fine) about ``axis`` through ``center``."""
-    R = rotation_about_axis(axis_vector(axis, camera), jnp.asarray(degrees, jnp.float32))
-    c = jnp.asarray(center, jnp.float32)
-    T = jnp.eye(4, dtype=jnp.float32).at[:3, :3].set(R)
+    R = rotation_about_axis(axis_vector(axis, camera, dtype=dtype), jnp.asarray(degrees, dtype))
+    c = jnp.asarray(center, dtype)
+    T = jnp.eye(4, dtype=dtype).at[:3, :3].set(R)
     return T.at[:3, 3].set(c - R @ c)
 
 
-def translation_transform(by: Float[Array, "3"]) -> Float[Array, "4 4"]:
+def translation_transform(by: Float[Array, "3"], *, dtype=jnp.float32) -> Float[Array, "4 4"]:
     """4x4 translation by a world vector."""
-    b = jnp.asarray(by, jnp.float32)
+    b = jnp.asarray(by, dtype)
     if b.shape != (3,):
         raise InputError(f"translation must be a 3-vector, got shape {b.shape}")
-    return jnp.eye(4, dtype=jnp.float32).at[:3, 3].set(b)
+    return jnp.eye(4, dtype=dtype).at[:3, 3].set(b)
 
 
-def scale_transform(factor, center: Float[Array, "3"]) -> Float[Array, "4 4"]:
+def scale_transform(factor, center: Float[Array, "3"], *, dtype=jnp.float32) -> Float[Array, "4 4"]:
     """4x4 scaling about ``center`` by a scalar or per-axis (3,) factor (must be positive)."""
-    f = jnp.broadcast_to(jnp.asarray(factor, jnp.float32), (3,))
+    f = jnp.broadcast_to(jnp.asarray(factor, dtype), (3,))
     if not isinstance(f, jax.core.Tracer) and np.any(np.asarray(f) <= 0):
         raise InputError(f"scale factors must be positive, got {factor}")
-    c = jnp.asarray(center, jnp.float32)
-    return jnp.eye(4, dtype=jnp.float32).at[:3, :3].set(jnp.diag(f)).at[:3, 3].set(c - f * c)
+    c = jnp.asarray(center, dtype)
+    return jnp.eye(4, dtype=dtype).at[:3, :3].set(jnp.diag(f)).at[:3, 3].set(c - f * c)
 
 
 def apply_transform(vertices: Float[Array, "V 3"], T: Float[Array, "4 4"]) -> Float[Array, "V 3"]:
