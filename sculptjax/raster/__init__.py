@@ -22,3 +22,8 @@ __all__ = [
     "render", "render_precompute", "RenderPrecompute", "RenderResult", "RENDER_OUTPUTS", "control_depth_map",
     "uv_clip_positions", "write_render_outputs",
 ]
+from sculptjax.raster.fit_camera import (DEFAULT_OFFSETS, FIT_FIELDS, CameraFit, CameraParams,  # noqa: E402
+                                         camera_params, fit_camera, params_camera, silhouette)
+
+__all__ += ["fit_camera", "CameraFit", "CameraParams", "camera_params", "params_camera", "silhouette",
+            "FIT_FIELDS", "DEFAULT_OFFSETS"]
