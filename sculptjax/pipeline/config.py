@@ -42,8 +42,18 @@ class MaskConfig:
 
 @dataclass
 class RecenterConfig:
+    """enabled, min_area: the official bbox crop-and-scale of the photo for reconstruction.
+    method: how the render is placed in the photo: 'bbox' (the official: the reference camera
+    mapped back through the crop) or 'fit' (that camera refined by ``raster.fit_camera`` to the
+    photo's mask, the reconstructed mesh's silhouette; ``pipeline/recenter.py``); fit_fovy: fit
+    the field of view too; fit_size, fit_steps: the fit's resolution and Adam steps per start."""
+
     enabled: bool = True
     min_area: float = 0.2
+    method: str = "bbox"
+    fit_fovy: bool = False
+    fit_size: int = 128
+    fit_steps: int = 150
 
 
 @dataclass

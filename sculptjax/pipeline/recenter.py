@@ -9,11 +9,18 @@ A reference camera with focal f and principal point c that sees the object in th
 therefore sees it in the original photo with focal ``f / s`` and principal point ``c - t``:
 ``photo_camera`` returns that camera, so the edited object is composited back by camera geometry
 rather than by warping images.
+
+``recenter.method: fit`` goes one step further: ``fit_photo_camera`` starts from that camera and
+refines elevation, azimuth, distance and the principal point (and the field of view with
+``fit_fovy``) so that the reconstructed mesh's silhouette matches the photo's mask
+(``raster.fit_camera``); the coarse render then sits in the photo by geometry, not by the crop's
+bounding box alone.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Tuple
 
 import numpy as np
 from PIL import Image
@@ -21,7 +28,11 @@ from PIL import Image
 from sculptjax.core import Camera
 from sculptjax.errors import InputError
 
-__all__ = ["Recenter", "recenter_params", "apply_recenter", "photo_camera"]
+__all__ = ["Recenter", "recenter_params", "apply_recenter", "photo_camera", "RECENTER_METHODS", "fit_photo_camera",
+           "camera_to_dict", "camera_from_dict"]
+
+RECENTER_METHODS = ("bbox", "fit")
+"""How the render is placed in the photo: the official crop's camera, or that camera fitted."""
 
 
 @dataclass(frozen=True)
@@ -91,3 +102,45 @@ def photo_camera(reference: Camera, rec: Recenter) -> Camera:
     cy = H / 2.0 - rec.shift[1] + (reference.cy - H / 2.0) / rec.scale
     return reference.replace(fx=reference.fx / rec.scale, fy=reference.fy / rec.scale,
                              cx=np.float32(cx), cy=np.float32(cy))
+
+
+def fit_photo_camera(mesh, mask: np.ndarray, init: Camera, *, fit_fovy: bool = False, size: int = 128,
+                     steps: int = 150) -> Tuple[Camera, dict]:
+    """``init`` refined to the photo's (H, W) mask by the mesh's silhouette (``raster.fit_camera``).
+
+    Returns the fitted camera (the photo's size) and a summary: the fitted numbers, the loss, and
+    the silhouette IoU of the initial and the fitted camera at the fitting resolution.
+    """
+    from sculptjax.raster import fit_camera
+
+    fields = ("elevation", "azimuth", "distance", "principal") + (("fovy",) if fit_fovy else ())
+    res = fit_camera(mesh, mask, init, fit=fields, size=size, steps=steps)
+    iou = lambda cam: _silhouette_iou(mesh, np.asarray(mask) > 0.5, cam)
+    summary = {"params": {k: float(v) for k, v in res.params._asdict().items()}, "loss": float(res.loss),
+               "iou_init": iou(init), "iou_fit": iou(res.camera), "start": res.best}
+    return res.camera, summary
+
+
+def _silhouette_iou(mesh, mask: np.ndarray, camera: Camera) -> float:
+    from sculptjax.core import Scene
+    from sculptjax.raster import render
+
+    m = np.asarray(render(Scene.create([mesh], camera), outputs=("mask",)).mask) > 0.5
+    return float((m & mask).sum() / max(1, (m | mask).sum()))
+
+
+def camera_to_dict(camera: Camera) -> dict:
+    """A camera as JSON-ready numbers (view matrix, intrinsics, clip planes, size)."""
+    return {"world_to_camera": np.asarray(camera.world_to_camera).tolist(),
+            **{k: float(getattr(camera, k)) for k in ("fx", "fy", "cx", "cy", "near", "far")},
+            "width": camera.width, "height": camera.height}
+
+
+def camera_from_dict(d: dict) -> Camera:
+    """The inverse of ``camera_to_dict``."""
+    try:
+        return Camera.create(np.asarray(d["world_to_camera"], np.float32), width=int(d["width"]),
+                             height=int(d["height"]), fx=d["fx"], fy=d["fy"], cx=d["cx"], cy=d["cy"],
+                             near=d["near"], far=d["far"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise InputError(f"a camera record needs world_to_camera, fx, fy, cx, cy, near, far, width, height: {e}") from None
