@@ -32,7 +32,8 @@ from sculptjax.pipeline.stages import StageResult, file_digest, run_stage
 
 __all__ = ["STAGES", "SculptResult", "check_sculpt_inputs", "sculpt", "load_pipeline_config"]
 
-STAGES = ("mask", "recenter", "reconstruct", "edit", "inpaint", "render", "enhance", "evaluate")
+STAGES = ("mask", "recenter", "reconstruct", "camera", "edit", "inpaint", "render", "enhance", "evaluate")
+"""The stages in order; ``camera`` runs only with ``recenter.method=fit``."""
 
 
 @dataclass
@@ -42,6 +43,7 @@ class SculptResult:
     stopped: Optional[str] = None  # the message of a stop for missing weights
     metrics: Dict[str, float] = field(default_factory=dict)
     files: Dict[str, str] = field(default_factory=dict)  # the files later stages read (image, mask, coarse, ...)
+    camera: Optional[object] = None  # the Camera the render stage uses (set once the camera is known)
 
 
 def load_pipeline_config(path=None, overrides: Sequence[str] = ()) -> PipelineConfig:
@@ -50,6 +52,10 @@ def load_pipeline_config(path=None, overrides: Sequence[str] = ()) -> PipelineCo
     cfg = load_config(PipelineConfig, path, overrides)
     if cfg.enhance.method not in METHODS:
         raise ConfigError(f"enhance.method={cfg.enhance.method!r} is not one of {list(METHODS)}")
+    from sculptjax.pipeline.recenter import RECENTER_METHODS
+
+    if cfg.recenter.method not in RECENTER_METHODS:
+        raise ConfigError(f"recenter.method={cfg.recenter.method!r} is not one of {list(RECENTER_METHODS)}")
     if cfg.stop_after is not None and cfg.stop_after not in STAGES:
         raise ConfigError(f"stop_after={cfg.stop_after!r} is not one of {list(STAGES)}")
     return cfg
@@ -151,7 +157,23 @@ def _photo_camera(cfg, mask_summary, recenter_summary, given_mesh: bool):
     return photo_camera(ref, rec)
 
 
-def _stage_edit(edit, skeleton, mesh_path):
+def _stage_camera(cfg, init, mesh_path, mask_path):
+    """recenter.method=fit: ``init`` fitted to the photo's mask by the mesh's silhouette."""
+    def fn(d: Path):
+        from sculptjax.io.meshes import load_mesh
+        from sculptjax.pipeline.recenter import camera_to_dict, fit_photo_camera
+
+        r = cfg.recenter
+        cam, summary = fit_photo_camera(load_mesh(mesh_path), load_mask(mask_path), init, fit_fovy=r.fit_fovy,
+                                        size=r.fit_size, steps=r.fit_steps)
+        with atomic_path(d / "camera.json") as tmp:
+            tmp.write_text(json.dumps({"camera": camera_to_dict(cam), **summary}, indent=1))
+        return {"camera": d / "camera.json"}, summary
+    return fn
+
+
+def _stage_edit(edit, skeleton, mesh_path, numbers=()):
+    """numbers: ``edit.ops[i]...=v`` overrides of the spec's numbers (``pipeline/edit_axes.py``)."""
     def fn(d: Path):
         from sculptjax.core import Skeleton
         from sculptjax.deform import apply_edits, load_edit_spec
@@ -159,15 +181,22 @@ def _stage_edit(edit, skeleton, mesh_path):
 
         spec = load_edit_spec(edit)
         sk = Skeleton.load(skeleton) if skeleton is not None else None
-        res = apply_edits(spec, load_mesh(mesh_path), skeleton=sk)
+        if numbers:
+            from sculptjax.pipeline.edit_axes import edited_mesh
+
+            mesh, log = edited_mesh(spec, load_mesh(mesh_path), numbers, skeleton=sk)
+            info = {"ops": len(spec.ops), "numbers": list(numbers)}
+        else:
+            res = apply_edits(spec, load_mesh(mesh_path), skeleton=sk)
+            mesh, log, info = res.mesh, res.log, {"ops": len(spec.ops), "objects": len(res.objects)}
         with atomic_path(d / "edit_log.txt") as tmp:
-            tmp.write_text("\n".join(res.log) + "\n")
-        return {"mesh": save_mesh(res.mesh, d / "edited.glb"), "log": d / "edit_log.txt"}, \
-            {"ops": len(spec.ops), "objects": len(res.objects)}
+            tmp.write_text("\n".join(log) + "\n")
+        return {"mesh": save_mesh(mesh, d / "edited.glb"), "log": d / "edit_log.txt"}, info
     return fn
 
 
-def _stage_render(cfg, camera, mesh_path, bg_path):
+def _stage_render(cfg, camera, mesh_path, bg_path, given=None):
+    """given: this render, computed by the caller (a vmapped grid of edit numbers, ``pipeline.group``)."""
     def fn(d: Path):
         import jax.numpy as jnp
 
@@ -176,9 +205,12 @@ def _stage_render(cfg, camera, mesh_path, bg_path):
         from sculptjax.raster import render, write_render_outputs
 
         bg, _ = load_image(bg_path)
-        mesh = load_mesh(mesh_path)
-        scene = Scene.create([SceneObject(mesh, jnp.eye(4, dtype=jnp.float32), "edited")], camera)
-        res = render(scene, shading=cfg.render.shading)
+        if given is not None:
+            res = given
+        else:
+            mesh = load_mesh(mesh_path)
+            scene = Scene.create([SceneObject(mesh, jnp.eye(4, dtype=jnp.float32), "edited")], camera)
+            res = render(scene, shading=cfg.render.shading)
         files = write_render_outputs(res, d)
         a = np.asarray(res.mask)[..., None]
         coarse = np.asarray(res.rgb) * a + bg * (1 - a)
@@ -246,7 +278,8 @@ def check_sculpt_inputs(image, edit, *, mask=None, mesh=None, skeleton=None, bac
 
 def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=None, mesh=None,
            skeleton=None, background=None, category: str = "", console: Console | None = None,
-           enhanced: Optional[np.ndarray] = None, enhance_cache=None) -> SculptResult:
+           enhanced: Optional[np.ndarray] = None, enhance_cache=None, edit_numbers: Sequence[str] = (),
+           rendered=None) -> SculptResult:
     """Run the pipeline on one photo into ``run_dir``; cached stages are skipped.
 
     ``enhanced`` (H, W, 3), when given, is what the enhance stage writes instead of running the
@@ -254,11 +287,19 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
     (``pipeline.group``); it must be what ``cfg`` would produce, as the stage's hash says so.
     ``enhance_cache`` (an ``EnhanceCache``), when given, keeps the enhancement's loaded models and
     compiled program for the caller's next runs (another tau, photo or seed: no reload, no recompile).
+    ``edit_numbers``: ``edit.ops[i]...=v`` overrides of the edit spec's numbers
+    (``pipeline/edit_axes.py``); ``rendered``, when given, is the render stage's RenderResult,
+    computed by the caller for this run's edit (``pipeline.group``: one vmapped call for a grid).
     Raises MissingWeightsError when a stage's weights are missing (after writing what was done).
     """
     console = console or Console(stderr=True)
     check_sculpt_inputs(image, edit, mask=mask, mesh=mesh, skeleton=skeleton, background=background,
                         category=category)
+    if edit_numbers:
+        from sculptjax.deform import load_edit_spec
+        from sculptjax.pipeline import edit_axes
+
+        edit_axes.edit_numbers(load_edit_spec(edit), edit_numbers)  # a bad path fails before any stage
     run_dir = ensure_writable_dir(run_dir)
     console.print(f"sculpt -> {run_dir}")
     case, out = {"class": class_name, "category": category}, SculptResult(Path(run_dir))
@@ -279,7 +320,8 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
         files.update(m.files)
         if done("mask"):
             return out
-        rc = stage("recenter", {"up": m.digest, "cfg": c["recenter"]}, _stage_recenter(cfg, m.files))
+        crop = {k: c["recenter"][k] for k in ("enabled", "min_area")}  # the crop alone: method=fit reuses it
+        rc = stage("recenter", {"up": m.digest, "cfg": crop}, _stage_recenter(cfg, m.files))
         if done("recenter"):
             return out
         rec = stage("reconstruct", {"up": rc.digest, "mesh": file_digest(mesh) if mesh else None,
@@ -287,9 +329,23 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
                     _stage_reconstruct(cfg, str(mesh) if mesh else None, rc.files))
         if done("reconstruct"):
             return out
-        ed = stage("edit", {"mesh": file_digest(rec.files["mesh"]), "edit": file_digest(edit),
-                            "skeleton": file_digest(skeleton) if skeleton else None},
-                   _stage_edit(edit, skeleton, rec.files["mesh"]))
+        cam = _photo_camera(cfg, m.summary, rc.summary, mesh is not None)
+        fitted = None
+        if cfg.recenter.method == "fit":
+            fitted = stage("camera", {"mesh": file_digest(rec.files["mesh"]), "up": rc.digest, "photo": m.digest,
+                                      "cfg": c["recenter"], "render": c["render"]},
+                           _stage_camera(cfg, cam, rec.files["mesh"], m.files["mask"]))
+            from sculptjax.pipeline.recenter import camera_from_dict
+
+            cam = camera_from_dict(json.loads(Path(fitted.files["camera"]).read_text())["camera"])
+        out.camera = cam
+        if done("camera"):
+            return out
+        ed_in = {"mesh": file_digest(rec.files["mesh"]), "edit": file_digest(edit),
+                 "skeleton": file_digest(skeleton) if skeleton else None}
+        if edit_numbers:
+            ed_in["numbers"] = list(edit_numbers)
+        ed = stage("edit", ed_in, _stage_edit(edit, skeleton, rec.files["mesh"], tuple(edit_numbers)))
         if done("edit"):
             return out
         fill, fill_dir = ("given", None) if background else inpaint_method(cfg)  # stop before missing weights
@@ -299,9 +355,10 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
         files.update(inp.files)
         if done("inpaint"):
             return out
-        cam = _photo_camera(cfg, m.summary, rc.summary, mesh is not None)
-        rd = stage("render", {"mesh": file_digest(ed.files["mesh"]), "bg": inp.digest, "up": rc.digest,
-                              "cfg": c["render"]}, _stage_render(cfg, cam, ed.files["mesh"], inp.files["background"]))
+        rd_in = {"mesh": file_digest(ed.files["mesh"]), "bg": inp.digest, "up": rc.digest, "cfg": c["render"]}
+        if fitted is not None:
+            rd_in["camera"] = fitted.digest
+        rd = stage("render", rd_in, _stage_render(cfg, cam, ed.files["mesh"], inp.files["background"], rendered))
         files.update({k: v for k, v in rd.files.items() if k != "mask"})
         files["render_mask"] = rd.files["mask"]
         if done("render"):
