@@ -104,7 +104,8 @@ def edit_numbers(spec, overrides: Sequence[str], *, dtype=jnp.float32):
         i, steps, value = parse_edit_override(o)
         if i >= len(params) or not params[i]:
             what = "it has no op" if i >= len(params) else f"op {i} ({spec.ops[i].op}) has no traced numbers"
-            raise ConfigError(f"edit override {o!r}: {what}; settable: {', '.join(edit_number_paths(params)) or 'none'}")
+            paths = ", ".join(edit_number_paths(params)) or "none"
+            raise ConfigError(f"edit override {o!r}: {what}; settable: {paths}")
         try:
             params = params[:i] + (_set(params[i], steps, value, o, f"edit.ops[{i}]"),) + params[i + 1:]
         except ConfigError as e:

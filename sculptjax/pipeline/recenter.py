@@ -143,4 +143,5 @@ def camera_from_dict(d: dict) -> Camera:
                              height=int(d["height"]), fx=d["fx"], fy=d["fy"], cx=d["cx"], cy=d["cy"],
                              near=d["near"], far=d["far"])
     except (KeyError, TypeError, ValueError) as e:
-        raise InputError(f"a camera record needs world_to_camera, fx, fy, cx, cy, near, far, width, height: {e}") from None
+        raise InputError("a camera record needs world_to_camera, fx, fy, cx, cy, near, far, width and height: "
+                         f"{e}") from None

@@ -5,7 +5,8 @@ The camera is the one of docs/architecture.md, looking at the origin with +z up:
     position = d (cos e cos a, cos e sin a, sin e),  fy = fx = h / (2 tan(fovy / 2)),  (cx, cy).
 The six numbers are optimised as u in R^6 about the start x0:
     e = e0 + 10 u0 (deg),  a = a0 + 10 u1 (deg),  d = d0 exp(0.1 u2),
-    tan(fovy / 2) = tan(fovy0 / 2) exp(0.1 (u3 - u2)) (fovy0 when it is not fitted),  cx = cx0 + 0.05 w u4,  cy = cy0 + 0.05 h u5,
+    tan(fovy / 2) = tan(fovy0 / 2) exp(0.1 (u3 - u2)) (fovy0 when it is not fitted),
+    cx = cx0 + 0.05 w u4,  cy = cy0 + 0.05 h u5,
 so that one Adam learning rate moves each by a comparable image change. u2 alone is a dolly zoom
 (the image scale f / d stays), u3 alone a zoom: the narrow valley of the silhouette loss along
 f / d = const, where distance and field of view trade against each other, lies along an axis. The silhouette s is the
@@ -238,7 +239,8 @@ def fit_camera(mesh: Mesh, mask: Float[Array, "H W"], init: Union[Camera, Camera
                                               near=near, far=far))(jnp.asarray(x0s))
     pre = render_precompute(scene, starts, headroom=1.5)
     u, final, hist = _fit_starts(scene, pre.faces, pre.topology, target, jnp.asarray(x0s), jnp.asarray(free),
-                                 jnp.float32(lr), jnp.float32(blur), jnp.float32(blur_min), near, far, steps=int(steps), plan=pre.plan)
+                                 jnp.float32(lr), jnp.float32(blur), jnp.float32(blur_min), near, far,
+                                 steps=int(steps), plan=pre.plan)
     best = int(np.argmin(np.asarray(final)))
     p = _unpack(u[best] * free, jnp.asarray(x0s[best]), h, w, free)
     p = p._replace(cx=p.cx / scale[0], cy=p.cy / scale[1])

@@ -49,7 +49,6 @@ def test_camera_stage_recovers_the_photo_camera(fitted_run):
     assert res.stages["camera"].ran
     rec = json.loads((run / "camera" / "camera.json").read_text())
     p = rec["params"]
-    print(rec)
     # at 64 px and 80 steps, coarser than tests/raster/test_fit_camera.py: a small tilt of this
     # near-symmetric creature and a vertical shift of the principal point look alike
     assert abs(p["azimuth"] - float(PHOTO.azimuth)) < 1.0 and abs(p["elevation"] - float(PHOTO.elevation)) < 2.0
