@@ -5,7 +5,7 @@ an ARAP drag of the top of the head (feet fixed) and a turntable rotation. Its n
 them, are what ``deform.edit_params`` exposes as traced: the shoulder's angle about the viewing
 axis, the drag's offset ``by`` (x, y, z) and the rotation's degrees. The target is the render of
 ``make_edit_fn(spec)(true numbers)`` from the reference camera (albedo, analytic silhouette
-antialiasing); the fit starts from the identity edit (all five zero) and runs Adam on
+antialiasing); the fit starts near the identity edit (``START``) and runs Adam on
 
     L = mean((G_s x - G_s y)^2) + mean((x - y)^2) + w mean(mask(x) * D(y))
 
@@ -59,6 +59,9 @@ NUMBERS = (("pose left_shoulder rotate_deg[0] (deg)", 0, "rotate_deg", 0, 10.0),
            ("drag by[1] (y, sideways)", 1, "by", 1, 0.05),
            ("drag by[2] (z, up)", 1, "by", 2, 0.05),
            ("rotate degrees (about z)", 2, "degrees", None, 10.0))
+START = (0.0, 0.0, 0.03, 0.0, 0.0)
+"""The fit's start: no pose, no rotation, a small sideways drag (the ARAP adjoint's GMRES
+stagnated from the rest shape itself, where the drag is the identity)."""
 SNAPSHOTS = (0, 10, 30, 75)
 
 
@@ -110,7 +113,7 @@ def make_problem(size: int, faces: int = 2000):
     cam = reference_camera(size)
     bg = jnp.full((size, size, 3), 0.5, jnp.float32)
     eye = jnp.eye(4, dtype=jnp.float32)
-    zero = _with_numbers(truth, jnp.zeros(len(NUMBERS), jnp.float32))
+    zero = _with_numbers(truth, jnp.asarray(START, jnp.float32))
     scene_of = lambda params: Scene.create([SceneObject(program.mesh(params), eye, "creature")], cam, background=bg)
     pre = render_precompute(scene_of(truth), cam, headroom=1.5)
     pre = pre._replace(plan=pre.plan.merge(render_precompute(scene_of(zero), cam, headroom=1.5).plan))
@@ -158,7 +161,7 @@ def fit(steps: int = 150, size: int = 96, lr: float = 0.08, outside_weight: floa
             upd, state = opt.update(g, state, u)
         return optax.apply_updates(u, upd), state, loss, rgb  # rgb: the render at u, before the update
     sigmas = np.concatenate([np.linspace(6.0, 0.0, max(1, int(0.7 * steps))), np.zeros(steps)])[:steps]
-    u = jnp.zeros(len(NUMBERS), jnp.float32)
+    u = jnp.asarray(START, jnp.float32) / scale
     state, losses, snaps, path = opt.init(u), [], {}, []
     t0 = time.perf_counter()
     for k in range(steps):
@@ -173,7 +176,7 @@ def fit(steps: int = 150, size: int = 96, lr: float = 0.08, outside_weight: floa
                   f"{time.perf_counter() - t0:.0f} s", flush=True)
     snaps[steps] = np.asarray(step(u, state, jnp.float32(0.0))[3])  # the final render (its update unused)
     seconds = time.perf_counter() - t0
-    return {"true": np.asarray(true), "start": np.zeros(len(NUMBERS)), "fitted": np.asarray(u * scale),
+    return {"true": np.asarray(true), "start": np.asarray(START), "fitted": np.asarray(u * scale),
             "loss": losses, "path": path, "snapshots": snaps, "target": np.asarray(t_rgb), "seconds": seconds,
             "steps": steps, "size": size, "faces": faces}
 
