@@ -3,6 +3,7 @@ rigid edits, carving, composition and YAML edit specs."""
 
 from sculptjax.deform.arap import (ArapData, ArapResult, arap, arap_energy, arap_precompute,
                                    arap_rotations, arap_solve)
+from sculptjax.deform.arap_layout import ArapLayout, arap_data_at, arap_layout
 from sculptjax.deform.carve import MOLDS, carve, mold_mesh, to_manifold
 from sculptjax.deform.compose import PRIMITIVES, add_object, merge_meshes, primitive_mesh
 from sculptjax.deform.edit_spec import (OPS, EditOp, EditResult, EditSpec, apply_edits, load_edit_spec,
@@ -33,4 +34,5 @@ __all__ = ["ArapData", "ArapResult", "arap", "arap_energy", "arap_precompute", "
            "surface_centroid", "translation_transform", "MOLDS", "carve", "mold_mesh", "to_manifold",
            "PRIMITIVES", "add_object", "merge_meshes", "primitive_mesh", "OPS", "EditOp", "EditResult",
            "EditSpec", "apply_edits", "load_edit_spec", "parse_edit_spec", "spec_camera", "write_edit_outputs",
-           "EditParams", "edit_params", "EditProgram", "build_edit_program", "make_edit_fn"]
+           "EditParams", "edit_params", "EditProgram", "build_edit_program", "make_edit_fn",
+           "ArapLayout", "arap_data_at", "arap_layout"]

@@ -1,0 +1,181 @@
+"""Edit specs as functions of their numbers: the params pytree, agreement with ``apply_edits``, no
+recompilation when the numbers change, vmap over a sweep, and gradients of a vertex loss and of
+an antialiased render loss against central finite differences, for every op with traced numbers."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+from jax.flatten_util import ravel_pytree
+
+from sculptjax.core import Camera, Mesh, Scene, Skeleton
+from sculptjax.deform import apply_edits, build_edit_program, edit_params, make_edit_fn, parse_edit_spec
+from sculptjax.errors import ConfigError, InputError
+from sculptjax.raster import render, render_precompute
+
+RES = 32
+CAM = Camera.from_spherical(20.0, 30.0, 2.6, 35.0, width=RES)
+
+
+def _block():
+    """A textured box, 0.3 x 0.8 x 0.4, 386 vertices, long along world y."""
+    tm = trimesh.creation.box(extents=(0.3, 0.8, 0.4))
+    v, f = tm.vertices, tm.faces
+    for _ in range(3):
+        v, f = trimesh.remesh.subdivide(v, f)
+    uv = np.stack([(v[:, 1] + 0.4) / 0.8, (v[:, 2] + 0.2) / 0.4], 1)
+    tex = np.random.default_rng(0).uniform(0.2, 1, (8, 8, 3)).astype(np.float32)
+    return Mesh.create(v, f, uvs=uv, uv_faces=f, texture=tex)
+
+
+MESH = _block()
+SKELETON = Skeleton.create(["root", "mid", "tip"], [-1, 0, 1], positions=[[0, -0.4, 0], [0, 0, 0], [0, 0.4, 0]])
+
+
+def _spec(*ops):
+    return parse_edit_spec("edits:\n" + "".join(f"  - {o}\n" for o in ops), "t.yaml")
+
+
+DRAG = ("{op: drag, handles: {near: [0, 0.4, 0], radius: 0.2}, by: [0.02, 0, 0.06], "
+        "fixed: {near: [0, -0.4, 0], radius: 0.2}, max_iters: 300, tol: 0.0000001}")
+# one spec per op with traced numbers (rigid ops also in the camera frame and about the centroid)
+CASES = {
+    "pose": ["{op: pose, joint: mid, rotate_deg: [10, 5, 25]}", "{op: pose, joint: tip, rotate_deg: [0, 0, -10]}"],
+    "rotate": ["{op: translate, by: [0.02, 0.05, 0], frame: camera}", "{op: rotate, axis: z, degrees: 20, frame: camera}",
+               "{op: rotate, axis: [0.3, 0.2, 1.0], degrees: -15, center: [0.01, 0.02, 0.0]}"],
+    "scale": ["{op: scale, factor: 1.1}", "{op: scale, factor: [1.1, 0.9, 1.2], center: [0, 0.1, 0]}"],
+    "drag": [DRAG],
+    "cage": ["{op: cage, move: [{vertex: 0, by: [0.05, 0, 0]}, {vertex: 3, by: [0, 0.02, 0.03]}]}"],
+    "lattice": ["{op: lattice, resolution: [2, 1, 2], move: [{index: [2, 1, 2], by: [0.03, 0, 0.05]},"
+                " {index: [0, 0, 1], by: [0, 0.04, 0]}]}"],
+    "add": ["{op: add, mesh: box, size: 0.1, transform: {translate: [0.25, 0, 0.3], rotate_deg: [0, 10, 20], scale: 1.2}}"],
+}
+
+
+def _losses(spec, mesh=MESH):
+    """(flat params, jitted (2,) [vertex loss, render loss] of the flat params, its jitted VJP, unravel)."""
+    program = build_edit_program(spec, mesh, skeleton=SKELETON, camera=CAM)
+    flat, unravel = ravel_pytree(edit_params(spec))
+    ref_scene = Scene.create(program.reference.objects, CAM)
+    pre = render_precompute(ref_scene)
+    n = sum(o.mesh.num_vertices for o in program.reference.objects)
+    rng = np.random.default_rng(1)
+    wv = jnp.asarray(rng.standard_normal((n, 3)), jnp.float32)
+    wi = jnp.asarray(rng.standard_normal((RES, RES, 3)), jnp.float32)
+
+    def both(x):
+        objs = program.objects(unravel(x))
+        world = jnp.concatenate([o.world_mesh().vertices for o in objs])
+        objs = tuple(o.replace(mesh=o.mesh.replace(vertices=o.mesh.vertices.astype(jnp.float32)),
+                               transform=o.transform.astype(jnp.float32)) for o in objs)
+        rgb = render(Scene(objs, CAM), shading="albedo", precomputed=pre, outputs=("rgb",)).rgb
+        return jnp.stack([jnp.sum(wv * world.astype(jnp.float32)), jnp.sum(wi * rgb)])
+
+    # one reverse pass per loss, one compiled program: the VJP of both losses, called twice
+    vjp = jax.jit(lambda x, ct: jax.vjp(both, x)[1](ct)[0])
+    return flat, jax.jit(both), vjp, unravel
+
+
+def _direction(unravel, flat):
+    """A random direction: 1 degree on angles, 1 cm (of a 0.8 bar) on everything else."""
+    d = np.random.default_rng(2).standard_normal(flat.shape[0])
+    scale = jax.tree_util.tree_map_with_path(
+        lambda p, x: jnp.full(x.shape, 1.0 if "deg" in jax.tree_util.keystr(p) else 0.01, jnp.float32),
+        unravel(flat))
+    return jnp.asarray(d, jnp.float32) * ravel_pytree(scale)[0]
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_gradients_match_finite_differences(name):
+    spec = _spec(*CASES[name])
+    flat, both, vjp, unravel = _losses(spec)
+    d = _direction(unravel, flat)
+    g = np.asarray([jnp.dot(vjp(flat, jnp.eye(2, dtype=jnp.float32)[k]), d) for k in range(2)])
+    h = 0.1  # 0.1 degree / 1 mm
+    fd = (np.asarray(both(flat + h * d)) - np.asarray(both(flat - h * d))) / (2 * h)
+    assert np.all(np.abs(fd) > 1e-3), fd  # the direction moves both losses
+    np.testing.assert_allclose(g, fd, rtol=3e-2, atol=3e-3 * np.abs(fd).max())
+
+
+SPEC_ALL = _spec("{op: pose, joint: mid, rotate_deg: [0, 0, 30]}", "{op: rotate, axis: z, degrees: 42}",
+                 "{op: translate, by: [0, 0.1, 0]}", "{op: scale, factor: 1.2}", DRAG.replace("300", "20"),
+                 CASES["lattice"][0], CASES["cage"][0], CASES["add"][0], "{op: translate, by: [0, 0, 0.1], target: last}")
+
+
+@pytest.fixture(scope="module")
+def program_all():
+    return build_edit_program(SPEC_ALL, MESH, skeleton=SKELETON, camera=CAM)
+
+
+def test_params_pytree_has_the_spec_keys():
+    p = edit_params(SPEC_ALL)
+    assert len(p) == len(SPEC_ALL.ops)
+    assert [sorted(d) for d in p] == [["rotate_deg"], ["degrees"], ["by"], ["factor"], ["by"], ["move"], ["move"],
+                                      ["transform"], ["by"]]
+    assert p[1]["degrees"].shape == () and p[1]["degrees"].dtype == jnp.float32 and float(p[1]["degrees"]) == 42.0
+    assert [m["by"].shape for m in p[5]["move"]] == [(3,), (3,)]
+    assert sorted(p[7]["transform"]) == ["rotate_deg", "scale", "translate"]
+    np.testing.assert_array_equal(np.asarray(p[7]["transform"]["scale"]), 1.2)
+    vec = edit_params(_spec("{op: rotate, axis: [0, 1, 1], degrees: 5, center: [0, 0, 1]}"))[0]
+    assert sorted(vec) == ["axis", "center", "degrees"]
+
+
+def test_function_at_the_spec_numbers_is_apply_edits(program_all):
+    ref = apply_edits(SPEC_ALL, MESH, skeleton=SKELETON, camera=CAM)
+    assert ref.log == program_all.reference.log and len(ref.log) == len(SPEC_ALL.ops) and len(ref.objects) == 2
+    fn = jax.jit(make_edit_fn(SPEC_ALL, MESH, skeleton=SKELETON, camera=CAM))
+    out = fn(edit_params(SPEC_ALL))
+    np.testing.assert_allclose(np.asarray(out.vertices), np.asarray(ref.mesh.vertices), atol=2e-5)
+    np.testing.assert_array_equal(np.asarray(out.faces), np.asarray(ref.mesh.faces))
+    sk = program_all.skeleton(edit_params(SPEC_ALL))
+    np.testing.assert_allclose(np.asarray(sk.rest_transforms), np.asarray(ref.skeleton.rest_transforms), atol=1e-5)
+
+
+def test_new_numbers_do_not_recompile_and_a_sweep_vmaps(program_all):
+    p = edit_params(SPEC_ALL)
+    fn = jax.jit(program_all.mesh)
+    outs = []
+    for k, a in enumerate([42.0, 10.0, -30.0]):
+        q = jax.tree_util.tree_map(lambda x: x * (1.0 + 0.1 * k), p)
+        q = q[:1] + ({"degrees": jnp.float32(a)},) + q[2:]
+        outs.append(np.asarray(fn(q).vertices))
+    assert fn._cache_size() == 1
+    assert np.abs(outs[0] - outs[1]).max() > 1e-2
+    # eight rotations in one vmapped call equal eight calls
+    angles = jnp.linspace(0.0, 90.0, 8, dtype=jnp.float32)
+    swept = jax.jit(jax.vmap(lambda a: program_all.mesh(p[:1] + ({"degrees": a},) + p[2:]).vertices))(angles)
+    for i in (0, 5):
+        one = fn(p[:1] + ({"degrees": angles[i]},) + p[2:]).vertices
+        np.testing.assert_allclose(np.asarray(swept[i]), np.asarray(one), atol=1e-5)
+    assert fn._cache_size() == 1
+
+
+def test_params_of_another_structure_or_shape_are_refused(program_all):
+    p = edit_params(SPEC_ALL)
+    with pytest.raises(InputError, match="structure of edit_params"):
+        program_all.mesh(p[:-1])
+    bad = p[:2] + ({"by": jnp.zeros(2, jnp.float32)},) + p[3:]
+    with pytest.raises(InputError, match=r"\[2\]\['by'\] must have shape \(3,\)"):
+        program_all.mesh(bad)
+
+
+def test_ops_up_to_a_carve_are_static():
+    spec = _spec("{op: rotate, degrees: 10}", "{op: carve, mold: sphere, at: [0.15, 0, 0], size: 0.1, depth: 0.1, axis: x}",
+                 "{op: translate, by: [0, 0.1, 0]}")
+    p = edit_params(spec)
+    assert p[0] == {} and p[1] == {} and sorted(p[2]) == ["by"]
+    ref = apply_edits(spec, MESH)
+    assert ref.objects[0].mesh.num_faces != MESH.num_faces  # carved
+    fn = make_edit_fn(spec, MESH)
+    np.testing.assert_allclose(np.asarray(fn(p).vertices), np.asarray(ref.mesh.vertices), atol=1e-5)
+    moved = fn(p[:2] + ({"by": jnp.array([0.0, 0.3, 0.0], jnp.float32)},))
+    np.testing.assert_allclose(np.asarray(moved.vertices - fn(p).vertices), [[0.0, 0.2, 0.0]] * moved.num_vertices,
+                               atol=1e-5)
+
+
+def test_build_errors_name_the_spec_line():
+    with pytest.raises(ConfigError, match=r"^t.yaml:3: cage: cage vertex 999 is out of range"):
+        make_edit_fn(_spec("{op: scale, factor: 2}", "{op: cage, move: [{vertex: 999, by: [0, 0, 1]}]}"), MESH)
+    with pytest.raises(ConfigError, match=r"^t.yaml:2: drag: no vertex lies within 0.01"):
+        make_edit_fn(_spec("{op: drag, handles: {near: [5, 5, 5], radius: 0.01}, by: [0, 0, 1]}"), MESH)
