@@ -53,28 +53,25 @@ CASES = {
 }
 
 
-def _losses(spec, mesh=MESH):
-    """(flat params, jitted (2,) [vertex loss, render loss] of the flat params, its jitted VJP, unravel)."""
-    program = build_edit_program(spec, mesh, skeleton=SKELETON, camera=CAM)
-    flat, unravel = ravel_pytree(edit_params(spec))
-    ref_scene = Scene.create(program.reference.objects, CAM)
-    pre = render_precompute(ref_scene)
-    n = sum(o.mesh.num_vertices for o in program.reference.objects)
-    rng = np.random.default_rng(1)
-    wv = jnp.asarray(rng.standard_normal((n, 3)), jnp.float32)
-    wi = jnp.asarray(rng.standard_normal((RES, RES, 3)), jnp.float32)
+# image loss: positive weights, as the rasterizer's own silhouette-gradient test, so that the
+# antialiasing's silhouette terms add up instead of cancelling
+W_IMAGE = jnp.asarray(np.random.default_rng(1).uniform(0.5, 1.5, (RES, RES, 3)), jnp.float32)
+_IMAGE_FNS = {}
 
-    def both(x):
-        objs = program.objects(unravel(x))
-        world = jnp.concatenate([o.world_mesh().vertices for o in objs])
-        objs = tuple(o.replace(mesh=o.mesh.replace(vertices=o.mesh.vertices.astype(jnp.float32)),
-                               transform=o.transform.astype(jnp.float32)) for o in objs)
-        rgb = render(Scene(objs, CAM), shading="albedo", precomputed=pre, outputs=("rgb",)).rgb
-        return jnp.stack([jnp.sum(wv * world.astype(jnp.float32)), jnp.sum(wi * rgb)])
 
-    # one reverse pass per loss, one compiled program: the VJP of both losses, called twice
-    vjp = jax.jit(lambda x, ct: jax.vjp(both, x)[1](ct)[0])
-    return flat, jax.jit(both), vjp, unravel
+def _image_fns(mesh: Mesh):
+    """(loss, grad) of the render of a mesh of this topology: compiled once per topology and
+    shared by every op's test (the edit's own programs are the only per-op compiles)."""
+    if mesh.num_faces not in _IMAGE_FNS:
+        pre = render_precompute(Scene.create([mesh], CAM), headroom=2.0)
+
+        def loss(vertices, m):
+            scene = Scene.create([m.replace(vertices=vertices)], CAM)
+            rgb = render(scene, shading="albedo", precomputed=pre, outputs=("rgb",)).rgb
+            return jnp.sum(W_IMAGE * rgb)
+
+        _IMAGE_FNS[mesh.num_faces] = (jax.jit(loss), jax.jit(jax.grad(loss)))
+    return _IMAGE_FNS[mesh.num_faces]
 
 
 def _direction(unravel, flat):
@@ -88,14 +85,32 @@ def _direction(unravel, flat):
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_gradients_match_finite_differences(name):
+    """d/dt of a vertex loss and of a render loss along a direction of the op's params: the
+    reverse-mode gradient (the edit's VJP of the losses' vertex gradients) against central
+    differences of the forward programs."""
     spec = _spec(*CASES[name])
-    flat, both, vjp, unravel = _losses(spec)
+    edit = make_edit_fn(spec, MESH, skeleton=SKELETON, camera=CAM)
+    flat, unravel = ravel_pytree(edit_params(spec))
+    fwd = jax.jit(lambda x: edit(unravel(x)))
+    vjp = jax.jit(lambda x, ct: jax.vjp(lambda y: edit(unravel(y)).vertices, x)[1](ct)[0])
+    base = fwd(flat)
+    image_loss, image_grad = _image_fns(base)
+    wv = jnp.asarray(np.random.default_rng(3).standard_normal(base.vertices.shape), jnp.float32)
+
+    def losses(m):
+        return np.array([float(jnp.sum(wv * m.vertices)), float(image_loss(m.vertices, m))])
+
     d = _direction(unravel, flat)
-    g = np.asarray([jnp.dot(vjp(flat, jnp.eye(2, dtype=jnp.float32)[k]), d) for k in range(2)])
+    g = np.array([float(jnp.dot(vjp(flat, ct), d)) for ct in (wv, image_grad(base.vertices, base))])
     h = 0.1  # 0.1 degree / 1 mm
-    fd = (np.asarray(both(flat + h * d)) - np.asarray(both(flat - h * d))) / (2 * h)
+    fd = (losses(fwd(flat + h * d)) - losses(fwd(flat - h * d))) / (2 * h)
     assert np.all(np.abs(fd) > 1e-3), fd  # the direction moves both losses
-    np.testing.assert_allclose(g, fd, rtol=3e-2, atol=3e-3 * np.abs(fd).max())
+    np.testing.assert_allclose(g[0], fd[0], rtol=1e-2)
+    # the image: as exact as the rasterizer's silhouette gradient (tests/raster/test_gradients.py)
+    np.testing.assert_allclose(g[1], fd[1], rtol=0.1)
+    if name == "rotate":  # jax.grad of the composed image loss is that VJP
+        direct = jax.grad(lambda x: image_loss(fwd(x).vertices, base))(flat)
+        np.testing.assert_allclose(float(jnp.dot(direct, d)), g[1], rtol=1e-4)
 
 
 SPEC_ALL = _spec("{op: pose, joint: mid, rotate_deg: [0, 0, 30]}", "{op: rotate, axis: z, degrees: 42}",
