@@ -14,7 +14,6 @@ float64 vertices under ``jax_enable_x64``); params are cast to it.
 
 from __future__ import annotations
 
-from functools import cached_property
 from typing import List, Optional, Tuple
 
 import jax
@@ -71,6 +70,7 @@ class EditProgram:
         self.reference = reference
         self.params = edit_params(spec, dtype=ctx.dtype)
         self._structure = jax.tree_util.tree_structure(self.params)
+        self.merged_template = self._merged_template()
 
     def _checked(self, params) -> EditParams:
         if jax.tree_util.tree_structure(params) != self._structure:
@@ -101,9 +101,8 @@ class EditProgram:
         sk = self.skeleton_template
         return None if sk is None else Skeleton(st.joints, sk.names, sk.parents)
 
-    @cached_property
-    def merged_template(self) -> Mesh:
-        """Faces, UVs and texture atlas of the merged mesh (host, once)."""
+    def _merged_template(self) -> Mesh:
+        """Faces, UVs and texture atlas of the merged mesh (host, once, when built)."""
         from sculptjax.deform.compose import merge_meshes
 
         return merge_meshes(self.reference.objects)
@@ -158,6 +157,4 @@ def make_edit_fn(spec: EditSpec, mesh: Mesh, *, skeleton: Optional[Skeleton] = N
     """A pure function ``params -> Mesh``: ``spec`` applied to ``mesh`` with the numbers ``params``
     (a pytree like ``edit_params(spec)``), all objects merged in world space. jit it once and
     call it with other numbers without recompiling; vmap it over a sweep; grad through it."""
-    program = build_edit_program(spec, mesh, skeleton=skeleton, camera=camera)
-    program.merged_template  # noqa: B018  (host merge now, not inside a trace)
-    return program.mesh
+    return build_edit_program(spec, mesh, skeleton=skeleton, camera=camera).mesh

@@ -49,6 +49,8 @@ CASES = {
     "cage": ["{op: cage, move: [{vertex: 0, by: [0.05, 0, 0]}, {vertex: 3, by: [0, 0.02, 0.03]}]}"],
     "lattice": ["{op: lattice, resolution: [2, 1, 2], move: [{index: [2, 1, 2], by: [0.03, 0, 0.05]},"
                 " {index: [0, 0, 1], by: [0, 0.04, 0]}]}"],
+    # a drag after a pose: its ARAP rest shape is the posed mesh (arap_data_at), differentiated too
+    "pose_drag_rotate": ["{op: pose, joint: mid, rotate_deg: [0, 0, 20]}", DRAG, "{op: rotate, axis: x, degrees: 10}"],
     "add": ["{op: add, mesh: box, size: 0.1, transform: {translate: [0.25, 0, 0.3], rotate_deg: [0, 10, 20], scale: 1.2}}"],
 }
 
@@ -66,7 +68,7 @@ def _image_fns(mesh: Mesh):
         pre = render_precompute(Scene.create([mesh], CAM), headroom=2.0)
 
         def loss(vertices, m):
-            scene = Scene.create([m.replace(vertices=vertices)], CAM)
+            scene = Scene.create([m.replace(vertices=vertices.astype(jnp.float32))], CAM)
             rgb = render(scene, shading="albedo", precomputed=pre, outputs=("rgb",)).rgb
             return jnp.sum(W_IMAGE * rgb)
 
@@ -83,25 +85,40 @@ def _direction(unravel, flat):
     return jnp.asarray(d, jnp.float32) * ravel_pytree(scale)[0]
 
 
+# ARAP's implicit adjoint (GMRES) needs float64 to converge; the render stays float32
+X64 = ("drag", "pose_drag_rotate")
+
+
+@pytest.fixture
+def precision(request):
+    """float64 for the drags, globally (the ARAP host solve runs on a callback thread)."""
+    x64 = request.node.callspec.params["name"] in X64
+    jax.config.update("jax_enable_x64", x64)
+    yield jnp.float64 if x64 else jnp.float32
+    jax.config.update("jax_enable_x64", False)
+
+
 @pytest.mark.parametrize("name", list(CASES))
-def test_gradients_match_finite_differences(name):
+def test_gradients_match_finite_differences(name, precision):
     """d/dt of a vertex loss and of a render loss along a direction of the op's params: the
     reverse-mode gradient (the edit's VJP of the losses' vertex gradients) against central
     differences of the forward programs."""
     spec = _spec(*CASES[name])
-    edit = make_edit_fn(spec, MESH, skeleton=SKELETON, camera=CAM)
-    flat, unravel = ravel_pytree(edit_params(spec))
+    mesh = MESH.replace(vertices=MESH.vertices.astype(precision))
+    edit = make_edit_fn(spec, mesh, skeleton=SKELETON, camera=CAM)
+    flat, unravel = ravel_pytree(edit_params(spec, dtype=precision))
     fwd = jax.jit(lambda x: edit(unravel(x)))
     vjp = jax.jit(lambda x, ct: jax.vjp(lambda y: edit(unravel(y)).vertices, x)[1](ct)[0])
     base = fwd(flat)
     image_loss, image_grad = _image_fns(base)
-    wv = jnp.asarray(np.random.default_rng(3).standard_normal(base.vertices.shape), jnp.float32)
+    wv = jnp.asarray(np.random.default_rng(3).standard_normal(base.vertices.shape), precision)
 
     def losses(m):
         return np.array([float(jnp.sum(wv * m.vertices)), float(image_loss(m.vertices, m))])
 
-    d = _direction(unravel, flat)
-    g = np.array([float(jnp.dot(vjp(flat, ct), d)) for ct in (wv, image_grad(base.vertices, base))])
+    d = _direction(unravel, flat).astype(precision)
+    cts = (wv, image_grad(base.vertices, base).astype(precision))
+    g = np.array([float(jnp.dot(vjp(flat, ct), d)) for ct in cts])
     h = 0.1  # 0.1 degree / 1 mm
     fd = (losses(fwd(flat + h * d)) - losses(fwd(flat - h * d))) / (2 * h)
     assert np.all(np.abs(fd) > 1e-3), fd  # the direction moves both losses
@@ -131,7 +148,7 @@ def test_params_pytree_has_the_spec_keys():
     assert p[1]["degrees"].shape == () and p[1]["degrees"].dtype == jnp.float32 and float(p[1]["degrees"]) == 42.0
     assert [m["by"].shape for m in p[5]["move"]] == [(3,), (3,)]
     assert sorted(p[7]["transform"]) == ["rotate_deg", "scale", "translate"]
-    np.testing.assert_array_equal(np.asarray(p[7]["transform"]["scale"]), 1.2)
+    np.testing.assert_allclose(np.asarray(p[7]["transform"]["scale"]), 1.2, rtol=1e-7)
     vec = edit_params(_spec("{op: rotate, axis: [0, 1, 1], degrees: 5, center: [0, 0, 1]}"))[0]
     assert sorted(vec) == ["axis", "center", "degrees"]
 
@@ -141,7 +158,8 @@ def test_function_at_the_spec_numbers_is_apply_edits(program_all):
     assert ref.log == program_all.reference.log and len(ref.log) == len(SPEC_ALL.ops) and len(ref.objects) == 2
     fn = jax.jit(make_edit_fn(SPEC_ALL, MESH, skeleton=SKELETON, camera=CAM))
     out = fn(edit_params(SPEC_ALL))
-    np.testing.assert_allclose(np.asarray(out.vertices), np.asarray(ref.mesh.vertices), atol=2e-5)
+    # jitted against eager float32 (and a 20-iteration ARAP that amplifies rounding differences)
+    np.testing.assert_allclose(np.asarray(out.vertices), np.asarray(ref.mesh.vertices), atol=2e-4)
     np.testing.assert_array_equal(np.asarray(out.faces), np.asarray(ref.mesh.faces))
     sk = program_all.skeleton(edit_params(SPEC_ALL))
     np.testing.assert_allclose(np.asarray(sk.rest_transforms), np.asarray(ref.skeleton.rest_transforms), atol=1e-5)
