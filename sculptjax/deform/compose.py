@@ -75,7 +75,7 @@ def merge_meshes(objects: Sequence[SceneObject]) -> Mesh:
     """One world-space Mesh with a packed texture atlas from several placed objects."""
     if not objects:
         raise InputError("nothing to merge: the scene has no objects")
-    if len(objects) == 1 and jnp.allclose(objects[0].transform, jnp.eye(4)):
+    if len(objects) == 1 and np.allclose(np.asarray(objects[0].transform), np.eye(4)):
         return objects[0].mesh
     meshes = [o.world_mesh() for o in objects]
     any_tex = any(m.has_texture for m in meshes)

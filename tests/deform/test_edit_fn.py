@@ -56,23 +56,28 @@ CASES = {
 
 
 # image loss: positive weights, as the rasterizer's own silhouette-gradient test, so that the
-# antialiasing's silhouette terms add up instead of cancelling
+# antialiasing's silhouette terms add up instead of cancelling; the render at the spec's numbers
+# is subtracted, so that the float32 loss is small and keeps the digits a difference quotient needs
 W_IMAGE = jnp.asarray(np.random.default_rng(1).uniform(0.5, 1.5, (RES, RES, 3)), jnp.float32)
 _IMAGE_FNS = {}
 
 
 def _image_fns(mesh: Mesh):
-    """(loss, grad) of the render of a mesh of this topology: compiled once per topology and
-    shared by every op's test (the edit's own programs are the only per-op compiles)."""
+    """(rgb, loss, grad) of the render of a mesh of this topology against a reference render: compiled
+    once per topology and shared by every op's test (the edit's own programs are the only per-op
+    compiles)."""
     if mesh.num_faces not in _IMAGE_FNS:
-        pre = render_precompute(Scene.create([mesh], CAM), headroom=2.0)
+        pre = render_precompute(Scene.create([mesh.replace(vertices=mesh.vertices.astype(jnp.float32))], CAM),
+                                headroom=2.0)
 
-        def loss(vertices, m):
+        def rgb(vertices, m):
             scene = Scene.create([m.replace(vertices=vertices.astype(jnp.float32))], CAM)
-            rgb = render(scene, shading="albedo", precomputed=pre, outputs=("rgb",)).rgb
-            return jnp.sum(W_IMAGE * rgb)
+            return render(scene, shading="albedo", precomputed=pre, outputs=("rgb",)).rgb
 
-        _IMAGE_FNS[mesh.num_faces] = (jax.jit(loss), jax.jit(jax.grad(loss)))
+        def loss(vertices, m, ref):
+            return jnp.sum(W_IMAGE * (rgb(vertices, m) - ref))
+
+        _IMAGE_FNS[mesh.num_faces] = (jax.jit(rgb), jax.jit(loss), jax.jit(jax.grad(loss)))
     return _IMAGE_FNS[mesh.num_faces]
 
 
@@ -110,23 +115,26 @@ def test_gradients_match_finite_differences(name, precision):
     fwd = jax.jit(lambda x: edit(unravel(x)))
     vjp = jax.jit(lambda x, ct: jax.vjp(lambda y: edit(unravel(y)).vertices, x)[1](ct)[0])
     base = fwd(flat)
-    image_loss, image_grad = _image_fns(base)
+    image_rgb, image_loss, image_grad = _image_fns(base)
+    ref = image_rgb(base.vertices, base)
     wv = jnp.asarray(np.random.default_rng(3).standard_normal(base.vertices.shape), precision)
 
     def losses(m):
-        return np.array([float(jnp.sum(wv * m.vertices)), float(image_loss(m.vertices, m))])
+        return np.array([float(jnp.sum(wv * m.vertices)), float(image_loss(m.vertices, m, ref))])
 
     d = _direction(unravel, flat).astype(precision)
-    cts = (wv, image_grad(base.vertices, base).astype(precision))
+    cts = (wv, image_grad(base.vertices, base, ref).astype(precision))
     g = np.array([float(jnp.dot(vjp(flat, ct), d)) for ct in cts])
-    h = 0.1  # 0.1 degree / 1 mm
-    fd = (losses(fwd(flat + h * d)) - losses(fwd(flat - h * d))) / (2 * h)
+    # 0.1 degree / 1 mm for the vertices; 100x less for the image, which is only piecewise smooth:
+    # it jumps where a pixel centre crosses an edge the antialiasing does not cover (the pose's
+    # loss within 0.1 degree of the spec's numbers, the drag's within 0.003 of its unit step)
+    fd = [(losses(fwd(flat + h * d))[k] - losses(fwd(flat - h * d))[k]) / (2 * h) for k, h in ((0, 0.1), (1, 1e-3))]
     assert np.all(np.abs(fd) > 1e-3), fd  # the direction moves both losses
     np.testing.assert_allclose(g[0], fd[0], rtol=1e-2)
     # the image: as exact as the rasterizer's silhouette gradient (tests/raster/test_gradients.py)
     np.testing.assert_allclose(g[1], fd[1], rtol=0.1)
     if name == "rotate":  # jax.grad of the composed image loss is that VJP
-        direct = jax.grad(lambda x: image_loss(fwd(x).vertices, base))(flat)
+        direct = jax.grad(lambda x: image_loss(fwd(x).vertices, base, ref))(flat)
         np.testing.assert_allclose(float(jnp.dot(direct, d)), g[1], rtol=1e-4)
 
 
@@ -175,12 +183,14 @@ def test_new_numbers_do_not_recompile_and_a_sweep_vmaps(program_all):
         outs.append(np.asarray(fn(q).vertices))
     assert fn._cache_size() == 1
     assert np.abs(outs[0] - outs[1]).max() > 1e-2
-    # eight rotations in one vmapped call equal eight calls
+    # eight rotations in one vmapped call equal eight calls (two float32 programs: the unconverged
+    # 20-iteration ARAP amplifies their last-bit differences, as in the agreement test above)
     angles = jnp.linspace(0.0, 90.0, 8, dtype=jnp.float32)
     swept = jax.jit(jax.vmap(lambda a: program_all.mesh(p[:1] + ({"degrees": a},) + p[2:]).vertices))(angles)
     for i in (0, 5):
         one = fn(p[:1] + ({"degrees": angles[i]},) + p[2:]).vertices
-        np.testing.assert_allclose(np.asarray(swept[i]), np.asarray(one), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(swept[i]), np.asarray(one), atol=2e-4)
+    assert np.abs(np.asarray(swept[5] - swept[0])).max() > 0.1  # the sweep turns the mesh
     assert fn._cache_size() == 1
 
 
