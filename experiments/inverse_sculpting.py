@@ -104,17 +104,25 @@ def decimated_creature(faces: int):
 
 
 def make_problem(size: int, faces: int = 2000):
-    """(image_of(values) -> (rgb, mask), true values (5,))."""
+    """(image_of(values) -> (rgb, mask), true values (5,)).
+
+    The edit runs in float64 (the ARAP drag's implicit adjoint, GMRES, stagnates in float32),
+    the render in float32: this turns ``jax_enable_x64`` on for the process."""
     mesh, skeleton = decimated_creature(faces)
-    spec = parse_edit_spec(HIDDEN_EDIT, source="inverse_sculpting.HIDDEN_EDIT")
-    program = build_edit_program(spec, mesh, skeleton=skeleton)
-    program.merged_template  # noqa: B018  (the host merge, before any trace)
-    truth = edit_params(spec)
     cam = reference_camera(size)
     bg = jnp.full((size, size, 3), 0.5, jnp.float32)
     eye = jnp.eye(4, dtype=jnp.float32)
-    zero = _with_numbers(truth, jnp.asarray(START, jnp.float32))
-    scene_of = lambda params: Scene.create([SceneObject(program.mesh(params), eye, "creature")], cam, background=bg)
+    jax.config.update("jax_enable_x64", True)  # after the float32 camera and scene arrays
+    spec = parse_edit_spec(HIDDEN_EDIT, source="inverse_sculpting.HIDDEN_EDIT")
+    program = build_edit_program(spec, mesh.replace(vertices=mesh.vertices.astype(jnp.float64)), skeleton=skeleton)
+    truth = edit_params(spec, dtype=jnp.float64)
+    zero = _with_numbers(truth, jnp.asarray(START, jnp.float64))
+
+    def scene_of(params):
+        m = program.mesh(params)
+        m = m.replace(vertices=m.vertices.astype(jnp.float32))
+        return Scene.create([SceneObject(m, eye, "creature")], cam, background=bg)
+
     pre = render_precompute(scene_of(truth), cam, headroom=1.5)
     pre = pre._replace(plan=pre.plan.merge(render_precompute(scene_of(zero), cam, headroom=1.5).plan))
 
@@ -123,7 +131,7 @@ def make_problem(size: int, faces: int = 2000):
                    outputs=("rgb", "mask"))
         return r.rgb, r.mask
 
-    return image_of, jnp.asarray(_numbers_of(truth), jnp.float32)
+    return image_of, jnp.asarray(_numbers_of(truth), jnp.float64)
 
 
 def _blur(x, sigma):
