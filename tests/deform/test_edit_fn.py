@@ -42,7 +42,8 @@ DRAG = ("{op: drag, handles: {near: [0, 0.4, 0], radius: 0.2}, by: [0.02, 0, 0.0
 # one spec per op with traced numbers (rigid ops also in the camera frame and about the centroid)
 CASES = {
     "pose": ["{op: pose, joint: mid, rotate_deg: [10, 5, 25]}", "{op: pose, joint: tip, rotate_deg: [0, 0, -10]}"],
-    "rotate": ["{op: translate, by: [0.02, 0.05, 0], frame: camera}", "{op: rotate, axis: z, degrees: 20, frame: camera}",
+    "rotate": ["{op: translate, by: [0.02, 0.05, 0], frame: camera}",
+               "{op: rotate, axis: z, degrees: 20, frame: camera}",
                "{op: rotate, axis: [0.3, 0.2, 1.0], degrees: -15, center: [0.01, 0.02, 0.0]}"],
     "scale": ["{op: scale, factor: 1.1}", "{op: scale, factor: [1.1, 0.9, 1.2], center: [0, 0.1, 0]}"],
     "drag": [DRAG],
@@ -51,7 +52,8 @@ CASES = {
                 " {index: [0, 0, 1], by: [0, 0.04, 0]}]}"],
     # a drag after a pose: its ARAP rest shape is the posed mesh (arap_data_at), differentiated too
     "pose_drag_rotate": ["{op: pose, joint: mid, rotate_deg: [0, 0, 20]}", DRAG, "{op: rotate, axis: x, degrees: 10}"],
-    "add": ["{op: add, mesh: box, size: 0.1, transform: {translate: [0.25, 0, 0.3], rotate_deg: [0, 10, 20], scale: 1.2}}"],
+    "add": ["{op: add, mesh: box, size: 0.1, "
+            "transform: {translate: [0.25, 0, 0.3], rotate_deg: [0, 10, 20], scale: 1.2}}"],
 }
 
 
@@ -140,7 +142,8 @@ def test_gradients_match_finite_differences(name, precision):
 
 SPEC_ALL = _spec("{op: pose, joint: mid, rotate_deg: [0, 0, 30]}", "{op: rotate, axis: z, degrees: 42}",
                  "{op: translate, by: [0, 0.1, 0]}", "{op: scale, factor: 1.2}", DRAG.replace("300", "20"),
-                 CASES["lattice"][0], CASES["cage"][0], CASES["add"][0], "{op: translate, by: [0, 0, 0.1], target: last}")
+                 CASES["lattice"][0], CASES["cage"][0], CASES["add"][0],
+                 "{op: translate, by: [0, 0, 0.1], target: last}")
 
 
 @pytest.fixture(scope="module")
@@ -204,7 +207,8 @@ def test_params_of_another_structure_or_shape_are_refused(program_all):
 
 
 def test_ops_up_to_a_carve_are_static():
-    spec = _spec("{op: rotate, degrees: 10}", "{op: carve, mold: sphere, at: [0.15, 0, 0], size: 0.1, depth: 0.1, axis: x}",
+    spec = _spec("{op: rotate, degrees: 10}",
+                 "{op: carve, mold: sphere, at: [0.15, 0, 0], size: 0.1, depth: 0.1, axis: x}",
                  "{op: translate, by: [0, 0.1, 0]}")
     p = edit_params(spec)
     assert p[0] == {} and p[1] == {} and sorted(p[2]) == ["by"]
