@@ -325,7 +325,8 @@ def _soa_energy(data: ArapData, y, targets):
 def _make_adjoint():
     # matrix-free: (I - ∂f/∂y) is never materialised (a dense LU of the (3N)² Jacobian would need
     # 3N Jacobian-vector products, each with a host solve); GMRES needs a few tens.
-    return optx.ImplicitAdjoint(linear_solver=lx.GMRES(rtol=1e-5, atol=1e-7, restart=100, stagnation_iters=200, max_steps=1000))
+    gmres = lx.GMRES(rtol=1e-5, atol=1e-7, restart=100, stagnation_iters=200, max_steps=1000)
+    return optx.ImplicitAdjoint(linear_solver=gmres)
 
 
 @eqx.filter_jit

@@ -77,7 +77,8 @@ def _selection(op, key, V):
             if not 0 <= it < n:
                 raise op.error(f"vertex {it} is out of range: the mesh has vertices 0..{n - 1}", key)
             out.append(int(it))
-    return np.unique(np.asarray(out, np.int64)) if any(isinstance(i, dict) for i in items) else np.asarray(out, np.int64)
+    ids = np.asarray(out, np.int64)
+    return np.unique(ids) if any(isinstance(i, dict) for i in items) else ids
 
 
 def build_drag(ctx: BuildContext, ops, ref: EditState) -> Step:
@@ -166,7 +167,9 @@ def build_lattice(ctx: BuildContext, ops, ref: EditState) -> Step:
     idxs = []
     for m in op.params["move"]:
         idx = m.get("index")
-        if not (isinstance(idx, list) and len(idx) == 3 and all(isinstance(i, int) and 0 <= i <= r for i, r in zip(idx, res))):
+        in_range = isinstance(idx, list) and len(idx) == 3 and all(isinstance(i, int) and 0 <= i <= r
+                                                                  for i, r in zip(idx, res))
+        if not in_range:
             raise op.error(f"lattice index {idx!r} must be [i, j, k] within 0..{list(res)}", "move")
         idxs.append(tuple(idx))
     pad = float(op.params.get("padding", 0.02))
@@ -238,7 +241,8 @@ def build_carve(ctx: BuildContext, ops, ref: EditState) -> Step:
         st, _ = bake_main(st)
         return replace_main(st, carved), {}
 
-    line = f"carve {name} (size {size}, depth {depth}) at {T[:3, 3].tolist()}: {mesh.num_faces} -> {out.num_faces} faces"
+    line = (f"carve {name} (size {size}, depth {depth}) at {T[:3, 3].tolist()}: "
+            f"{mesh.num_faces} -> {out.num_faces} faces")
     return Step(apply, lambda info: line)
 
 

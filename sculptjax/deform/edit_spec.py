@@ -120,7 +120,8 @@ def _check_kind(kind: str, value, op: EditOp, key: str):
         names = ("x", "y", "z") + (("camera",) if kind == "axis_or_camera" else ())
         if not ((isinstance(value, str) and value.lower() in names) or _is_vec3(value)):
             raise bad(f"one of {names} or a 3-vector")
-    if kind == "target" and not (value in ("main", "last", "all") or (isinstance(value, int) and not isinstance(value, bool))):
+    is_index = isinstance(value, int) and not isinstance(value, bool)
+    if kind == "target" and not (value in ("main", "last", "all") or is_index):
         raise bad("main, last, all or an object index")
     if kind == "ints" and not (isinstance(value, list) and value and
                                all(isinstance(v, int) and not isinstance(v, bool) for v in value)):
@@ -177,7 +178,8 @@ def _check_mapping_keys(node, source: str) -> None:
 def _parse_camera(cam_node, cam, source: str) -> Dict[str, float]:
     allowed = {"elevation", "azimuth", "distance", "fovy"}
     line = cam_node.start_mark.line + 1
-    if not isinstance(cam, dict) or set(cam) - allowed or not all(_is_num(v) and math.isfinite(v) for v in cam.values()):
+    if (not isinstance(cam, dict) or set(cam) - allowed
+            or not all(_is_num(v) and math.isfinite(v) for v in cam.values())):
         raise ConfigError(f"{source}:{line}: camera must map {sorted(allowed)} to finite numbers")
     key_lines = {kn.value: kn.start_mark.line + 1 for kn, _ in cam_node.value}
     if "distance" in cam and not cam["distance"] > 0:
