@@ -9,6 +9,10 @@ Rows (real configs, random initialisation — no weights needed):
   nerf steps/s                 the default Zero-1-to-3 reconstruction config's first phase
                                (analytic prior: the field, 512-sample rendering, losses, Adam)
   sharded grid                 the enhancement grid, K = 2 per device, split over the devices present
+  enhance plan 1024² bf16      the enhancement (base program with the depth ControlNet, then the
+                               refiner's own program) at 1024² in bf16, 2 steps, weights in host memory:
+                               the device's peak_bytes_in_use beside ``sculptjax plan``'s peak for
+                               the same programs (planned from the configs), and their ratio
 Each row runs in its own process (its own peak device memory; a crash or an out-of-memory stays in
 its row) under what is left of ``--budget`` seconds; a row that cannot run says why. Times are
 medians after a warm-up call; "first" includes compilation.
@@ -42,7 +46,7 @@ import sys
 import time
 
 ROWS = ("unet_ours_bf16", "unet_diffusers_bf16", "unet_ours_fp32", "unet_diffusers_fp32", "raster_1024",
-        "raster_2048", "nerf_steps", "enhance_step_1024", "sharded_grid")
+        "raster_2048", "nerf_steps", "enhance_step_1024", "sharded_grid", "enhance_plan_1024")
 """In the order they run: the costliest compilations last, so a spent budget skips the fewest rows."""
 
 
@@ -204,6 +208,52 @@ def _grid(smoke):
                 + ("" if smoke else ", with ControlNet"))
 
 
+def _enhance_plan(smoke):
+    """Peak device memory of a bf16 enhancement at 1024² against its plan."""
+    import jax
+    import jax.numpy as jnp
+
+    from benchmarks.random_models import (SCHEDULER, SDXL_BASE, SDXL_CONTROLNET, TINY, TINY_CONTROLNET, random_base,
+                                          random_controlnet, random_program_inputs, random_unet)
+    from sculptjax.diffusion.enhance import EnhanceConfig
+    from sculptjax.model_configs import official_config
+    from sculptjax.models.pipeline import Pipeline
+    from sculptjax.pipeline import make_enhance_fn, run_enhance_fn
+    from sculptjax.pipeline.memory_plan import largest
+    from sculptjax.pipeline.plan_enhance import plan_enhance_programs
+    from sculptjax.precision import Precision
+
+    prec = Precision("bf16")
+    ucfg, ccfg = (TINY, TINY_CONTROLNET) if smoke else (SDXL_BASE, SDXL_CONTROLNET)
+    rcfg = dict(TINY, projection_class_embeddings_input_dim=72) if smoke else official_config("sdxl-refiner/unet")
+    latent = 8 if smoke else 128
+    cfg = EnhanceConfig(num_inference_steps=2, mask_dilation=5)  # one base step, one refiner step
+    configs = {"sdxl-base/unet": ucfg, "controlnet-depth": ccfg, "sdxl-refiner/unet": rcfg,
+               "sdxl-base/scheduler": SCHEDULER, "sdxl-refiner/scheduler": SCHEDULER}
+    plan = largest(plan_enhance_programs(configs.__getitem__, prec, cfg, latent * 8))
+    host = jax.device_get  # weights in host memory: each program places its own
+    unet, control = random_unet(ucfg, prec.param_dtype), random_controlnet(ccfg, prec.param_dtype)
+    r_unet = random_unet(rcfg, prec.param_dtype, seed=2)
+    unet, control, r_unet = (c._replace(params=host(c.params)) for c in (unet, control, r_unet))
+    refiner = Pipeline(r_unet, None, None, None, None, None, None, dict(SCHEDULER), {}, random_base(unet).folder)
+    fn = make_enhance_fn(random_base(unet), cfg, controlnet=control, refiner=refiner, devices=1)
+    z0, bg, image, mask, conds = random_program_inputs(ucfg, latent)
+    d_text = rcfg["projection_class_embeddings_input_dim"] - 5 * rcfg["addition_time_embed_dim"]
+    rc = {"encoder_hidden_states": jnp.zeros((1, 77, rcfg["cross_attention_dim"])),
+          "text_embeds": jnp.zeros((1, d_text)), "time_ids": jnp.zeros((1, 5))}
+    conds = conds._replace(refiner_cond=rc, refiner_uncond=rc)
+    grid = {k: jnp.asarray([float(getattr(cfg, k))]) for k in ("tau_f", "tau_A", "guidance_scale", "controlnet_scale")}
+    t0 = time.perf_counter()
+    jax.block_until_ready(run_enhance_fn(fn, cfg, (unet.params, control.params, r_unet.params),
+                                         (z0, bg, image, mask, conds, jax.random.PRNGKey(0)), grid))
+    peak = _jax_peak_mib()
+    plan_mib = plan.peak_bytes / 2 ** 20
+    return dict(s=time.perf_counter() - t0, peak_mib=peak, plan_mib=plan_mib,
+                ratio=None if peak is None else peak / plan_mib,
+                what=f"enhance + refiner {latent * 8}² bf16, 2 steps: device peak vs plan {plan_mib:.0f} MiB "
+                     f"({plan.stage})")
+
+
 def run_row(name: str, smoke: bool) -> dict:
     """One row's measurements; an error becomes the row's note."""
     fns = {"unet_ours_bf16": lambda: _unet_ours("bf16", smoke), "unet_ours_fp32": lambda: _unet_ours("fp32", smoke),
@@ -211,7 +261,7 @@ def run_row(name: str, smoke: bool) -> dict:
            "unet_diffusers_fp32": lambda: _unet_diffusers("fp32", smoke),
            "raster_1024": lambda: _raster(1024, smoke), "raster_2048": lambda: _raster(2048, smoke),
            "enhance_step_1024": lambda: _enhance_step(smoke), "nerf_steps": lambda: _nerf(smoke),
-           "sharded_grid": lambda: _grid(smoke)}
+           "sharded_grid": lambda: _grid(smoke), "enhance_plan_1024": lambda: _enhance_plan(smoke)}
     try:
         out = fns[name]()
     except Exception as e:  # fail soft: the row says why
@@ -251,6 +301,8 @@ def table(results) -> str:
     lines = ["| row | what | median s | first s | peak device MiB | note |", "|---|---|---|---|---|---|"]
     for r in results:
         note = r.get("note", "") if not r["ok"] else (f"{r['rate']:.2f} steps/s" if "rate" in r else "")
+        if r["ok"] and r.get("ratio") is not None:
+            note = f"device peak / plan = {r['ratio']:.2f}"
         lines.append(f"| {r['row']} | {r.get('what', '')} | {f(r.get('s'), '.4f')} | {f(r.get('first_s'), '.1f')} | "
                      f"{f(r.get('peak_mib'), '.0f')} | {note} |")
     return "\n".join(lines)

@@ -55,7 +55,7 @@ def grid_rows(full: bool, grid: int, latent: int, steps: int, device_counts=None
         fn = make_enhance_fn(base, cfg, controlnet=control, devices=d)
         params = (unet.params, None if control is None else control.params, None)
         pad = pad_batch(knobs, padded_size(grid, fn.mesh))
-        lowered = fn.run.lower(*params, *inputs, pad)
+        lowered = fn.run.lower(*params[:2], *inputs, pad)
         mem = lowered.compile().memory_analysis()
         mib = lambda b: round(float(b) / 2 ** 20, 1)  # noqa: E731
         t0 = time.perf_counter()

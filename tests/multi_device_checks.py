@@ -55,7 +55,7 @@ def enhancement_grid(out):
             for k in ("tau_f", "tau_A", "guidance_scale", "controlnet_scale")}
     conds, _, _ = prompt_conds(TS.fake_encoder(0), None, cfg, (H, W))
     z0, bg = (jnp.asarray(rng.standard_normal((4, 4, 4)).astype(np.float32)) for _ in range(2))
-    params = (base.unet.params, None, None)
+    params = (base.unet.params, None, None)  # (unet, controlnet, refiner) of run_enhance_fn
     inputs = (z0, bg, jnp.zeros((1, H, W, 3)), jnp.asarray(mask), conds, jax.random.PRNGKey(0))
     images, latents = {}, {}
     for d in (1, 4):
@@ -63,11 +63,11 @@ def enhancement_grid(out):
         images[d] = np.stack([r.image for r in enhance_photo_grid(base, knobs=knobs, cfg=cfg, enhance_fn=fn, **kw)])
         latents[d] = np.asarray(run_enhance_fn(fn, cfg, params, inputs, grid))
     # the program compiled for 4 devices (the one just run: the compilation is cached) and its shardings
-    args = replicate(params + inputs, fn.mesh) + (shard_batch(pad_batch(grid, 8), fn.mesh),)
+    args = replicate(params[:2] + inputs, fn.mesh) + (shard_batch(pad_batch(grid, 8), fn.mesh),)
     compiled = fn.run.lower(*args).compile()
     ins, outs = compiled.input_shardings[0], compiled.output_shardings
     rep, bat = replicated(fn.mesh), batch_sharding(fn.mesh)
-    out["grid_inputs_split"] = all(s.is_equivalent_to(bat, 1) for s in jax.tree_util.tree_leaves(ins[9]))
+    out["grid_inputs_split"] = all(s.is_equivalent_to(bat, 1) for s in jax.tree_util.tree_leaves(ins[8]))
     out["params_replicated"] = all(s.is_equivalent_to(rep, 2) for s in jax.tree_util.tree_leaves(ins[0]))
     out["output_split"] = outs.is_equivalent_to(bat, 4)
     res = fn.run(*args)

@@ -45,6 +45,7 @@ __all__ = [
     "EnhanceConfig", "ABLATIONS", "ablation_config", "OFFICIAL_NEGATIVE_PROMPT", "view_of_azimuth",
     "view_prompts", "instance_prompt", "inversion_prompt", "sdxl_unet_fn", "sdxl_control_fn",
     "select_injection_plan", "EnhanceModels", "EnhanceConds", "EnhanceResult", "enhance_latents",
+    "enhance_base_latents", "enhance_refine_latents", "refiner_runs",
 ]
 
 OFFICIAL_NEGATIVE_PROMPT = "ugly, blurry, low res, unrealistic, worst quality, low quality, jpeg artifacts"
@@ -231,6 +232,41 @@ def enhance_latents(models: EnhanceModels, conds: EnhanceConds, cfg: EnhanceConf
         key: PRNG key (blend-in noise, SDEdit noise).
         tau_f, tau_A, guidance_scale, controlnet_scale: traced overrides of the config's values
             (so a jitted caller sweeps them without recompiling).
+
+    It is ``enhance_base_latents`` followed by ``enhance_refine_latents`` when the refiner runs:
+    a caller may run the two as separate programs (the base networks released before the refiner).
+    """
+    res = enhance_base_latents(models, conds, cfg, z0, control_image, mask, bg_latent, key, tau_f=tau_f,
+                               tau_A=tau_A, guidance_scale=guidance_scale, controlnet_scale=controlnet_scale)
+    if not refiner_runs(cfg, models.schedule_config, models.refiner_eps_fn is not None):
+        return res
+    return EnhanceResult(enhance_refine_latents(models, conds, cfg, res.latent, mask, bg_latent, key), res.inverted)
+
+
+def refiner_runs(cfg: EnhanceConfig, schedule_config: ScheduleConfig, have_refiner: bool) -> bool:
+    """Whether the refiner finishes the schedule (static): on, given, and the handoff leaves it steps."""
+    if not (cfg.use_refiner and have_refiner) or cfg.mode == "sdedit":
+        return False
+    cutoff = handoff_cutoff(schedule_config.num_train_timesteps, cfg.high_noise_frac)
+    return base_steps(discrete_timesteps(schedule_config, cfg.num_inference_steps), cutoff) < cfg.num_inference_steps
+
+
+def _blend_in(cfg: EnhanceConfig, mask, bg_latent, key, hw) -> Optional[BlendIn]:
+    if cfg.use_blend and mask is not None and bg_latent is not None:
+        return BlendIn(latent_mask(mask, hw, cfg.mask_dilation), bg_latent, jax.random.fold_in(key, 1))
+    return None
+
+
+def enhance_base_latents(models: EnhanceModels, conds: EnhanceConds, cfg: EnhanceConfig, z0: Float[Array, "h w C"],
+                         control_image: Optional[Float[Array, "1 H W 3"]], mask: Optional[Float[Array, "H W"]],
+                         bg_latent: Optional[Float[Array, "h w C"]], key: jax.Array, *, tau_f=None, tau_A=None,
+                         guidance_scale=None, controlnet_scale=None,
+                         refiner_follows: Optional[bool] = None) -> EnhanceResult:
+    """The base model's part of Algorithm 1 (arguments of ``enhance_latents``): inversion and PnP
+    sampling (or a baseline) with blend-in, down to the refiner's handoff when the refiner follows.
+
+    ``refiner_follows``: whether ``enhance_refine_latents`` finishes the schedule (default: whether
+    ``models`` holds a refiner); the returned latent is then the DDIM latent at the handoff.
     """
     tau_f = cfg.tau_f if tau_f is None else tau_f
     tau_A = cfg.tau_A if tau_A is None else tau_A
@@ -241,20 +277,17 @@ def enhance_latents(models: EnhanceModels, conds: EnhanceConds, cfg: EnhanceConf
     if cfg.use_depth_control and models.control_fn is not None and control_image is None:
         raise InputError("enhance: depth control is on but no control image was given")
     control_fn = models.control_fn if use_control else None
-    blend = None
-    if cfg.use_blend and mask is not None and bg_latent is not None:
-        m = latent_mask(mask, (h, w), cfg.mask_dilation)
-        blend = BlendIn(m, bg_latent, jax.random.fold_in(key, 1))
+    blend = _blend_in(cfg, mask, bg_latent, key, (h, w))
     N = cfg.num_inference_steps
     sched = ddim_schedule(models.schedule_config, N)
     T = models.schedule_config.num_train_timesteps
-    use_refiner = cfg.use_refiner and models.refiner_eps_fn is not None
-    if cfg.use_refiner and models.refiner_eps_fn is None:
+    have_refiner = models.refiner_eps_fn is not None if refiner_follows is None else refiner_follows
+    use_refiner = cfg.use_refiner and have_refiner
+    if cfg.use_refiner and not have_refiner:
         raise InputError("enhance: use_refiner is on but no refiner model was given "
                          "(pass its folder, or set use_refiner=false)")
     cutoff = handoff_cutoff(T, cfg.high_noise_frac) if use_refiner else 0
     eps_fn = controlled_eps_fn(models.unet_fn, control_fn, control_image, s_c)
-    inverted = None
     if cfg.mode == "sdedit":
         if use_refiner:
             raise ConfigError("enhance: mode='sdedit' runs without the refiner (set use_refiner=false)")
@@ -272,15 +305,25 @@ def enhance_latents(models: EnhanceModels, conds: EnhanceConds, cfg: EnhanceConf
     cond3 = make_pnp_cond(conds.source, conds.uncond, conds.cond)
     res = pnp_sample(eps_fn, sched, inverted, cond3, plan=plan, tau_f=tau_f, tau_A=tau_A, guidance_scale=g,
                      blend=blend, num_steps=n_base)
-    z = res.latent
-    if use_refiner and n_base < N:
-        rcfg = models.refiner_schedule_config or models.schedule_config
-        if rcfg.use_karras_sigmas:
-            raise ConfigError("enhance: a refiner scheduler with use_karras_sigmas is not supported for the "
-                              "handoff (its timesteps are not the discrete grid); use the default sigmas")
-        rs = euler_schedule(rcfg, N)
-        start = refiner_start_index(discrete_timesteps(rcfg, N, dtype=np.float32), cutoff)
-        z = refine(models.refiner_eps_fn, rs, z, conds.refiner_cond, conds.refiner_uncond,
-                   start_index=start, guidance_scale=cfg.refiner_guidance_scale,
-                   blend=blend)
-    return EnhanceResult(z, inverted)
+    return EnhanceResult(res.latent, inverted)
+
+
+def enhance_refine_latents(models: EnhanceModels, conds: EnhanceConds, cfg: EnhanceConfig, z: Float[Array, "h w C"],
+                           mask: Optional[Float[Array, "H W"]], bg_latent: Optional[Float[Array, "h w C"]],
+                           key: jax.Array) -> Float[Array, "h w C"]:
+    """The refiner's part of Algorithm 1: Euler from the handoff latent ``z`` (what
+    ``enhance_base_latents`` returned) to the clean latent, with the same blend-in; ``models``
+    needs only the refiner (``refiner_eps_fn``) and the base's schedule config (the handoff)."""
+    if models.refiner_eps_fn is None:
+        raise InputError("enhance: the refiner part needs the refiner model (refiner_eps_fn)")
+    T = models.schedule_config.num_train_timesteps
+    cutoff = handoff_cutoff(T, cfg.high_noise_frac)
+    rcfg = models.refiner_schedule_config or models.schedule_config
+    if rcfg.use_karras_sigmas:
+        raise ConfigError("enhance: a refiner scheduler with use_karras_sigmas is not supported for the "
+                          "handoff (its timesteps are not the discrete grid); use the default sigmas")
+    N = cfg.num_inference_steps
+    rs = euler_schedule(rcfg, N)
+    start = refiner_start_index(discrete_timesteps(rcfg, N, dtype=np.float32), cutoff)
+    return refine(models.refiner_eps_fn, rs, z, conds.refiner_cond, conds.refiner_uncond, start_index=start,
+                  guidance_scale=cfg.refiner_guidance_scale, blend=_blend_in(cfg, mask, bg_latent, key, z.shape[:2]))

@@ -4,6 +4,13 @@ Inputs are images of one size (H, W multiples of 8; 1024 for SDXL): the photo, t
 of the edited mesh, its control depth (the ControlNet input, (H, W) or (H, W, 3) in [0, 1]), the
 edited object's mask and, optionally, the original object's mask in the photo (the area the
 background inpainting fills; default the edited mask) or a ready background.
+
+A device holds only the networks of the step that runs (``docs/precision.md``, "Memory plan"):
+the prompts are encoded once, with the text encoders placed on the device for that call only;
+the VAE, the base program (UNet and ControlNet) and the refiner's program each receive their
+parameters as arguments. With weights kept in host memory (``load_enhance_weights`` does so),
+each network is on the device only while its step runs; ``on_program(name)`` is called as each
+step starts ('prompts', 'encode', 'base', 'refiner', 'decode').
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ from typing import Callable, NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Float
 
 from sculptjax.diffusion.enhance import EnhanceConds, EnhanceConfig, instance_prompt, inversion_prompt, view_prompts
 from sculptjax.diffusion.inpaint import inpaint_background
@@ -21,7 +29,8 @@ from sculptjax.errors import InputError
 from sculptjax.pipeline.enhance_fn import TRACED_KNOBS, EnhanceFn, make_enhance_fn, run_enhance_fn
 from sculptjax.sharding import DeviceSpec
 
-__all__ = ["EnhancedImage", "enhance_photo", "enhance_photo_grid", "image_latent", "prompt_conds"]
+__all__ = ["EnhancedImage", "enhance_photo", "enhance_photo_grid", "image_latent", "prompt_conds", "vae_encode_program",
+           "vae_decode_program"]
 
 
 class EnhancedImage(NamedTuple):
@@ -36,20 +45,22 @@ class EnhancedImage(NamedTuple):
 
 def image_latent(vae, x):
     """The diffusion latent (h, w, C) of an image (H, W, 3) in [0, 1]: the scaled VAE posterior mean."""
-    return _latent_of_image(vae.module, vae.params, jnp.asarray(x, jnp.float32))
+    return vae_encode_program(vae.module, vae.params, jnp.asarray(x, jnp.float32))
 
 
 # one compiled program per VAE and image size (the module is static): run op by op, the VAE at
 # 1024² would be hundreds of small programs without fusion
 @partial(jax.jit, static_argnums=0)
-def _latent_of_image(module, params, x):
+def vae_encode_program(module, params, x: Float[Array, "H W 3"]) -> Float[Array, "h w C"]:
+    """The jitted VAE encode of the enhancement: image (H, W, 3) in [0, 1] -> scaled latent mean."""
     from sculptjax.models.vae import encode_diffusion_latent
 
     return encode_diffusion_latent(module, params, x[None] * 2.0 - 1.0)[0]
 
 
 @partial(jax.jit, static_argnums=0)
-def _decode_latent(module, params, z):
+def vae_decode_program(module, params, z: Float[Array, "h w C"]) -> Float[Array, "H W 3"]:
+    """The jitted VAE decode of the enhancement: scaled latent (h, w, C) -> image in [-1, 1]."""
     from sculptjax.models.vae import decode_diffusion_latent
 
     return decode_diffusion_latent(module, params, z[None])[0]
@@ -94,31 +105,66 @@ def enhance_photo_grid(base, *, knobs, **kwargs):
 def enhance_photo(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, controlnet=None, refiner=None,
                   lora=None, photo_mask=None, background=None, encode: Optional[Callable] = None,
                   refiner_encode: Optional[Callable] = None, enhance_fn: Optional[EnhanceFn] = None,
-                  devices: DeviceSpec = None) -> EnhancedImage:
+                  devices: DeviceSpec = None, on_program: Optional[Callable[[str], None]] = None) -> EnhancedImage:
     """Run Algorithm 1 on images with loaded models (see ``_enhance`` for the arguments)."""
     return _enhance(base, photo=photo, coarse=coarse, control_depth=control_depth, mask=mask, cfg=cfg,
                     controlnet=controlnet, refiner=refiner, lora=lora, photo_mask=photo_mask, background=background,
-                    encode=encode, refiner_encode=refiner_encode, enhance_fn=enhance_fn, devices=devices)[0]
+                    encode=encode, refiner_encode=refiner_encode, enhance_fn=enhance_fn, devices=devices,
+                    on_program=on_program)[0]
 
 
 def _enhance(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, controlnet=None, refiner=None,
              lora=None, photo_mask=None, background=None, encode: Optional[Callable] = None,
              refiner_encode: Optional[Callable] = None, enhance_fn: Optional[EnhanceFn] = None,
-             devices: DeviceSpec = None, knob_grid=None):
+             devices: DeviceSpec = None, knob_grid=None, on_program: Optional[Callable[[str], None]] = None):
     """Run Algorithm 1 on images with loaded models; a list of EnhancedImage (one per knob setting).
 
     Args:
         base: the SDXL ``Pipeline`` (unet, vae, text encoders); ``controlnet`` / ``refiner``:
-            a ControlNet ``Component`` and the refiner ``Pipeline``, or None.
+            a ControlNet ``Component`` and the refiner ``Pipeline``, or None. Their parameters
+            may be host (numpy) trees: each is placed on the device only for its step.
         lora: DreamBooth adapters (``sculptjax.models.lora.LoRA``) merged into the base UNet, or None.
         encode(prompt, negative, cfg_on) -> SDXLPromptEmbeds; default ``encode_prompt_sdxl(base, ...)``
             (``refiner_encode`` likewise for the refiner).
-        enhance_fn: the program of ``make_enhance_fn`` for these models and ``cfg``'s settings; keep
+        enhance_fn: the programs of ``make_enhance_fn`` for these models and ``cfg``'s settings; keep
             it to reuse its compilation across calls. Default: built here on ``devices``.
+        on_program: called with each step's name as it starts (see the module docstring).
     """
     from sculptjax.models.lora import merge_lora
-    from sculptjax.models.pipeline import encode_prompt_sdxl
 
+    step = on_program or (lambda name: None)
+    photo, coarse, mask, depth = _checked_images(base, photo, coarse, mask, control_depth)
+    H, W = coarse.shape[:2]
+    if background is None:
+        background = inpaint_background(photo, mask if photo_mask is None else photo_mask,
+                                        method=cfg.inpaint_method, dilation=cfg.mask_dilation)
+    background = np.asarray(background, np.float32)
+    step("prompts")
+    conds, prompt, negative = _encoded_prompts(base, refiner, cfg, (H, W), encode, refiner_encode)
+    step("encode")
+    z0, bg = image_latent(base.vae, coarse), image_latent(base.vae, background)
+    grid = knob_grid or {k: [float(getattr(cfg, k))] for k in TRACED_KNOBS}
+    k = len(next(iter(grid.values())))
+    grid = {name: jnp.asarray(grid.get(name, [float(getattr(cfg, name))] * k), jnp.float32) for name in TRACED_KNOBS}
+    if enhance_fn is None:
+        enhance_fn = make_enhance_fn(base, cfg, controlnet=controlnet, refiner=refiner, devices=devices)
+    # each tree is made when its program starts, so the LoRA-merged UNet lives only while it runs
+    params = (lambda: base.unet.params if lora is None else merge_lora(base.unet.params, lora),
+              None if controlnet is None else (lambda: controlnet.params),
+              None if refiner is None else (lambda: refiner.unet.params))
+    inputs = (z0, bg, jnp.asarray(depth)[None], jnp.asarray(mask), conds, jax.random.PRNGKey(cfg.seed))
+    zs = run_enhance_fn(enhance_fn, cfg, params, inputs, grid, on_program=step)
+    step("decode")
+    out = []
+    for z in zs:
+        img = vae_decode_program(base.vae.module, base.vae.params, z)
+        image = np.clip((np.asarray(img, np.float32) + 1.0) / 2.0, 0.0, 1.0)
+        out.append(EnhancedImage(image, background, prompt, negative))
+    return out
+
+
+def _checked_images(base, photo, coarse, mask, control_depth):
+    """(photo, coarse, mask, depth (H, W, 3)) as float32 arrays, or InputError naming the mismatch."""
     photo, coarse = np.asarray(photo, np.float32), np.asarray(coarse, np.float32)
     H, W = coarse.shape[:2]
     if photo.shape != coarse.shape or photo.ndim != 3 or H % 8 or W % 8:
@@ -133,31 +179,21 @@ def _enhance(base, *, photo, coarse, control_depth, mask, cfg: EnhanceConfig, co
         raise InputError(f"enhance: control depth shape {depth.shape} does not match the images' {(H, W)}")
     if base.vae is None:
         raise InputError(f"enhance: the base pipeline at {base.folder} has no vae")
-    if encode is None:
-        encode = lambda p, n, g: encode_prompt_sdxl(base, [p], None if n is None else [n],  # noqa: E731
-                                                    do_classifier_free_guidance=g)
-    if refiner is not None and refiner_encode is None:
-        refiner_encode = lambda p, n, g: encode_prompt_sdxl(refiner, [p], [n], do_classifier_free_guidance=g)  # noqa: E731
-    if background is None:
-        background = inpaint_background(photo, mask if photo_mask is None else photo_mask,
-                                        method=cfg.inpaint_method, dilation=cfg.mask_dilation)
-    background = np.asarray(background, np.float32)
-    conds, prompt, negative = prompt_conds(encode, refiner_encode if cfg.use_refiner else None, cfg, (H, W))
-    unet_params = base.unet.params if lora is None else merge_lora(base.unet.params, lora)
-    z0, bg = image_latent(base.vae, coarse), image_latent(base.vae, background)
-    grid = knob_grid or {k: [float(getattr(cfg, k))] for k in TRACED_KNOBS}
-    k = len(next(iter(grid.values())))
-    grid = {name: jnp.asarray(grid.get(name, [float(getattr(cfg, name))] * k), jnp.float32) for name in TRACED_KNOBS}
-    if enhance_fn is None:
-        enhance_fn = make_enhance_fn(base, cfg, controlnet=controlnet, refiner=refiner, devices=devices)
-    params = (unet_params, None if controlnet is None else controlnet.params,
-              None if refiner is None else refiner.unet.params)
-    inputs = (z0, bg, jnp.asarray(depth)[None], jnp.asarray(mask), conds, jax.random.PRNGKey(cfg.seed))
-    zs = run_enhance_fn(enhance_fn, cfg, params, inputs, grid)
-    out = []
-    for z in zs:
-        img = _decode_latent(base.vae.module, base.vae.params, z)
-        image = np.clip((np.asarray(img, np.float32) + 1.0) / 2.0, 0.0, 1.0)
-        out.append(EnhancedImage(image, background, prompt, negative))
-    return out
+    return photo, coarse, mask, depth
 
+
+def _encoded_prompts(base, refiner, cfg: EnhanceConfig, size, encode, refiner_encode):
+    """``prompt_conds`` once, the default encoders on the device for this call only (their device
+    copies of host-resident weights are released when it returns)."""
+    from sculptjax.models.pipeline import encode_prompt_sdxl
+    from sculptjax.pipeline.enhance_models import encoders_on_device
+
+    if encode is None:
+        placed = encoders_on_device(base)
+        encode = lambda p, n, g: encode_prompt_sdxl(placed, [p], None if n is None else [n],  # noqa: E731
+                                                    do_classifier_free_guidance=g)
+    if refiner is not None and cfg.use_refiner and refiner_encode is None:
+        placed_r = encoders_on_device(refiner)
+        refiner_encode = lambda p, n, g: encode_prompt_sdxl(placed_r, [p], [n],  # noqa: E731
+                                                            do_classifier_free_guidance=g)
+    return prompt_conds(encode, refiner_encode if cfg.use_refiner else None, cfg, size)

@@ -2,6 +2,10 @@
 
 ``--weights DIR`` (CLI) and ``enhance.weights`` (pipeline) name a folder holding the diffusers
 folders of ``SDXL_FOLDERS``, named as their Hugging Face repos. Weights are never downloaded.
+
+Loaded weights are kept in host memory (numpy trees): the enhancement places each network on the
+device only while its step runs (``enhance_images``), so the device holds the text encoders, the
+VAE, the base UNet with the ControlNet, or the refiner, never all of them.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ import numpy as np
 from sculptjax.errors import MissingWeightsError
 
 __all__ = ["SDXL_FOLDERS", "EnhanceWeights", "EnhanceCache", "find_enhance_weights", "load_enhance_weights",
-           "train_photo_lora"]
+           "train_photo_lora", "host_resident", "encoders_on_device"]
 
 SDXL_FOLDERS = {
     "base": ("stable-diffusion-xl-base-1.0", "stabilityai/stable-diffusion-xl-base-1.0", "SDXL base pipeline"),
@@ -56,15 +60,45 @@ def find_enhance_weights(weights, cfg) -> Dict[str, Path]:
     return found
 
 
-def load_enhance_weights(found: Dict[str, Path]) -> EnhanceWeights:
-    """Load the folders ``find_enhance_weights`` returned."""
+def load_enhance_weights(found: Dict[str, Path], host: bool = True) -> EnhanceWeights:
+    """Load the folders ``find_enhance_weights`` returned; ``host``: keep the parameters in host
+    memory (``host_resident``), each network loaded and moved there before the next is read."""
     from sculptjax.models.load_unet import load_controlnet
     from sculptjax.models.pipeline import Component, load_pipeline
 
-    base = load_pipeline(found["base"])
-    controlnet = Component(*load_controlnet(found["controlnet"])) if "controlnet" in found else None
-    refiner = load_pipeline(found["refiner"]) if "refiner" in found else None
+    keep = host_resident if host else (lambda x: x)
+    base = keep(load_pipeline(found["base"]))
+    controlnet = keep(Component(*load_controlnet(found["controlnet"]))) if "controlnet" in found else None
+    refiner = keep(load_pipeline(found["refiner"])) if "refiner" in found else None
     return EnhanceWeights(base, controlnet, refiner)
+
+
+def _host_component(c):
+    import jax
+
+    return None if c is None else c._replace(params=jax.device_get(c.params))
+
+
+def host_resident(models):
+    """A ``Pipeline`` or ``Component`` with its parameters copied to host memory (numpy trees); the
+    device copies are released once nothing else holds them."""
+    from sculptjax.models.pipeline import Pipeline
+
+    if isinstance(models, Pipeline):
+        return models._replace(**{k: _host_component(getattr(models, k))
+                                  for k in ("unet", "vae", "text_encoder", "text_encoder_2", "controlnet")})
+    return _host_component(models)
+
+
+def encoders_on_device(pipe):
+    """``pipe`` with its text encoders' parameters on the default device (a copy of host trees; the
+    arrays themselves when they are there already), for the prompt encoding only."""
+    import jax
+
+    def place(c):
+        return None if c is None else c._replace(params=jax.device_put(c.params))
+
+    return pipe._replace(text_encoder=place(pipe.text_encoder), text_encoder_2=place(pipe.text_encoder_2))
 
 
 class EnhanceCache:
@@ -119,7 +153,8 @@ def train_photo_lora(base, photo: np.ndarray, cfg, dcfg, devices=None):
     from sculptjax.models.pipeline import encode_prompt_sdxl, sdxl_conditioning, sdxl_time_ids
 
     z = image_latent(base.vae, photo)
-    emb = encode_prompt_sdxl(base, [instance_prompt(cfg.class_name, cfg.rare_token)], do_classifier_free_guidance=False)
+    emb = encode_prompt_sdxl(encoders_on_device(base), [instance_prompt(cfg.class_name, cfg.rare_token)],
+                             do_classifier_free_guidance=False)
     cond, _ = sdxl_conditioning(emb, sdxl_time_ids(photo.shape[:2]))
     ac = jnp.asarray(alphas_cumprod_from_config(ScheduleConfig.from_dict(base.scheduler_config or {})))
     return train_dreambooth(base.unet.module, base.unet.params, z, cond, ac, dcfg,

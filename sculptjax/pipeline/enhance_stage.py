@@ -78,7 +78,7 @@ def enhance_inputs(cfg: PipelineConfig, case: dict, files: Dict[str, str], d: Pa
         lora = load_dreambooth_lora(cfg.enhance.lora, models.base.unet.params)
     elif cfg.enhance.train_lora:
         lora = train_photo_lora(models.base, rs(photo), params,
-                                DreamBoothConfig(seed=params.seed, steps=cfg.enhance.lora_steps), devices=cfg.devices)
+                                DreamBoothConfig(seed=params.seed, steps=cfg.enhance.lora_steps, remat=True), devices=cfg.devices)
         save_dreambooth_lora(d / "lora" / "pytorch_lora_weights.safetensors", lora)
     kwargs = dict(base=models.base, controlnet=models.controlnet, refiner=models.refiner, lora=lora,
                   photo=rs(photo), coarse=rs(load_image(files["coarse"])[0]),

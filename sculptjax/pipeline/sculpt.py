@@ -246,7 +246,7 @@ def check_sculpt_inputs(image, edit, *, mask=None, mesh=None, skeleton=None, bac
 
 def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=None, mesh=None,
            skeleton=None, background=None, category: str = "", console: Console | None = None,
-           enhanced: Optional[np.ndarray] = None, enhance_cache=None) -> SculptResult:
+           enhanced: Optional[np.ndarray] = None, enhance_cache=None, memory_plan: str = "auto") -> SculptResult:
     """Run the pipeline on one photo into ``run_dir``; cached stages are skipped.
 
     ``enhanced`` (H, W, 3), when given, is what the enhance stage writes instead of running the
@@ -254,78 +254,104 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
     (``pipeline.group``); it must be what ``cfg`` would produce, as the stage's hash says so.
     ``enhance_cache`` (an ``EnhanceCache``), when given, keeps the enhancement's loaded models and
     compiled program for the caller's next runs (another tau, photo or seed: no reload, no recompile).
+    ``memory_plan`` ('auto' | 'on' | 'off'): show the planned peak memory of the run's stages
+    before the first one (``pipeline.run_plan``; 'auto' where the device reports its memory).
     Raises MissingWeightsError when a stage's weights are missing (after writing what was done).
     """
+    from sculptjax.pipeline.run_plan import run_plan_groups, show_memory_plan
+
     console = console or Console(stderr=True)
     check_sculpt_inputs(image, edit, mask=mask, mesh=mesh, skeleton=skeleton, background=background,
                         category=category)
     run_dir = ensure_writable_dir(run_dir)
     console.print(f"sculpt -> {run_dir}")
+    groups = run_plan_groups(cfg, mesh_given=mesh is not None) if enhanced is None else []
+    show_memory_plan(cfg, console, run_dir, groups=groups, when=memory_plan)
     case, out = {"class": class_name, "category": category}, SculptResult(Path(run_dir))
-    c, files = config_to_dict(cfg), out.files
-
-    def stage(name, inputs, fn):
-        res = run_stage(run_dir, name, inputs, fn)
-        out.stages[name] = res
-        console.print(f"  {name:12s} {'ran' if res.ran else 'cached'}")
-        return res
-
-    def done(name):
-        return cfg.stop_after == name
-
+    run = _Run(cfg, config_to_dict(cfg), case, out, console,
+               dict(image=image, mask=mask, mesh=mesh, edit=edit, skeleton=skeleton, background=background))
     try:
-        m = stage("mask", {"image": file_digest(image), "mask": file_digest(mask) if mask else None,
-                           "cfg": c["mask"], "sam": _mask_models(cfg)}, _stage_mask(cfg, image, mask))
-        files.update(m.files)
-        if done("mask"):
-            return out
-        rc = stage("recenter", {"up": m.digest, "cfg": c["recenter"]}, _stage_recenter(cfg, m.files))
-        if done("recenter"):
-            return out
-        rec = stage("reconstruct", {"up": rc.digest, "mesh": file_digest(mesh) if mesh else None,
-                                    "cfg": None if mesh else c["reconstruct"]},
-                    _stage_reconstruct(cfg, str(mesh) if mesh else None, rc.files))
-        if done("reconstruct"):
-            return out
-        ed = stage("edit", {"mesh": file_digest(rec.files["mesh"]), "edit": file_digest(edit),
-                            "skeleton": file_digest(skeleton) if skeleton else None},
-                   _stage_edit(edit, skeleton, rec.files["mesh"]))
-        if done("edit"):
-            return out
-        fill, fill_dir = ("given", None) if background else inpaint_method(cfg)  # stop before missing weights
-        inp = stage("inpaint", {"up": m.digest, "bg": file_digest(background) if background else None,
-                                "cfg": c["inpaint"], "method": fill, "weights": str(fill_dir) if fill_dir else None},
-                    stage_inpaint(cfg, background, m.files, fill, fill_dir))
-        files.update(inp.files)
-        if done("inpaint"):
-            return out
-        cam = _photo_camera(cfg, m.summary, rc.summary, mesh is not None)
-        rd = stage("render", {"mesh": file_digest(ed.files["mesh"]), "bg": inp.digest, "up": rc.digest,
-                              "cfg": c["render"]}, _stage_render(cfg, cam, ed.files["mesh"], inp.files["background"]))
-        files.update({k: v for k, v in rd.files.items() if k != "mask"})
-        files["render_mask"] = rd.files["mask"]
-        if done("render"):
-            return out
-        if cfg.enhance.method != "coarse" and enhanced is None:
-            enhance_weights(cfg, enhance_params(cfg, case))  # stop *before* the stage
-        en = stage("enhance", {"render": rd.digest, "photo": m.digest, "case": case, "cfg": c["enhance"]},
-                   stage_enhance(cfg, case, files, enhanced, enhance_cache))
-        files.update(en.files)
-        if done("enhance") or not cfg.evaluate.enabled:
-            return out
-        _check_metric_weights(cfg)
-        ev = stage("evaluate", {"enhanced": file_digest(en.files["enhanced"]), "coarse": file_digest(files["coarse"]),
-                                "case": case, "cfg": c["evaluate"], "method": cfg.enhance.method},
-                   _stage_evaluate(cfg, case, files))
-        out.metrics = dict(ev.summary)
-        return out
+        return _run_stages(run, enhanced, enhance_cache)
     except MissingWeightsError as e:
         out.stopped = " ".join(str(e).split())
         raise
     finally:
-        _write_manifest(out, files)
+        _write_manifest(out, out.files)
         _write_logs(out, case, cfg)
-        _contact_sheet(out, files)
+        _contact_sheet(out, out.files)
+
+
+@dataclass
+class _Run:
+    """One run's config (and its dict ``c``), case, result, console and input files."""
+
+    cfg: PipelineConfig
+    c: dict
+    case: dict
+    out: SculptResult
+    console: Console
+    inputs: dict
+
+    def stage(self, name, inputs, fn) -> StageResult:
+        res = run_stage(self.out.run_dir, name, inputs, fn)
+        self.out.stages[name] = res
+        self.console.print(f"  {name:12s} {'ran' if res.ran else 'cached'}")
+        return res
+
+    def done(self, name) -> bool:
+        return self.cfg.stop_after == name
+
+
+def _run_stages(run: _Run, enhanced, enhance_cache) -> SculptResult:
+    """The stages in order, each skipped when cached; stops after ``cfg.stop_after``."""
+    cfg, c, case, out, files, stage = run.cfg, run.c, run.case, run.out, run.out.files, run.stage
+    image, mask, mesh, edit, skeleton, background = (run.inputs[k] for k in ("image", "mask", "mesh", "edit",
+                                                                             "skeleton", "background"))
+    m = stage("mask", {"image": file_digest(image), "mask": file_digest(mask) if mask else None,
+                       "cfg": c["mask"], "sam": _mask_models(cfg)}, _stage_mask(cfg, image, mask))
+    files.update(m.files)
+    if run.done("mask"):
+        return out
+    rc = stage("recenter", {"up": m.digest, "cfg": c["recenter"]}, _stage_recenter(cfg, m.files))
+    if run.done("recenter"):
+        return out
+    rec = stage("reconstruct", {"up": rc.digest, "mesh": file_digest(mesh) if mesh else None,
+                                "cfg": None if mesh else c["reconstruct"]},
+                _stage_reconstruct(cfg, str(mesh) if mesh else None, rc.files))
+    if run.done("reconstruct"):
+        return out
+    ed = stage("edit", {"mesh": file_digest(rec.files["mesh"]), "edit": file_digest(edit),
+                        "skeleton": file_digest(skeleton) if skeleton else None},
+               _stage_edit(edit, skeleton, rec.files["mesh"]))
+    if run.done("edit"):
+        return out
+    fill, fill_dir = ("given", None) if background else inpaint_method(cfg)  # stop before missing weights
+    inp = stage("inpaint", {"up": m.digest, "bg": file_digest(background) if background else None,
+                            "cfg": c["inpaint"], "method": fill, "weights": str(fill_dir) if fill_dir else None},
+                stage_inpaint(cfg, background, m.files, fill, fill_dir))
+    files.update(inp.files)
+    if run.done("inpaint"):
+        return out
+    cam = _photo_camera(cfg, m.summary, rc.summary, mesh is not None)
+    rd = stage("render", {"mesh": file_digest(ed.files["mesh"]), "bg": inp.digest, "up": rc.digest,
+                          "cfg": c["render"]}, _stage_render(cfg, cam, ed.files["mesh"], inp.files["background"]))
+    files.update({k: v for k, v in rd.files.items() if k != "mask"})
+    files["render_mask"] = rd.files["mask"]
+    if run.done("render"):
+        return out
+    if cfg.enhance.method != "coarse" and enhanced is None:
+        enhance_weights(cfg, enhance_params(cfg, case))  # stop *before* the stage
+    en = stage("enhance", {"render": rd.digest, "photo": m.digest, "case": case, "cfg": c["enhance"]},
+               stage_enhance(cfg, case, files, enhanced, enhance_cache))
+    files.update(en.files)
+    if run.done("enhance") or not cfg.evaluate.enabled:
+        return out
+    _check_metric_weights(cfg)
+    ev = stage("evaluate", {"enhanced": file_digest(en.files["enhanced"]), "coarse": file_digest(files["coarse"]),
+                            "case": case, "cfg": c["evaluate"], "method": cfg.enhance.method},
+               _stage_evaluate(cfg, case, files))
+    out.metrics = dict(ev.summary)
+    return out
 
 
 def _write_manifest(out: SculptResult, files: Dict[str, str]) -> None:

@@ -88,7 +88,7 @@ GRID_TAUS, GRID_SCALES = [0.0, 0.4, 1.0], [5.0, 3.0, 5.0]
 def enhanced():
     """One enhancement program (ControlNet, refiner, ``CFG``'s 10 steps) built with ``make_enhance_fn``
     and run once over the knob grid, its three single settings and another seed and class, counting
-    the traces of ``enhance_latents``. Compiling the program dominates this module's time, so the
+    the traces of ``enhance_base_latents``. Compiling the program dominates this module's time, so the
     end-to-end test reuses the same program (its single run hits the compilation of the grid's
     single settings) instead of compiling its own."""
     import sculptjax.pipeline.enhance_fn as EF
@@ -103,9 +103,9 @@ def enhanced():
     kw = dict(photo=photo, coarse=coarse, control_depth=depth, mask=mask, controlnet=controlnet, refiner=refiner,
               encode=TS.fake_encoder(0), refiner_encode=TS.fake_encoder(1))
     traces, counts = [], {}
-    real = EF.enhance_latents
+    real = EF.enhance_base_latents
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(EF, "enhance_latents", lambda *a, **k: traces.append(1) or real(*a, **k))
+        mp.setattr(EF, "enhance_base_latents", lambda *a, **k: traces.append(1) or real(*a, **k))
         fn = EF.make_enhance_fn(base, CFG, controlnet=controlnet, refiner=refiner)
         grid = enhance_photo_grid(base, knobs={"tau_f": GRID_TAUS, "guidance_scale": GRID_SCALES}, cfg=CFG,
                                   enhance_fn=fn, **kw)

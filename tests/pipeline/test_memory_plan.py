@@ -1,0 +1,165 @@
+"""The memory plan against the programs that run: a tiny SDXL enhancement (both text encoders, the
+VAE, the base UNet with a depth ControlNet, a refiner) run once on host-resident weights.
+
+* the plan of each program (abstract parameters from the configs) equals XLA's memory analysis of
+  the program the enhancement actually ran;
+* bf16 plans less than fp32;
+* a network released by its step holds no live device buffer when the next step runs.
+"""
+
+from collections import Counter
+
+import jax
+import numpy as np
+import pytest
+import torch
+
+import tiny_sdxl as TS
+from sculptjax.diffusion.enhance import EnhanceConfig
+from sculptjax.pipeline.memory_plan import GIB, StagePlan, memory_warning, plan_table, plans_json
+
+S = 16  # image side; the tiny VAE halves it
+CFG = EnhanceConfig(class_name="dog", num_inference_steps=4, mask_dilation=3, high_noise_frac=0.5)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """The tiny models (host-resident) and their configs, as ``Architectures`` would give them."""
+    from diffusers import ControlNetModel
+
+    from sculptjax.io.config_json import read_config_json
+    from sculptjax.models.load_unet import load_controlnet
+    from sculptjax.models.pipeline import Component, Pipeline, load_pipeline
+    from sculptjax.pipeline.enhance_models import host_resident
+    from tests.models.test_pipeline_loader import build_tiny_sdxl
+
+    root = tmp_path_factory.mktemp("plan") / "base"
+    ref = build_tiny_sdxl(root)
+    torch.manual_seed(1)
+    cn = ControlNetModel.from_unet(ref.unet, conditioning_embedding_out_channels=(16, 32)).eval()
+    cn.save_pretrained(root.parent / "controlnet")
+    base = host_resident(load_pipeline(root))
+    control = host_resident(Component(*load_controlnet(root.parent / "controlnet")))
+    r_module, r_params = TS.tiny_refiner_unet()
+    refiner = host_resident(Pipeline(Component(r_module, r_params), None, None, None, None, None, None,
+                                     dict(TS.SCHEDULER_CONFIG), {}, root.parent / "refiner"))
+    refiner_unet = dict(TS.MICRO_UNET_CONFIG, projection_class_embeddings_input_dim=72)
+    configs = {"sdxl-base/unet": read_config_json(root / "unet"), "sdxl-base/vae": read_config_json(root / "vae"),
+               "sdxl-base/text_encoder": read_config_json(root / "text_encoder"),
+               "sdxl-base/text_encoder_2": read_config_json(root / "text_encoder_2"),
+               "sdxl-base/scheduler": read_config_json(root / "scheduler" / "scheduler_config.json"),
+               "controlnet-depth": read_config_json(root.parent / "controlnet"),
+               "sdxl-refiner/unet": refiner_unet, "sdxl-refiner/scheduler": dict(TS.SCHEDULER_CONFIG)}
+    return dict(base=base, controlnet=control, refiner=refiner, arch=configs.__getitem__)
+
+
+def _signatures(tree):
+    return Counter((tuple(a.shape), str(a.dtype)) for a in jax.tree_util.tree_leaves(tree))
+
+
+@pytest.fixture(scope="module")
+def ran(tiny):
+    """One enhancement; at the start of each step, the (shape, dtype) of every live device array."""
+    from sculptjax.pipeline.enhance_fn import make_enhance_fn
+    from sculptjax.pipeline.enhance_images import enhance_photo
+
+    r = np.random.default_rng(0)
+    mask = np.zeros((S, S), np.float32)
+    mask[4:12, 5:11] = 1.0
+    live = {}
+
+    def on_program(name):
+        live[name] = Counter((tuple(a.shape), str(a.dtype)) for a in jax.live_arrays())
+
+    fn = make_enhance_fn(tiny["base"], CFG, controlnet=tiny["controlnet"], refiner=tiny["refiner"])
+    out = enhance_photo(tiny["base"], photo=r.random((S, S, 3)).astype(np.float32),
+                        coarse=r.random((S, S, 3)).astype(np.float32), control_depth=r.random((S, S)).astype(np.float32),
+                        mask=mask, cfg=CFG, controlnet=tiny["controlnet"], refiner=tiny["refiner"],
+                        refiner_encode=TS.fake_encoder(1), enhance_fn=fn, on_program=on_program)
+    return dict(fn=fn, live=live, image=out.image)
+
+
+def _analysis(fn_program, plan: StagePlan, args):
+    m = fn_program.lower(*args).compile().memory_analysis()
+    return (m.argument_size_in_bytes, m.output_size_in_bytes, m.temp_size_in_bytes, m.alias_size_in_bytes) == \
+        (plan.argument_bytes, plan.output_bytes, plan.temp_bytes, plan.alias_bytes), m
+
+
+@pytest.fixture(scope="module")
+def plans(tiny):
+    from sculptjax.pipeline.plan_enhance import plan_enhance_programs
+    from sculptjax.precision import Precision
+
+    return {p: plan_enhance_programs(tiny["arch"], Precision(p), CFG, S, tokens=77, refiner_tokens=5)
+            for p in ("fp32", "bf16")}
+
+
+def test_plan_equals_the_memory_analysis_of_the_programs_that_ran(tiny, ran, plans):
+    import jax.numpy as jnp
+
+    from sculptjax.pipeline.memory_plan import abstract_tree, tree_nbytes
+
+    base_plan, refiner_plan = plans["fp32"]
+    assert (base_plan.stage, refiner_plan.stage) == ("enhance/base", "enhance/refiner")
+    fn = ran["fn"]
+    h = S // 2
+    # the arguments the enhancement passed (host trees placed by run_enhance_fn): their shapes
+    cond = lambda n, d, p: {"encoder_hidden_states": jax.ShapeDtypeStruct((1, n, d), jnp.float32),  # noqa: E731
+                            "text_embeds": jax.ShapeDtypeStruct((1, p), jnp.float32),
+                            "time_ids": jax.ShapeDtypeStruct((1, 6 if d == 64 else 5), jnp.float32)}
+    from sculptjax.diffusion.enhance import EnhanceConds
+
+    conds = EnhanceConds(cond(77, 64, 32), cond(77, 64, 32), cond(77, 64, 32), cond(5, 32, 32), cond(5, 32, 32))
+    f32 = lambda *s: jax.ShapeDtypeStruct(s, jnp.float32)  # noqa: E731
+    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    grid = {k: f32(1) for k in ("tau_f", "tau_A", "guidance_scale", "controlnet_scale")}
+    up, cp = abstract_tree(tiny["base"].unet.params), abstract_tree(tiny["controlnet"].params)
+    same, m = _analysis(fn.run, base_plan, (up, cp, f32(h, h, 4), f32(h, h, 4), f32(1, S, S, 3), f32(S, S), conds,
+                                            key, grid))
+    assert same, (m, base_plan)
+    same, m = _analysis(fn.refine, refiner_plan, (abstract_tree(tiny["refiner"].unet.params), f32(1, h, h, 4),
+                                                  f32(h, h, 4), f32(S, S), conds, key))
+    assert same, (m, refiner_plan)
+    assert base_plan.params_bytes == tree_nbytes((up, cp)) > 0
+    assert base_plan.peak_bytes == (base_plan.argument_bytes + base_plan.output_bytes + base_plan.temp_bytes
+                                    - base_plan.alias_bytes)
+    assert np.isfinite(ran["image"]).all()
+
+
+def test_bf16_plans_less_than_fp32(plans):
+    for p32, p16 in zip(plans["fp32"], plans["bf16"]):
+        assert p16.stage == p32.stage and p16.precision == "bf16"
+        assert 2 * p16.params_bytes == p32.params_bytes
+        assert p16.peak_bytes < p32.peak_bytes
+
+
+def test_released_networks_hold_no_live_buffer_when_the_next_step_runs(tiny, ran):
+    base, control, refiner = tiny["base"], tiny["controlnet"], tiny["refiner"]
+    text = _signatures((base.text_encoder.params, base.text_encoder_2.params))
+    unet = _signatures((base.unet.params, control.params))
+    others = _signatures((refiner.unet.params, base.vae.params))
+    text_only = {s for s in text if s not in others and s not in unet}
+    unet_only = {s for s in unet if s not in others and s not in text}
+    assert len(text_only) > 3 and len(unet_only) > 3
+    live = ran["live"]
+    assert set(live) == {"prompts", "encode", "base", "refiner", "decode"}
+    # the base step holds its networks (the check can fail) but not the text encoders
+    assert all(live["base"][s] >= unet[s] for s in unet_only)
+    assert not any(live["base"][s] for s in text_only)
+    # the refiner step holds neither the base UNet and ControlNet nor the text encoders
+    assert not any(live["refiner"][s] for s in unet_only | text_only)
+    assert not any(live["decode"][s] for s in unet_only | text_only)
+
+
+def test_table_json_and_the_device_warning():
+    p = StagePlan("enhance/base", "bf16", 2 * 2 ** 30, 3 * 2 ** 30, 2 ** 20, 5 * 2 ** 30, 0,
+                  8 * 2 ** 30 + 2 ** 20, 1.0, "x")
+    q = p._replace(stage="metrics/dino", peak_bytes=2 ** 30)
+    js = plans_json([p, q], backend="cpu")
+    assert [s["stage"] for s in js["stages"]] == ["enhance/base", "metrics/dino"]
+    assert {"stage", "precision", "params_bytes", "temp_bytes", "peak_bytes"} <= set(js["stages"][0])
+    assert "enhance/base" in plan_table([p, q]) and "8.00" in plan_table([p, q])
+    assert memory_warning([p, q], None) is None and memory_warning([p, q], 16 * 2 ** 30) is None
+    line = memory_warning([p, q], 4 * 2 ** 30)
+    assert "enhance/base" in line and "metrics/dino" not in line and "\n" not in line
+    assert GIB == 2 ** 30
