@@ -102,7 +102,7 @@ def scaled_dot_product_attention(q: Float[Array, "B N H D"], k: Float[Array, "B 
     scale = jnp.asarray(D ** -0.5, q.dtype)
     qh = jnp.transpose(q * scale, (0, 2, 1, 3)).reshape(B * H, N, D)
     kt = jnp.transpose(k, (0, 2, 3, 1)).reshape(B * H, D, M)
-    vh = jnp.transpose(v, (0, 2, 1, 3)).reshape(B * H, M, D)
+    vh = jnp.transpose(v, (0, 2, 1, 3)).reshape(B * H, M, v.shape[-1])  # Dv may differ from D
     rh = None if rel_pos is None else tuple(
         jnp.transpose(r, (0, 2, 1, 3)).reshape(B * H, N, r.shape[-1]) for r in rel_pos)
     bq = _query_block(N, M)

@@ -5,7 +5,7 @@ programs of ``enhance_images``, ``train_dreambooth``) for modules made from the 
 configs, and compiles it on abstract parameters (``pipeline.memory_plan``). Architectures come from
 ``arch(name)``: a callable returning the config dict of a network (``plan_stages.Architectures``).
 
-Program sizes (``size`` S, latent side h = S / 8): z0 and the background latent (h, h, 4), the
+Program sizes (``size`` S, latent side h = S / f, f = 8 the VAE's downsampling): z0 and the background latent (h, h, 4), the
 control image (1, S, S, 3), the mask (S, S), 77-token conditioning, the knob grid (K,).
 """
 
@@ -24,7 +24,7 @@ from sculptjax.pipeline.memory_plan import StagePlan, abstract_params, plan_prog
 from sculptjax.precision import Precision
 
 __all__ = ["abstract_unet", "abstract_controlnet", "abstract_vae", "abstract_text_encoder", "plan_enhance_programs",
-           "plan_prompts", "plan_vae", "plan_dreambooth"]
+           "plan_prompts", "plan_vae", "plan_dreambooth", "latent_factor"]
 
 _F32 = jnp.float32
 _TOKENS = 77
@@ -75,6 +75,11 @@ def _pooled(unet_cfg: dict, n_ids: int) -> int:
     return unet_cfg["projection_class_embeddings_input_dim"] - n_ids * unet_cfg["addition_time_embed_dim"]
 
 
+def latent_factor(arch: Callable[[str], dict]) -> int:
+    """How much the SDXL VAE of ``arch`` downsamples (8 for the official one)."""
+    return 2 ** (len(arch("sdxl-base/vae").get("block_out_channels", (0,) * 4)) - 1)
+
+
 def _pipeline(unet, scheduler_config, name):
     from sculptjax.models.pipeline import Pipeline
 
@@ -98,7 +103,7 @@ def plan_enhance_programs(arch: Callable[[str], dict], precision: Precision, cfg
         refiner = _pipeline(Component(*abstract_unet(rcfg, precision)), arch("sdxl-refiner/scheduler"), "refiner")
     fn = make_enhance_fn(_pipeline(unet, arch("sdxl-base/scheduler"), "base"), cfg, controlnet=control,
                          refiner=refiner, devices=devices)
-    h = size // 8
+    h = size // latent_factor(arch)
     base_cond = _cond(ucfg["cross_attention_dim"], _pooled(ucfg, 6), 6, tokens)
     ref_cond = None
     if refiner is not None:
@@ -141,7 +146,7 @@ def plan_vae(arch: Callable[[str], dict], precision: Precision, size: int) -> Li
     from sculptjax.pipeline.enhance_images import vae_decode_program, vae_encode_program
 
     module, params = abstract_vae(arch("sdxl-base/vae"), precision)
-    h = size // 8
+    h = size // latent_factor(arch)
     return [plan_program("enhance/vae-encode", vae_encode_program, (module, params, _sds((size, size, 3))),
                          params=params, precision=precision.name, what=f"SDXL VAE encoder, {size}²"),
             plan_program("enhance/vae-decode", vae_decode_program, (module, params, _sds((h, h, 4))),

@@ -7,36 +7,51 @@ VAE, the base UNet with a depth ControlNet, a refiner) run once on host-resident
 * a network released by its step holds no live device buffer when the next step runs.
 """
 
+import importlib.util
 from collections import Counter
+from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 import torch
 
-import tiny_sdxl as TS
 from sculptjax.diffusion.enhance import EnhanceConfig
 from sculptjax.pipeline.memory_plan import GIB, StagePlan, memory_warning, plan_table, plans_json
 
+TESTS = Path(__file__).resolve().parents[1]
 S = 16  # image side; the tiny VAE halves it
 CFG = EnhanceConfig(class_name="dog", num_inference_steps=4, mask_dilation=3, high_noise_frac=0.5)
 
 
+def _load(name, path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+TS = _load("_plan_tiny_sdxl", TESTS / "diffusion" / "tiny_sdxl.py")
+
+
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
-    """The tiny models (host-resident) and their configs, as ``Architectures`` would give them."""
-    from diffusers import ControlNetModel
+    """The tiny models (host-resident) and their configs, as ``Architectures`` would give them. The
+    UNet has one layer per block (each layer costs compile time in every program that traces it)."""
+    from diffusers import ControlNetModel, UNet2DConditionModel
 
     from sculptjax.io.config_json import read_config_json
     from sculptjax.models.load_unet import load_controlnet
     from sculptjax.models.pipeline import Component, Pipeline, load_pipeline
     from sculptjax.pipeline.enhance_models import host_resident
-    from tests.models.test_pipeline_loader import build_tiny_sdxl
 
     root = tmp_path_factory.mktemp("plan") / "base"
-    ref = build_tiny_sdxl(root)
+    ref = _load("_plan_tiny_pipeline", TESTS / "models" / "test_pipeline_loader.py").build_tiny_sdxl(root)
     torch.manual_seed(1)
-    cn = ControlNetModel.from_unet(ref.unet, conditioning_embedding_out_channels=(16, 32)).eval()
+    unet = UNet2DConditionModel.from_config({**ref.unet.config, "layers_per_block": 1,
+                                              "transformer_layers_per_block": 1})
+    unet.save_pretrained(root / "unet")
+    cn = ControlNetModel.from_unet(unet, conditioning_embedding_out_channels=(16, 32)).eval()
     cn.save_pretrained(root.parent / "controlnet")
     base = host_resident(load_pipeline(root))
     control = host_resident(Component(*load_controlnet(root.parent / "controlnet")))
