@@ -14,6 +14,8 @@ from sculptjax.pipeline.sculpt import STAGES, SculptResult, check_sculpt_inputs,
 from sculptjax.pipeline.segment import find_sam, object_mask, segment, segment_clean_background
 from sculptjax.pipeline.stages import StageResult, file_digest, read_stage_log, run_stage
 from sculptjax.pipeline.sweep_run import sculpt_run
+from sculptjax.pipeline.memory_plan import StagePlan, plan_table, plans_json
+from sculptjax.pipeline.plan_stages import PLAN_GROUPS, Architectures, plan_flow
 
 __all__ = [
     # the enhancement on images (paper sec. 3.3) and its compiled, sharded program
@@ -28,4 +30,6 @@ __all__ = [
     "PipelineConfig", "STAGES", "SculptResult", "sculpt", "check_sculpt_inputs", "load_pipeline_config",
     "StageResult", "file_digest", "read_stage_log", "run_stage",
     "GROUPED_KEYS", "sculpt_group", "traced_group_key", "sculpt_run",
+    # the memory plan of every stage (docs/precision.md)
+    "StagePlan", "plan_flow", "plan_table", "plans_json", "PLAN_GROUPS", "Architectures",
 ]

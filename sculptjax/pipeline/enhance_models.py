@@ -157,5 +157,6 @@ def train_photo_lora(base, photo: np.ndarray, cfg, dcfg, devices=None):
                              do_classifier_free_guidance=False)
     cond, _ = sdxl_conditioning(emb, sdxl_time_ids(photo.shape[:2]))
     ac = jnp.asarray(alphas_cumprod_from_config(ScheduleConfig.from_dict(base.scheduler_config or {})))
-    return train_dreambooth(base.unet.module, base.unet.params, z, cond, ac, dcfg,
+    # the frozen UNet is on the device for the training only (the weights stay in host memory)
+    return train_dreambooth(base.unet.module, jax.device_put(base.unet.params), z, cond, ac, dcfg,
                             jax.random.PRNGKey(dcfg.seed), devices=devices).lora

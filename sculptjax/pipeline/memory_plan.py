@@ -7,8 +7,10 @@ nothing is allocated), and reads ``compiled.memory_analysis()``:
     argument_bytes   the program's inputs (parameters, latents, conditioning, optimiser state)
     output_bytes     its results;  alias_bytes: outputs that reuse an input's buffer (donation)
     temp_bytes       the temporaries of XLA's buffer assignment (activations, scan carries, ...)
-    peak_bytes       argument + output + temp - alias: what a device holds while the program runs
-                     (its inputs stay allocated, XLA allocates the temporaries as one block)
+    peak_bytes       placed arguments + output + temp - alias: what a device holds while the program
+                     runs (its inputs stay allocated, XLA allocates the temporaries as one block);
+                     the placed arguments are all the caller passes, read or not (``jax.jit`` drops
+                     an unread argument from the program, not from the device)
     xla_peak_bytes   XLA's own ``peak_memory_in_bytes`` where the backend reports one (XLA:CPU's
                      counts the arguments and leaves out most temporaries: kept for reference)
 
@@ -78,19 +80,23 @@ def abstract_params(module, *init_args, dtype=None, **init_kwargs):
 
 
 def tree_nbytes(tree) -> int:
-    """Bytes of every array leaf of ``tree`` (arrays or ShapeDtypeStructs; None leaves count 0)."""
-    return int(sum(int(np.prod(a.shape)) * jnp.dtype(a.dtype).itemsize for a in jax.tree_util.tree_leaves(tree)))
+    """Bytes of every array leaf of ``tree`` (arrays or ShapeDtypeStructs; None leaves count 0;
+    modules and other static leaves are skipped)."""
+    return int(sum(int(np.prod(a.shape)) * jnp.dtype(a.dtype).itemsize for a in jax.tree_util.tree_leaves(tree)
+                   if hasattr(a, "shape") and hasattr(a, "dtype")))
 
 
 def plan_of_compiled(stage: str, compiled, *, params_bytes: int, precision: str, compile_s: float = 0.0,
-                     what: str = "") -> StagePlan:
-    """The StagePlan of a ``jax.stages.Compiled`` program (its ``memory_analysis()``)."""
+                     what: str = "", placed_bytes: int = 0) -> StagePlan:
+    """The StagePlan of a ``jax.stages.Compiled`` program (its ``memory_analysis()``);
+    ``placed_bytes``: all the arguments the caller places (at least the program's own)."""
     m = compiled.memory_analysis()
     arg, out = int(m.argument_size_in_bytes), int(m.output_size_in_bytes)
     tmp, alias = int(m.temp_size_in_bytes), int(m.alias_size_in_bytes)
     xla_peak = int(getattr(m, "peak_memory_in_bytes", 0) or 0)
-    return StagePlan(stage, precision, int(params_bytes), arg, out, tmp, alias, arg + out + tmp - alias,
-                     float(compile_s), what, xla_peak)
+    peak = max(arg, int(placed_bytes)) + out + tmp - alias
+    return StagePlan(stage, precision, int(params_bytes), arg, out, tmp, alias, peak, float(compile_s), what,
+                     xla_peak)
 
 
 def plan_program(stage: str, jitted: Callable, args: Sequence[Any], *, params: Any, precision: str,
@@ -100,7 +106,7 @@ def plan_program(stage: str, jitted: Callable, args: Sequence[Any], *, params: A
     t0 = time.perf_counter()
     compiled = jitted.lower(*args).compile()
     return plan_of_compiled(stage, compiled, params_bytes=tree_nbytes(params), precision=precision,
-                            compile_s=time.perf_counter() - t0, what=what)
+                            compile_s=time.perf_counter() - t0, what=what, placed_bytes=tree_nbytes(args))
 
 
 def plans_json(plans: Iterable[StagePlan], **meta) -> dict:

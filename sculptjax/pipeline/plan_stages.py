@@ -161,16 +161,19 @@ def plan_segment(arch: Callable[[str], dict], precision: Precision,
 
 
 def plan_metrics(arch: Callable[[str], dict], precision: Precision = FP32, batch: int = 2) -> List[StagePlan]:
-    """DINO ViT-S/16 and CLIP ViT-B/32 on ``batch`` images at 224², DPT-Hybrid MiDaS on one at 384²."""
+    """DINO ViT-S/16 and CLIP ViT-B/32 on ``batch`` images, DPT-Hybrid MiDaS on one, each at its
+    config's image size (224², 224², 384²)."""
     from sculptjax.models.clip_vision import CLIPVisionConfig, CLIPVisionModelWithProjection
     from sculptjax.models.dpt import DPTConfig, DPTForDepthEstimation
     from sculptjax.models.vit import ViTConfig, ViTModel
 
     plans = []
-    for name, cls, cfg_cls, size, b in (("dino", ViTModel, ViTConfig, 224, batch),
-                                        ("clip", CLIPVisionModelWithProjection, CLIPVisionConfig, 224, batch),
-                                        ("midas", DPTForDepthEstimation, DPTConfig, 384, 1)):
-        module, used = _module_with_dtype(cls, cfg_cls.from_dict(arch(name)), precision)
+    for name, cls, cfg_cls, b in (("dino", ViTModel, ViTConfig, batch),
+                                  ("clip", CLIPVisionModelWithProjection, CLIPVisionConfig, batch),
+                                  ("midas", DPTForDepthEstimation, DPTConfig, 1)):
+        cfg = cfg_cls.from_dict(arch(name))
+        module, used = _module_with_dtype(cls, cfg, precision)
+        size = cfg.image_size  # the metrics' input size (224, 224, 384 for the official models)
         x = _sds((b, size, size, 3))
         params = abstract_params(module, jnp.zeros((1, size, size, 3), _F32), dtype=used.param_dtype)
         fn = jax.jit(lambda p, x, module=module: module.apply({"params": p}, x))

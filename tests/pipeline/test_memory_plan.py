@@ -129,15 +129,17 @@ def test_plan_equals_the_memory_analysis_of_the_programs_that_ran(tiny, ran, pla
     key = jax.ShapeDtypeStruct((2,), jnp.uint32)
     grid = {k: f32(1) for k in ("tau_f", "tau_A", "guidance_scale", "controlnet_scale")}
     up, cp = abstract_tree(tiny["base"].unet.params), abstract_tree(tiny["controlnet"].params)
-    same, m = _analysis(fn.run, base_plan, (up, cp, f32(h, h, 4), f32(h, h, 4), f32(1, S, S, 3), f32(S, S), conds,
-                                            key, grid))
+    base_args = (up, cp, f32(h, h, 4), f32(h, h, 4), f32(1, S, S, 3), f32(S, S), conds, key, grid)
+    same, m = _analysis(fn.run, base_plan, base_args)
     assert same, (m, base_plan)
-    same, m = _analysis(fn.refine, refiner_plan, (abstract_tree(tiny["refiner"].unet.params), f32(1, h, h, 4),
-                                                  f32(h, h, 4), f32(S, S), conds, key))
+    refiner_args = (abstract_tree(tiny["refiner"].unet.params), f32(1, h, h, 4), f32(h, h, 4), f32(S, S), conds, key)
+    same, m = _analysis(fn.refine, refiner_plan, refiner_args)
     assert same, (m, refiner_plan)
     assert base_plan.params_bytes == tree_nbytes((up, cp)) > 0
-    assert base_plan.peak_bytes == (base_plan.argument_bytes + base_plan.output_bytes + base_plan.temp_bytes
-                                    - base_plan.alias_bytes)
+    # the peak: every placed argument (read by the program or not), the results and the temporaries
+    for plan, args in ((base_plan, base_args), (refiner_plan, refiner_args)):
+        assert plan.peak_bytes == (max(plan.argument_bytes, tree_nbytes(args)) + plan.output_bytes + plan.temp_bytes
+                                   - plan.alias_bytes)
     assert np.isfinite(ran["image"]).all()
 
 
@@ -178,3 +180,54 @@ def test_table_json_and_the_device_warning():
     line = memory_warning([p, q], 4 * 2 ** 30)
     assert "enhance/base" in line and "metrics/dino" not in line and "\n" not in line
     assert GIB == 2 ** 30
+
+
+class _Device:
+    """A device that reports 4 GiB (``memory_stats`` as a GPU's), or no limit (``limit=None``)."""
+
+    platform, device_kind = "gpu", "Test GPU"
+
+    def __init__(self, limit=4 * 2 ** 30):
+        self.limit = limit
+
+    def memory_stats(self):
+        return None if self.limit is None else {"bytes_limit": self.limit, "bytes_in_use": 0}
+
+
+def test_sculpt_shows_the_planned_peak_and_one_line_when_the_device_has_less(tmp_path):
+    import io
+
+    from rich.console import Console
+
+    from sculptjax.pipeline.config import PipelineConfig
+    from sculptjax.pipeline.run_plan import run_plan_groups, show_memory_plan
+
+    big = StagePlan("enhance/base", "bf16", 2 ** 30, 2 ** 30, 0, 7 * 2 ** 30, 0, 8 * 2 ** 30, 1.0)
+    small = big._replace(stage="metrics/dino", peak_bytes=2 ** 30)
+    calls = []
+
+    def planner(cfg, precision, size, only):
+        calls.append((precision.name, tuple(only)))
+        return [big, small]
+
+    cfg = PipelineConfig()
+    groups = run_plan_groups(cfg, mesh_given=False)
+    assert groups == ["reconstruct", "enhance", "metrics"]
+    assert run_plan_groups(cfg, mesh_given=True) == ["enhance", "metrics"]
+    console = Console(file=io.StringIO(), width=300)
+    plans = show_memory_plan(cfg, console, tmp_path, groups=groups, device=_Device(), planner=planner)
+    assert plans == [big, small] and calls == [("bf16", tuple(groups))]  # auto is bf16 on a GPU
+    lines = console.file.getvalue().splitlines()
+    assert any("peak 8.0 GiB (enhance/base, bf16)" in ln and "has 4.0 GiB" in ln for ln in lines)
+    warnings = [ln for ln in lines if "warning" in ln]
+    assert len(warnings) == 1 and "enhance/base" in warnings[0] and "metrics/dino" not in warnings[0]
+    # a re-run with the same config and device reads the plan from the run folder
+    assert show_memory_plan(cfg, Console(file=io.StringIO()), tmp_path, groups=groups, device=_Device(),
+                            planner=planner) == [big, small] and len(calls) == 1
+    # enough memory: no warning; no limit reported (the CPU) and 'auto': no plan; 'off': none
+    console = Console(file=io.StringIO(), width=300)
+    show_memory_plan(cfg, console, tmp_path, groups=groups, device=_Device(16 * 2 ** 30), planner=planner)
+    assert "warning" not in console.file.getvalue()
+    assert show_memory_plan(cfg, console, tmp_path / "b", groups=groups, device=_Device(None), planner=planner) is None
+    assert show_memory_plan(cfg, console, tmp_path, groups=groups, when="off", device=_Device(), planner=planner) is None
+    assert len(calls) == 1
