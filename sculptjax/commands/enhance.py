@@ -98,7 +98,7 @@ def run(args) -> int:
         if args.lora:
             lora = load_dreambooth_lora(args.lora, base.unet.params)
         elif args.train_lora:
-            lora = train_photo_lora(base, photo, cfg, DreamBoothConfig(seed=cfg.seed), devices=mesh)
+            lora = train_photo_lora(base, photo, cfg, DreamBoothConfig(seed=cfg.seed, remat=True), devices=mesh)
             save_dreambooth_lora(stage / "lora" / "pytorch_lora_weights.safetensors", lora)
         if cfg.mode == "dreambooth" and lora is None:
             raise ConfigError("--ablation dreambooth needs a LoRA: pass --lora FILE or --train-lora")

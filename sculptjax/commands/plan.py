@@ -16,13 +16,16 @@ def add_parser(sub) -> None:
                     "and print XLA's memory analysis: parameter, argument, temporary, output bytes and "
                     "the peak, in GiB. Nothing is allocated and no weights are read; compiling the SDXL "
                     "programs at 1024² takes minutes on a CPU. The figures are the compiling backend's "
-                    "(docs/precision.md, 'Memory plan').")
+                    "(docs/precision.md, 'Memory plan'); bf16 and fp16 plans on the CPU are compiled as an "
+                    "accelerator runs them (no float32 copies of the weights hoisted out of the loops).")
     p.add_argument("--config", default=None, help="pipeline YAML (default: schema defaults)")
     p.add_argument("--precision", default="auto", choices=PRECISION_NAMES,
                    help="auto (bf16 on a GPU or TPU, fp32 on the CPU), fp32, bf16 or fp16")
     p.add_argument("--size", type=positive_int(64), default=None,
                    help="the enhancement's square size (default enhance.size, 1024)")
     p.add_argument("--stages", nargs="+", default=None, choices=PLAN_GROUPS, help="plan only these groups")
+    p.add_argument("--grid", type=positive_int(1), default=4,
+                   help="the knob grid K planned beside one setting (default 4; 1: one setting only)")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the plans as JSON")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="pipeline config overrides")
     p.set_defaults(func=run)
@@ -44,7 +47,7 @@ def run(args) -> int:
     cfg = load_pipeline_config(args.config, list(args.overrides))
     prec = resolve_precision(args.precision)
     backend = jax.default_backend()
-    plans = plan_flow(cfg, prec, args.size, only=args.stages,
+    plans = plan_flow(cfg, prec, args.size, only=args.stages, grid=args.grid,
                       progress=lambda line: print(line, file=sys.stderr, flush=True))
     print(f"memory plan, {prec.name}, enhancement at {args.size or cfg.enhance.size}², "
           f"compiled for {backend} ({jax.devices()[0].device_kind})")

@@ -17,7 +17,8 @@ nothing is allocated), and reads ``compiled.memory_analysis()``:
 The figures are the compiling backend's: planned on the CPU they are XLA:CPU's buffer assignment of
 the CPU program, which a GPU compile of the same program differs from (fusion, the convolution and
 attention kernels' workspaces, the allocator's rounding); ``benchmarks/gpu.py`` measures the error
-on a GPU (``docs/precision.md``, "Memory plan").
+on a GPU (``docs/precision.md``, "Memory plan"). bf16 / fp16 programs planned on the CPU are
+compiled as an accelerator would run them (``plan_compiler_options``).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["StagePlan", "abstract_tree", "abstract_params", "tree_nbytes", "plan_program", "plan_of_compiled",
+           "plan_compiler_options", "ACCELERATOR_LIKE_CPU_OPTIONS",
            "plans_json", "plan_table", "device_bytes_limit", "memory_warning", "largest", "GIB"]
 
 GIB = float(2 ** 30)
@@ -99,12 +101,34 @@ def plan_of_compiled(stage: str, compiled, *, params_bytes: int, precision: str,
                      xla_peak)
 
 
+ACCELERATOR_LIKE_CPU_OPTIONS = {"xla_disable_hlo_passes": "while-loop-invariant-code-motion"}
+"""XLA options of a reduced-precision plan compiled on the CPU (see ``plan_compiler_options``)."""
+
+
+def plan_compiler_options(precision: str, backend: Optional[str] = None) -> Optional[dict]:
+    """The XLA options a plan compiles with: none, except for bf16 / fp16 on the CPU.
+
+    XLA:CPU has no bf16 / fp16 matrix kernels: it converts such weights to float32 before each
+    product, and its while-loop invariant code motion then hoists the converted copies of every
+    weight out of the sampling and training loops, a float32 copy of the whole UNet that an
+    accelerator with bf16 kernels never makes. A reduced-precision plan on the CPU therefore keeps
+    the conversions in the loop (the pass off), so that it plans the program an accelerator runs.
+    """
+    backend = backend or jax.default_backend()
+    if backend == "cpu" and precision in ("bf16", "fp16"):
+        return dict(ACCELERATOR_LIKE_CPU_OPTIONS)
+    return None
+
+
 def plan_program(stage: str, jitted: Callable, args: Sequence[Any], *, params: Any, precision: str,
-                 what: str = "") -> StagePlan:
+                 what: str = "", compiler_options: Any = "auto") -> StagePlan:
     """Lower and compile ``jitted`` (a ``jax.jit`` function) on ``args`` (ShapeDtypeStruct trees or
-    arrays) and return its StagePlan; ``params``: the argument trees that are network parameters."""
+    arrays) and return its StagePlan; ``params``: the argument trees that are network parameters;
+    ``compiler_options``: XLA options of the compile ('auto': ``plan_compiler_options``)."""
+    if compiler_options == "auto":
+        compiler_options = plan_compiler_options(precision)
     t0 = time.perf_counter()
-    compiled = jitted.lower(*args).compile()
+    compiled = jitted.lower(*args).compile(compiler_options=compiler_options)
     return plan_of_compiled(stage, compiled, params_bytes=tree_nbytes(params), precision=precision,
                             compile_s=time.perf_counter() - t0, what=what, placed_bytes=tree_nbytes(args))
 

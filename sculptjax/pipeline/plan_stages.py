@@ -187,7 +187,8 @@ def plan_flow(cfg=None, precision="auto", size: Optional[int] = None, *, only: O
               progress: Optional[Callable[[str], None]] = None) -> List[StagePlan]:
     """The StagePlans of the flow of ``cfg`` (a ``PipelineConfig``; default its defaults) in
     ``precision`` at enhancement size ``size`` (default ``cfg.enhance.size``); ``only``: groups of
-    ``PLAN_GROUPS``; ``progress(line)`` is called before and after each stage is compiled."""
+    ``PLAN_GROUPS``; ``grid``: the knob grid planned beside one setting (1: none); ``progress(line)``
+    is called before and after each stage is compiled."""
     from sculptjax.config import load_config
     from sculptjax.nerf.config import ReconstructConfig
     from sculptjax.pipeline.config import PipelineConfig
@@ -217,8 +218,10 @@ def plan_flow(cfg=None, precision="auto", size: Optional[int] = None, *, only: O
     if "enhance" in groups:
         jobs += [("enhance/prompts", lambda: [plan_prompts(arch, prec)]),
                  ("enhance/vae", lambda: plan_vae(arch, prec, size)),
-                 ("enhance/base + refiner", lambda: plan_enhance_programs(arch, prec, ecfg, size, 1, cfg.devices)),
-                 (f"enhance/grid{grid}", lambda: plan_enhance_programs(arch, prec, ecfg, size, grid, cfg.devices))]
+                 ("enhance/base + refiner", lambda: plan_enhance_programs(arch, prec, ecfg, size, 1, cfg.devices))]
+        if grid > 1:
+            jobs.append((f"enhance/grid{grid}",
+                         lambda: plan_enhance_programs(arch, prec, ecfg, size, grid, cfg.devices)))
     if "segment" in groups:
         jobs.append(("segment", lambda: plan_segment(arch, prec)))
     if "metrics" in groups:

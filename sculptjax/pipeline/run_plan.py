@@ -24,13 +24,18 @@ PLAN_WHEN = ("auto", "on", "off")
 
 def run_plan_groups(cfg, *, mesh_given: bool) -> List[str]:
     """The ``plan_stages.PLAN_GROUPS`` a run of ``cfg`` uses (no reconstruction with a given mesh, no
-    enhancement for the 'coarse' method, no LoRA step unless it is trained, no metrics when off)."""
-    groups = [] if mesh_given else ["reconstruct"]
-    if cfg.enhance.method != "coarse":
+    enhancement for the 'coarse' method, no LoRA step unless it is trained, no metrics when off,
+    nothing after ``cfg.stop_after``)."""
+    from sculptjax.pipeline.sculpt import STAGES as order
+
+    last = order.index(cfg.stop_after) if cfg.stop_after in order else len(order) - 1
+    reaches = lambda stage: order.index(stage) <= last  # noqa: E731
+    groups = ["segment"] if cfg.mask.method == "sam" else []
+    if not mesh_given and reaches("reconstruct"):
+        groups.append("reconstruct")
+    if cfg.enhance.method != "coarse" and reaches("enhance"):
         groups += (["dreambooth"] if cfg.enhance.train_lora and not cfg.enhance.lora else []) + ["enhance"]
-    if cfg.mask.method == "sam":
-        groups.append("segment")
-    if cfg.evaluate.enabled:
+    if cfg.evaluate.enabled and reaches("evaluate"):
         groups.append("metrics")
     return groups
 

@@ -3,7 +3,7 @@ VAE, the base UNet with a depth ControlNet, a refiner) run once on host-resident
 
 * the plan of each program (abstract parameters from the configs) equals XLA's memory analysis of
   the program the enhancement actually ran;
-* bf16 plans less than fp32;
+* bf16 plans less than fp32 (the VAE programs);
 * a network released by its step holds no live device buffer when the next step runs.
 """
 
@@ -12,12 +12,15 @@ from collections import Counter
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import torch
 
 from sculptjax.diffusion.enhance import EnhanceConfig
 from sculptjax.pipeline.memory_plan import GIB, StagePlan, memory_warning, plan_table, plans_json
+
+pytestmark = pytest.mark.slow  # one tiny enhancement, compiled and planned: collected first
 
 TESTS = Path(__file__).resolve().parents[1]
 S = 16  # image side; the tiny VAE halves it
@@ -105,13 +108,10 @@ def plans(tiny):
     from sculptjax.pipeline.plan_enhance import plan_enhance_programs
     from sculptjax.precision import Precision
 
-    return {p: plan_enhance_programs(tiny["arch"], Precision(p), CFG, S, tokens=77, refiner_tokens=5)
-            for p in ("fp32", "bf16")}
+    return {"fp32": plan_enhance_programs(tiny["arch"], Precision("fp32"), CFG, S, tokens=77, refiner_tokens=5)}
 
 
 def test_plan_equals_the_memory_analysis_of_the_programs_that_ran(tiny, ran, plans):
-    import jax.numpy as jnp
-
     from sculptjax.pipeline.memory_plan import abstract_tree, tree_nbytes
 
     base_plan, refiner_plan = plans["fp32"]
@@ -143,11 +143,20 @@ def test_plan_equals_the_memory_analysis_of_the_programs_that_ran(tiny, ran, pla
     assert np.isfinite(ran["image"]).all()
 
 
-def test_bf16_plans_less_than_fp32(plans):
-    for p32, p16 in zip(plans["fp32"], plans["bf16"]):
-        assert p16.stage == p32.stage and p16.precision == "bf16"
-        assert 2 * p16.params_bytes == p32.params_bytes
-        assert p16.peak_bytes < p32.peak_bytes
+def test_bf16_plans_less_than_fp32(tiny):
+    """The VAE programs of the enhancement (the same code path as every plan, on a cheap program).
+
+    The parameters halve; the peak falls. The temporaries need not: XLA:CPU computes bf16
+    convolutions and products in float32 on converted copies, so its bf16 temporaries can exceed
+    the fp32 ones (docs/precision.md)."""
+    from sculptjax.pipeline.plan_enhance import plan_vae
+    from sculptjax.precision import Precision
+
+    p32, p16 = (plan_vae(tiny["arch"], Precision(p), S) for p in ("fp32", "bf16"))
+    for a, b in zip(p32, p16):
+        assert a.stage == b.stage and (a.precision, b.precision) == ("fp32", "bf16")
+        assert b.params_bytes * 2 == a.params_bytes > 0
+        assert b.peak_bytes < a.peak_bytes
 
 
 def test_released_networks_hold_no_live_buffer_when_the_next_step_runs(tiny, ran):
@@ -214,6 +223,7 @@ def test_sculpt_shows_the_planned_peak_and_one_line_when_the_device_has_less(tmp
     groups = run_plan_groups(cfg, mesh_given=False)
     assert groups == ["reconstruct", "enhance", "metrics"]
     assert run_plan_groups(cfg, mesh_given=True) == ["enhance", "metrics"]
+    assert run_plan_groups(PipelineConfig(stop_after="render"), mesh_given=False) == ["reconstruct"]
     console = Console(file=io.StringIO(), width=300)
     plans = show_memory_plan(cfg, console, tmp_path, groups=groups, device=_Device(), planner=planner)
     assert plans == [big, small] and calls == [("bf16", tuple(groups))]  # auto is bf16 on a GPU
@@ -231,3 +241,30 @@ def test_sculpt_shows_the_planned_peak_and_one_line_when_the_device_has_less(tmp
     assert show_memory_plan(cfg, console, tmp_path / "b", groups=groups, device=_Device(None), planner=planner) is None
     assert show_memory_plan(cfg, console, tmp_path, groups=groups, when="off", device=_Device(), planner=planner) is None
     assert len(calls) == 1
+
+
+def _scan_of_products(ws, x):
+    def body(x, _):
+        for w in ws:
+            x = jnp.tanh(x @ w)
+        return x, None
+
+    return jax.lax.scan(body, x, None, length=3)[0]
+
+
+def test_reduced_precision_plans_on_the_cpu_hold_no_float32_copies_of_the_weights():
+    """XLA:CPU converts bf16 weights to float32 for its products; compiled as it runs, the loop's
+    invariant code motion hoists those copies out of the loop (a float32 copy of every weight). The
+    plan of a bf16 program keeps them in the loop, as an accelerator's program has none."""
+    from sculptjax.pipeline.memory_plan import plan_compiler_options, plan_program
+
+    ws = [jax.ShapeDtypeStruct((256, 256), jnp.bfloat16) for _ in range(6)]
+    args = (ws, jax.ShapeDtypeStruct((8, 256), jnp.bfloat16))
+    fn = jax.jit(_scan_of_products)
+    hoisted = plan_program("loop", fn, args, params=ws, precision="bf16", compiler_options=None)
+    planned = plan_program("loop", fn, args, params=ws, precision="bf16")
+    weights = 6 * 256 * 256
+    assert hoisted.temp_bytes >= 4 * weights  # the CPU's own program: float32 copies of all six
+    assert planned.temp_bytes < 4 * weights // 3 and planned.argument_bytes == hoisted.argument_bytes
+    assert plan_compiler_options("fp32", "cpu") is None and plan_compiler_options("bf16", "gpu") is None
+    assert plan_compiler_options("fp16", "cpu") is not None
