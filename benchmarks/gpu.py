@@ -229,7 +229,8 @@ def _enhance_plan(smoke):
     latent = 8 if smoke else 128
     cfg = EnhanceConfig(num_inference_steps=2, mask_dilation=5)  # one base step, one refiner step
     configs = {"sdxl-base/unet": ucfg, "controlnet-depth": ccfg, "sdxl-refiner/unet": rcfg,
-               "sdxl-base/scheduler": SCHEDULER, "sdxl-refiner/scheduler": SCHEDULER}
+               "sdxl-base/scheduler": SCHEDULER, "sdxl-refiner/scheduler": SCHEDULER,
+               "sdxl-base/vae": official_config("sdxl-base/vae")}  # its downsampling: 8
     plan = largest(plan_enhance_programs(configs.__getitem__, prec, cfg, latent * 8))
     host = jax.device_get  # weights in host memory: each program places its own
     unet, control = random_unet(ucfg, prec.param_dtype), random_controlnet(ccfg, prec.param_dtype)
