@@ -268,3 +268,63 @@ def test_reduced_precision_plans_on_the_cpu_hold_no_float32_copies_of_the_weight
     assert planned.temp_bytes < 4 * weights // 3 and planned.argument_bytes == hoisted.argument_bytes
     assert plan_compiler_options("fp32", "cpu") is None and plan_compiler_options("bf16", "gpu") is None
     assert plan_compiler_options("fp16", "cpu") is not None
+
+
+def _tiny_flow_arch(tiny):
+    """Every network ``plan_flow`` plans, as a tiny config dict: the SDXL ones of ``tiny``, a tiny
+    Zero-1-to-3 UNet (8 input channels) and VAE, SAM, DINO, CLIP vision and MiDaS."""
+    from diffusers import AutoencoderKL, UNet2DConditionModel
+    from transformers import CLIPVisionConfig, DPTConfig, ViTConfig
+
+    from tests.models.sam_folder import tiny_sam_config
+
+    z_unet = UNet2DConditionModel(sample_size=8, in_channels=8, out_channels=4, block_out_channels=(32, 64),
+                                  layers_per_block=1, down_block_types=("CrossAttnDownBlock2D", "DownBlock2D"),
+                                  up_block_types=("UpBlock2D", "CrossAttnUpBlock2D"), cross_attention_dim=32,
+                                  attention_head_dim=4, norm_num_groups=8)
+    z_vae = AutoencoderKL(in_channels=3, out_channels=3, down_block_types=("DownEncoderBlock2D",) * 4,
+                          up_block_types=("UpDecoderBlock2D",) * 4, block_out_channels=(8, 16, 16, 16),
+                          layers_per_block=1, latent_channels=4, norm_num_groups=8, sample_size=32)
+    vit = dict(hidden_size=32, num_hidden_layers=2, num_attention_heads=4, intermediate_size=37, image_size=32,
+               patch_size=8)
+    sam = tiny_sam_config().to_dict()
+    small = {"zero123/unet": dict(z_unet.config), "zero123/vae": dict(z_vae.config), "sam-vit-base": sam,
+             "sam-vit-huge": sam, "dino": ViTConfig(**vit).to_dict(),
+             "clip": CLIPVisionConfig(**vit, projection_dim=16).to_dict(),
+             "midas": DPTConfig(**dict(vit, num_hidden_layers=4), backbone_out_indices=[0, 1, 2, 3],
+                                neck_hidden_sizes=[8, 16, 24, 32], fusion_hidden_size=16).to_dict()}
+    return lambda name: small[name] if name in small else tiny["arch"](name)
+
+
+def test_the_flow_plan_names_every_stage_in_its_json(tiny):
+    """``plan_flow`` over every group (what ``sculptjax plan --json`` writes): the stage names say
+    which part of the flow each plan is, and every plan carries the schema's fields."""
+    import json
+
+    from sculptjax.pipeline.config import PipelineConfig
+    from sculptjax.pipeline.plan_stages import PLAN_GROUPS, plan_flow
+
+    cfg = PipelineConfig()
+    # a small reconstruction (the official phases, few samples and rays) keeps the compile short
+    cfg.reconstruct.overrides = ["num_samples=8", "chunk=64", "reference.resolutions=[16,16,16]",
+                                 "random_views.resolutions=[8,8,8]", "guidance.resolution=64",
+                                 "field.log2_hashmap_size=8", "field.n_levels=2"]
+    seen = []
+    plans = plan_flow(cfg, "fp32", 64, arch=_tiny_flow_arch(tiny), grid=2, progress=seen.append)
+    js = json.loads(json.dumps(plans_json(plans, backend="cpu", size=64)))
+    names = [s["stage"] for s in js["stages"]]
+    for word in ("reconstruct", "dreambooth", "enhance", "refiner", "segment", "metrics"):
+        assert any(word in n for n in names), (word, names)
+    assert names[:3] == ["reconstruct/phase0", "reconstruct/phase1", "reconstruct/phase2"]
+    assert {"enhance/base", "enhance/refiner", "enhance/base-grid2", "enhance/refiner-grid2",
+            "segment/sam-vit-base", "metrics/clip"} <= set(names)
+    assert len(set(names)) == len(names) == len(plans)
+    for s in js["stages"]:
+        assert {"stage", "precision", "params_bytes", "temp_bytes", "peak_bytes", "argument_bytes",
+                "output_bytes", "alias_bytes"} <= set(s)
+        assert s["peak_bytes"] >= max(s["params_bytes"], s["argument_bytes"] - s["alias_bytes"]) > 0
+    assert {p.precision for p in plans if p.stage.startswith("metrics/")} == {"fp32"}
+    assert sum(line.startswith("planning") for line in seen) == len(PLAN_GROUPS) + 3  # enhance: 4 jobs
+    # the grid of 2 holds more than one setting: its base program's temporaries grow
+    base = {p.stage: p for p in plans}
+    assert base["enhance/base-grid2"].temp_bytes > base["enhance/base"].temp_bytes
