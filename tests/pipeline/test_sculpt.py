@@ -183,3 +183,35 @@ def test_sweep_over_traced_knobs_is_one_vmapped_enhancement(cases, tiny_weights,
     with pytest.raises(ValueError, match="more than the traced knobs"):
         sculpt_group(cases["rotation"].to_dict(), [ov, ov + ["enhance.params.num_inference_steps=3"]], None,
                      [tmp_path / "g0", tmp_path / "g1"])
+
+
+def test_sculpt_shows_the_plan_before_its_first_stage_and_one_line_when_the_device_has_less(cases, tmp_path,
+                                                                                            monkeypatch):
+    """The device reports 4 GiB (as a GPU's ``memory_stats()["bytes_limit"]``) and the run's plan
+    peaks at 8: sculpt prints the planned peak, then one warning line, then runs its stages."""
+    import io
+
+    from rich.console import Console
+
+    import sculptjax.pipeline.plan_stages as plan_stages
+    import sculptjax.pipeline.run_plan as run_plan
+    from sculptjax.pipeline.memory_plan import StagePlan
+
+    big = StagePlan("segment/sam-vit-base", "fp32", 2 ** 30, 2 ** 30, 0, 7 * 2 ** 30, 0, 8 * 2 ** 30, 1.0)
+    asked = []
+    monkeypatch.setattr(run_plan, "device_bytes_limit", lambda device: 4 * 2 ** 30)
+    monkeypatch.setattr(plan_stages, "plan_flow", lambda cfg, prec, size, only: asked.append(only) or [big])
+    case = cases["rotation"]
+    console = Console(file=io.StringIO(), width=300)
+    cfg = load_pipeline_config(None, ["stop_after=mask", "mask.method=sam", f"mask.weights={tmp_path / 'no-sam'}"])
+    with pytest.raises(MissingWeightsError):  # the mask stage then finds no SAM folder
+        sculpt(case.image, class_name=case.class_name, edit=case.edit, cfg=cfg, run_dir=tmp_path / "run",
+               console=console, mask=case.mask, mesh=case.mesh, category=case.category, memory_plan="on")
+    lines = console.file.getvalue().splitlines()
+    assert asked == [["segment"]]
+    plan_at = next(i for i, ln in enumerate(lines) if "memory plan" in ln)
+    assert "peak 8.0 GiB (segment/sam-vit-base" in lines[plan_at] and "4.0 GiB" in lines[plan_at]
+    warnings = [ln for ln in lines if "warning" in ln]
+    assert len(warnings) == 1 and "segment/sam-vit-base 8.0" in warnings[0]
+    assert lines.index(warnings[0]) == plan_at + 1
+    assert not any(ln.strip().startswith(("mask ", "recenter ")) for ln in lines[:plan_at])
