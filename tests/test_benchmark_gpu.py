@@ -26,3 +26,16 @@ def test_gpu_benchmark_smoke_runs_every_kind_of_row():
     assert all(x["s"] > 0 for x in rows)
     table = r.stdout.splitlines()
     assert table[1].startswith("| row |") and len(table) == 3 + len(ROWS)
+
+
+def test_gpu_benchmark_plan_row_runs_the_planned_programs():
+    """The enhance plan row on tiny configs: the enhancement runs on host-resident weights and the
+    row carries the plan's peak (the CPU reports no device peak, so no ratio)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT)] + sys.path))
+    r = subprocess.run([sys.executable, "-m", "benchmarks.gpu", "--smoke", "--budget", "3000", "--rows",
+                        "enhance_plan_1024"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=3600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    (row,) = [json.loads(ln) for ln in r.stderr.splitlines() if ln.startswith("{")]
+    assert row["ok"], row.get("note")
+    assert row["plan_mib"] > 0 and "enhance/base" in row["what"] and row["s"] > 0
+    assert (row["peak_mib"] is None) == (row["ratio"] is None)
