@@ -33,7 +33,7 @@ def parse_numbers(text: Optional[str], n: int, flag: str) -> Optional[List[float
 
 
 def add_parser(sub) -> None:
-    from sculptjax.cli_options import finite_float
+    from sculptjax.cli_options import add_precision_option, finite_float
 
     p = sub.add_parser(
         "segment", help="mask the object of a photo with Segment Anything (or the classical method)",
@@ -54,6 +54,7 @@ def add_parser(sub) -> None:
     p.add_argument("--max-megapixels", type=finite_float(0, lo_open=True), default=DEFAULT_MAX_MEGAPIXELS, metavar="MP",
                    help=f"refuse a photo larger than this before decoding it (default {DEFAULT_MAX_MEGAPIXELS}: "
                         f"about {DEFAULT_MAX_MEGAPIXELS * MIB_PER_MEGAPIXEL / 1024:.0f} GiB)")
+    add_precision_option(p, "auto", "SAM's image encoder")
     p.add_argument("--out", required=True, help="output folder (created only once the mask is made)")
     # '--point -5,10' is a value, not an option: a comma-separated list of numbers may start with '-'
     if hasattr(p, "_negative_number_matcher"):
@@ -86,7 +87,7 @@ def _check_image_file(path: str, max_megapixels: float):
     return p
 
 
-def _mask(args, rgb, point, box):
+def _mask(args, rgb, point, box, precision: str):
     """(mask (H, W) in {0, 1}, record) for the prompts, with SAM when a folder is found."""
     import numpy as np
 
@@ -114,7 +115,8 @@ def _mask(args, rgb, point, box):
     if box is not None:
         prompt["box"] = box
     prompt = prompt or default_prompt(rgb)
-    m, iou = segment(rgb, prompt.get("points"), prompt.get("labels"), prompt.get("box"), sam=load_sam(folder))
+    sam = load_sam(folder, dtype=precision)
+    m, iou = segment(rgb, prompt.get("points"), prompt.get("labels"), prompt.get("box"), sam=sam)
     if not np.any(m > 0.5):
         raise InputError(f"SAM found no object for the prompt {prompt}: try another --point or --box")
     return m, {"method": "sam", "weights": str(folder), "prompt": prompt, "iou": iou}
@@ -128,6 +130,7 @@ def run(args) -> int:
     from sculptjax.errors import InputError
     from sculptjax.io import atomic_output_set, atomic_path, check_output_dir, load_image, save_image
     from sculptjax.pipeline.segment import check_prompt
+    from sculptjax.precision import resolve_precision
 
     point = parse_numbers(args.point, 2, "--point")
     box = parse_numbers(args.box, 4, "--box")
@@ -135,10 +138,12 @@ def run(args) -> int:
     check_output_dir(args.out)
     rgb, _ = load_image(path)
     check_prompt(point, box, rgb.shape[:2], names=("--point", "--box"))
-    m, how = _mask(args, rgb, point, box)
+    precision = resolve_precision(args.precision).name
+    m, how = _mask(args, rgb, point, box, precision)
     m = (np.asarray(m) > 0.5).astype(np.float32)
     record = {"method": how["method"], "prompt": how.get("prompt"), "iou": how.get("iou"),
-              "weights": how.get("weights"), "area": float(m.mean())}
+              "weights": how.get("weights"), "area": float(m.mean()),
+              "precision": precision if how["method"] == "sam" else None}
     tint = np.array([1.0, 0.2, 0.2], np.float32)
     with atomic_output_set(args.out) as stage:
         save_image(stage / "mask.png", (m * 255).astype(np.uint8))

@@ -30,6 +30,7 @@ from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError, InputError
 from sculptjax.models.bit import BitBackbone, BitConfig
+from sculptjax.models.layers import LayerNorm
 from sculptjax.models.vit import ViTConfig, ViTEncoder, activation, interpolate_pos_embed, resize_torch
 
 __all__ = ["DPTConfig", "DPTForDepthEstimation", "load_midas"]
@@ -195,7 +196,7 @@ class _DPTModel(nn.Module):
         x, residual_maps = emb_cls(c, name="embeddings")(pixels)
         outs = ViTEncoder(c.vit(), name="encoder")(x)
         # DPTModel's final LayerNorm feeds only the pooled output, not the depth neck.
-        nn.LayerNorm(epsilon=c.layer_norm_eps, use_fast_variance=False, name="layernorm")(outs[-1][:, :1])
+        LayerNorm(c.layer_norm_eps, dtype=None, name="layernorm")(outs[-1][:, :1])
         if c.is_hybrid:
             return list(residual_maps) + [outs[i] for i in c.backbone_out_indices[2:]]
         return [outs[i] for i in c.backbone_out_indices]
@@ -330,20 +331,22 @@ class DPTForDepthEstimation(nn.Module):
         return _Head(c, name="head")(feats[c.head_in_index])
 
 
-def load_midas(path="Intel/dpt-hybrid-midas", *, dtype=jnp.float32, allow_pickle: bool = False):
+def load_midas(path="Intel/dpt-hybrid-midas", *, dtype=jnp.float32, allow_pickle: bool = False,
+               variant: Optional[str] = None):
     """Load a transformers DPT depth folder -> ``(DPTForDepthEstimation, params)``.
 
     ``path``: a ``DPTForDepthEstimation`` folder (model_type 'dpt'; DPT-Hybrid ``Intel/dpt-hybrid-midas``
     by default, DPT-Large ``Intel/dpt-large`` also works) or a cached repo id.
     ``allow_pickle``: also read a ``pytorch_model.bin`` (torch ``weights_only=True``) when the folder
-    has no safetensors. Raises MissingWeightsError (layout + repo id) or WeightsError (wrong model type,
+    has no safetensors; ``variant='fp16'`` reads ``model.fp16.safetensors``. ``dtype``: a dtype or a
+    precision name. Raises MissingWeightsError (layout + repo id) or WeightsError (wrong model type,
     bad keys).
     """
     from sculptjax.models.vision_loading import convert_state_dict, load_hf_folder
     from sculptjax.models.vit import vit_key_to_disk
 
     cfg_dict, sd, where = load_hf_folder(path, "Intel/dpt-hybrid-midas", ("dpt",), "DPTForDepthEstimation",
-                                         allow_pickle=allow_pickle)
+                                         allow_pickle=allow_pickle, variant=variant)
     cfg = DPTConfig.from_dict(cfg_dict)
     module = DPTForDepthEstimation(cfg)
 

@@ -3,6 +3,7 @@
 function."""
 
 from sculptjax.pipeline.config import PipelineConfig
+from sculptjax.pipeline.config import resolve_stage_precisions, stage_precision, stage_precisions
 from sculptjax.pipeline.enhance_fn import TRACED_KNOBS, EnhanceFn, make_enhance_fn, program_settings, run_enhance_fn
 from sculptjax.pipeline.enhance_images import (EnhancedImage, enhance_photo, enhance_photo_grid, image_latent,
                                                prompt_conds)
@@ -32,4 +33,6 @@ __all__ = [
     "GROUPED_KEYS", "sculpt_group", "traced_group_key", "sculpt_run",
     # the memory plan of every stage (docs/precision.md)
     "StagePlan", "plan_flow", "plan_table", "plans_json", "PLAN_GROUPS", "Architectures",
+    # the precision each network stage runs in (docs/precision.md)
+    "resolve_stage_precisions", "stage_precision", "stage_precisions",
 ]

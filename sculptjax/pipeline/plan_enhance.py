@@ -11,7 +11,6 @@ control image (1, S, S, 3), the mask (S, S), 77-token conditioning, the knob gri
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Callable, List
 
@@ -53,8 +52,12 @@ def abstract_controlnet(config: dict, precision: Precision):
 
 
 def abstract_vae(config: dict, precision: Precision):
+    """(AutoencoderKL, abstract parameters) in the precision the VAE runs in: float32 under fp16
+    where its config says ``force_upcast`` (``precision.vae_precision``, as ``load_pipeline``)."""
     from sculptjax.models.vae import AutoencoderKL, VAEConfig
+    from sculptjax.precision import vae_precision
 
+    precision = vae_precision(precision, bool(config.get("force_upcast", True)))
     module = AutoencoderKL(VAEConfig.from_dict(config), dtype=precision.compute_dtype)
     return module, abstract_params(module, jnp.zeros((1, 16, 16, 3), _F32), dtype=precision.param_dtype)
 
@@ -160,17 +163,15 @@ def plan_dreambooth(arch: Callable[[str], dict], precision: Precision, size: int
 
     ucfg = arch("sdxl-base/unet")
     module, params = abstract_unet(ucfg, precision)
-    dcfg = DreamBoothConfig(steps=1, remat=remat, compute_dtype="bfloat16" if precision.is_reduced else "float32")
-    dcfg = dataclasses.replace(dcfg, seed=0)
+    dcfg = DreamBoothConfig(steps=1, remat=remat, precision=precision.name, seed=0)
 
     def step(params, z, cond, ac, key):
         return train_dreambooth(module, params, z, cond, ac, dcfg, key).lora.weights
 
-    h = size // 8
+    h = size // latent_factor(arch)
     cond = _cond(ucfg["cross_attention_dim"], _pooled(ucfg, 6), 6)
-    note = "" if precision.name != "fp16" else " (LoRA training computes in bf16 for fp16)"
     return plan_program("dreambooth/step", jax.jit(step), (params, _sds((h, h, 4)), cond, _sds((1000,)),
                                                            _sds((2,), jnp.uint32)),
                         params=params, precision=precision.name,
                         what=f"LoRA step, SDXL base, {size}², batch 1 x {dcfg.grad_accumulation} micro-batches"
-                        f"{', remat' if remat else ''}{note}")
+                        f"{', remat' if remat else ''}")

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 
 from sculptjax.errors import ConfigError, MissingWeightsError
 from sculptjax.pipeline.memory_plan import StagePlan, abstract_params, abstract_tree, plan_program
-from sculptjax.precision import FP32, Precision
+from sculptjax.precision import FP32, Precision, to_float32
 
 __all__ = ["PLAN_GROUPS", "Architectures", "plan_flow", "plan_reconstruct", "plan_segment", "plan_metrics"]
 
@@ -100,11 +100,12 @@ def _resolved(repo) -> Optional[Path]:
 
 
 def _module_with_dtype(cls, cfg, precision: Precision):
-    """``cls(cfg, dtype=...)`` where the network takes a dtype, else ``cls(cfg)`` (float32)."""
+    """``cls(cfg, dtype=...)`` where the network takes a dtype, else ``cls(cfg)``: such a network
+    (SAM, the metrics' ViT, CLIP vision and DPT) computes in its parameters' dtype."""
     names = {f.name for f in dataclasses.fields(cls)}
     if "dtype" in names:
-        return cls(cfg, dtype=precision.compute_dtype), precision
-    return cls(cfg), FP32
+        return cls(cfg, dtype=precision.compute_dtype)
+    return cls(cfg)
 
 
 def plan_reconstruct(arch: Callable[[str], dict], precision: Precision, rcfg=None) -> List[StagePlan]:
@@ -149,14 +150,21 @@ def plan_segment(arch: Callable[[str], dict], precision: Precision,
     plans = []
     for name in names:
         cfg = SamConfig.from_dict(arch(name))
-        module, used = _module_with_dtype(SamModel, cfg, precision)
+        module = _module_with_dtype(SamModel, cfg, precision)
         s, m = cfg.vision.image_size, 4 * cfg.prompt.embedding_size
         args = (_sds((1, s, s, cfg.vision.num_channels)), _sds((1, 1, 2)), _sds((1, 1), jnp.int32), _sds((1, 4)),
                 _sds((1, m, m)))
-        params = abstract_params(module, *args, dtype=used.param_dtype)
-        fn = jax.jit(lambda p, x, box: module.apply({"params": p}, x, boxes=box))
-        plans.append(plan_program(f"segment/{name}", fn, (params, args[0], args[3]), params=params,
-                                  precision=used.name, what=f"SAM {name[8:]} encoder + decoder, {s}²"))
+        params = abstract_params(module, *args, dtype=precision.param_dtype)
+
+        def segment(p, x, box, module=module):
+            # as ``models.sam.predict`` runs it: the encoder in the parameters' dtype, the prompt
+            # encoder and mask decoder in float32 (single-mask output)
+            emb = module.apply({"params": p}, x.astype(precision.param_dtype), method=SamModel.image_embeddings)
+            return module.apply({"params": to_float32(p)}, to_float32(emb[0]), None, None, box, None, False,
+                                method=SamModel.decode)
+
+        plans.append(plan_program(f"segment/{name}", jax.jit(segment), (params, args[0], args[3]), params=params,
+                                  precision=precision.name, what=f"SAM {name[8:]} encoder + decoder, {s}²"))
     return plans
 
 
@@ -172,12 +180,13 @@ def plan_metrics(arch: Callable[[str], dict], precision: Precision = FP32, batch
                                   ("clip", CLIPVisionModelWithProjection, CLIPVisionConfig, batch),
                                   ("midas", DPTForDepthEstimation, DPTConfig, 1)):
         cfg = cfg_cls.from_dict(arch(name))
-        module, used = _module_with_dtype(cls, cfg, precision)
+        module = _module_with_dtype(cls, cfg, precision)
         size = cfg.image_size  # the metrics' input size (224, 224, 384 for the official models)
         x = _sds((b, size, size, 3))
-        params = abstract_params(module, jnp.zeros((1, size, size, 3), _F32), dtype=used.param_dtype)
-        fn = jax.jit(lambda p, x, module=module: module.apply({"params": p}, x))
-        plans.append(plan_program(f"metrics/{name}", fn, (params, x), params=params, precision=used.name,
+        params = abstract_params(module, jnp.zeros((1, size, size, 3), precision.param_dtype),
+                                 dtype=precision.param_dtype)
+        fn = jax.jit(lambda p, x, module=module: module.apply({"params": p}, x.astype(precision.param_dtype)))
+        plans.append(plan_program(f"metrics/{name}", fn, (params, x), params=params, precision=precision.name,
                                   what=f"{name} forward, {b} x {size}²"))
     return plans
 
@@ -225,7 +234,7 @@ def plan_flow(cfg=None, precision="auto", size: Optional[int] = None, *, only: O
     if "segment" in groups:
         jobs.append(("segment", lambda: plan_segment(arch, prec)))
     if "metrics" in groups:
-        jobs.append(("metrics", lambda: plan_metrics(arch)))
+        jobs.append(("metrics", lambda: plan_metrics(arch, resolve_precision(cfg.evaluate.precision))))
     plans: List[StagePlan] = []
     for name, job in jobs:
         say(f"planning {name} ({prec.name}) ...")
