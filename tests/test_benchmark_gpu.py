@@ -51,3 +51,17 @@ def test_gpu_benchmark_smoke_entry_point_on_the_torch_row(capsys):
     assert main(["--smoke", "--budget", "3000", "--rows", *FAST_ROWS]) == 0
     out = capsys.readouterr()
     _check_smoke_output(out.out, out.err, FAST_ROWS)
+
+
+@pytest.mark.slow  # its fast twin: tests/pipeline/test_memory_plan.py (the plan against the program run)
+def test_gpu_benchmark_plan_row_runs_the_planned_programs():
+    """The enhance plan row on tiny configs: the enhancement runs on host-resident weights and the
+    row carries the plan's peak (the CPU reports no device peak, so no ratio)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT)] + sys.path))
+    r = subprocess.run([sys.executable, "-m", "benchmarks.gpu", "--smoke", "--budget", "3000", "--rows",
+                        "enhance_plan_1024"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=3600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    (row,) = [json.loads(ln) for ln in r.stderr.splitlines() if ln.startswith("{")]
+    assert row["ok"], row.get("note")
+    assert row["plan_mib"] > 0 and "enhance/base" in row["what"] and row["s"] > 0
+    assert (row["peak_mib"] is None) == (row["ratio"] is None)

@@ -284,7 +284,7 @@ def check_sculpt_inputs(image, edit, *, mask=None, mesh=None, skeleton=None, bac
 def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=None, mesh=None,
            skeleton=None, background=None, category: str = "", console: Console | None = None,
            enhanced: Optional[np.ndarray] = None, enhance_cache=None, edit_numbers: Sequence[str] = (),
-           rendered=None) -> SculptResult:
+           rendered=None, memory_plan: str = "auto") -> SculptResult:
     """Run the pipeline on one photo into ``run_dir``; cached stages are skipped.
 
     ``enhanced`` (H, W, 3), when given, is what the enhance stage writes instead of running the
@@ -295,8 +295,12 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
     ``edit_numbers``: ``edit.ops[i]...=v`` overrides of the edit spec's numbers
     (``pipeline/edit_axes.py``); ``rendered``, when given, is the render stage's RenderResult,
     computed by the caller for this run's edit (``pipeline.group``: one vmapped call for a grid).
+    ``memory_plan`` ('auto' | 'on' | 'off'): show the planned peak memory of the run's stages
+    before the first one (``pipeline.run_plan``; 'auto' where the device reports its memory).
     Raises MissingWeightsError when a stage's weights are missing (after writing what was done).
     """
+    from sculptjax.pipeline.run_plan import run_plan_groups, show_memory_plan
+
     console = console or Console(stderr=True)
     check_sculpt_inputs(image, edit, mask=mask, mesh=mesh, skeleton=skeleton, background=background,
                         category=category)
@@ -308,88 +312,111 @@ def sculpt(image, *, class_name: str, edit, cfg: PipelineConfig, run_dir, mask=N
     run_dir = ensure_writable_dir(run_dir)
     console.print(f"sculpt -> {run_dir}")
     cfg = resolve_stage_precisions(cfg)  # resolved names: part of each stage's hash and the manifest
+    groups = run_plan_groups(cfg, mesh_given=mesh is not None) if enhanced is None else []
+    show_memory_plan(cfg, console, run_dir, groups=groups, when=memory_plan)
     case, out = {"class": class_name, "category": category}, SculptResult(Path(run_dir))
     out.precision = stage_precisions(cfg)
-    c, files = config_to_dict(cfg), out.files
-
-    def stage(name, inputs, fn):
-        res = run_stage(run_dir, name, inputs, fn)
-        out.stages[name] = res
-        console.print(f"  {name:12s} {'ran' if res.ran else 'cached'}")
-        return res
-
-    def done(name):
-        return cfg.stop_after == name
-
+    run = _Run(cfg, config_to_dict(cfg), case, out, console,
+               dict(image=image, mask=mask, mesh=mesh, edit=edit, skeleton=skeleton, background=background))
     try:
-        m = stage("mask", {"image": file_digest(image), "mask": file_digest(mask) if mask else None,
-                           "cfg": c["mask"], "sam": _mask_models(cfg)}, _stage_mask(cfg, image, mask))
-        files.update(m.files)
-        if done("mask"):
-            return out
-        crop = {k: c["recenter"][k] for k in ("enabled", "min_area")}  # the crop alone: method=fit reuses it
-        rc = stage("recenter", {"up": m.digest, "cfg": crop}, _stage_recenter(cfg, m.files))
-        if done("recenter"):
-            return out
-        rec = stage("reconstruct", {"up": rc.digest, "mesh": file_digest(mesh) if mesh else None,
-                                    "cfg": None if mesh else c["reconstruct"]},
-                    _stage_reconstruct(cfg, str(mesh) if mesh else None, rc.files))
-        if done("reconstruct"):
-            return out
-        cam = _photo_camera(cfg, m.summary, rc.summary, mesh is not None)
-        fitted = None
-        if cfg.recenter.method == "fit":
-            fitted = stage("camera", {"mesh": file_digest(rec.files["mesh"]), "up": rc.digest, "photo": m.digest,
-                                      "cfg": c["recenter"], "render": c["render"]},
-                           _stage_camera(cfg, cam, rec.files["mesh"], m.files["mask"]))
-            from sculptjax.pipeline.recenter import camera_from_dict
-
-            cam = camera_from_dict(json.loads(Path(fitted.files["camera"]).read_text())["camera"])
-        out.camera = cam
-        if done("camera"):
-            return out
-        ed_in = {"mesh": file_digest(rec.files["mesh"]), "edit": file_digest(edit),
-                 "skeleton": file_digest(skeleton) if skeleton else None}
-        if edit_numbers:
-            ed_in["numbers"] = list(edit_numbers)
-        ed = stage("edit", ed_in, _stage_edit(edit, skeleton, rec.files["mesh"], tuple(edit_numbers)))
-        if done("edit"):
-            return out
-        fill, fill_dir = ("given", None) if background else inpaint_method(cfg)  # stop before missing weights
-        inp = stage("inpaint", {"up": m.digest, "bg": file_digest(background) if background else None,
-                                "cfg": c["inpaint"], "method": fill, "weights": str(fill_dir) if fill_dir else None},
-                    stage_inpaint(cfg, background, m.files, fill, fill_dir))
-        files.update(inp.files)
-        if done("inpaint"):
-            return out
-        rd_in = {"mesh": file_digest(ed.files["mesh"]), "bg": inp.digest, "up": rc.digest, "cfg": c["render"]}
-        if fitted is not None:
-            rd_in["camera"] = fitted.digest
-        rd = stage("render", rd_in, _stage_render(cfg, cam, ed.files["mesh"], inp.files["background"], rendered))
-        files.update({k: v for k, v in rd.files.items() if k != "mask"})
-        files["render_mask"] = rd.files["mask"]
-        if done("render"):
-            return out
-        if cfg.enhance.method != "coarse" and enhanced is None:
-            enhance_weights(cfg, enhance_params(cfg, case))  # stop *before* the stage
-        en = stage("enhance", {"render": rd.digest, "photo": m.digest, "case": case, "cfg": c["enhance"]},
-                   stage_enhance(cfg, case, files, enhanced, enhance_cache))
-        files.update(en.files)
-        if done("enhance") or not cfg.evaluate.enabled:
-            return out
-        _check_metric_weights(cfg)
-        ev = stage("evaluate", {"enhanced": file_digest(en.files["enhanced"]), "coarse": file_digest(files["coarse"]),
-                                "case": case, "cfg": c["evaluate"], "method": cfg.enhance.method},
-                   _stage_evaluate(cfg, case, files))
-        out.metrics = dict(ev.summary)
-        return out
+        return _run_stages(run, enhanced, enhance_cache, tuple(edit_numbers), rendered)
     except MissingWeightsError as e:
         out.stopped = " ".join(str(e).split())
         raise
     finally:
-        _write_manifest(out, files)
+        _write_manifest(out, out.files)
         _write_logs(out, case, cfg)
-        _contact_sheet(out, files)
+        _contact_sheet(out, out.files)
+
+
+@dataclass
+class _Run:
+    """One run's config (and its dict ``c``), case, result, console and input files."""
+
+    cfg: PipelineConfig
+    c: dict
+    case: dict
+    out: SculptResult
+    console: Console
+    inputs: dict
+
+    def stage(self, name, inputs, fn) -> StageResult:
+        res = run_stage(self.out.run_dir, name, inputs, fn)
+        self.out.stages[name] = res
+        self.console.print(f"  {name:12s} {'ran' if res.ran else 'cached'}")
+        return res
+
+    def done(self, name) -> bool:
+        return self.cfg.stop_after == name
+
+
+def _run_stages(run: _Run, enhanced, enhance_cache, edit_numbers: tuple, rendered) -> SculptResult:
+    """The stages in order, each skipped when cached; stops after ``cfg.stop_after``."""
+    cfg, c, case, out, files, stage = run.cfg, run.c, run.case, run.out, run.out.files, run.stage
+    image, mask, mesh, edit, skeleton, background = (run.inputs[k] for k in ("image", "mask", "mesh", "edit",
+                                                                             "skeleton", "background"))
+    done = run.done
+    m = stage("mask", {"image": file_digest(image), "mask": file_digest(mask) if mask else None,
+                       "cfg": c["mask"], "sam": _mask_models(cfg)}, _stage_mask(cfg, image, mask))
+    files.update(m.files)
+    if done("mask"):
+        return out
+    crop = {k: c["recenter"][k] for k in ("enabled", "min_area")}  # the crop alone: method=fit reuses it
+    rc = stage("recenter", {"up": m.digest, "cfg": crop}, _stage_recenter(cfg, m.files))
+    if done("recenter"):
+        return out
+    rec = stage("reconstruct", {"up": rc.digest, "mesh": file_digest(mesh) if mesh else None,
+                                "cfg": None if mesh else c["reconstruct"]},
+                _stage_reconstruct(cfg, str(mesh) if mesh else None, rc.files))
+    if done("reconstruct"):
+        return out
+    cam = _photo_camera(cfg, m.summary, rc.summary, mesh is not None)
+    fitted = None
+    if cfg.recenter.method == "fit":
+        fitted = stage("camera", {"mesh": file_digest(rec.files["mesh"]), "up": rc.digest, "photo": m.digest,
+                                  "cfg": c["recenter"], "render": c["render"]},
+                       _stage_camera(cfg, cam, rec.files["mesh"], m.files["mask"]))
+        from sculptjax.pipeline.recenter import camera_from_dict
+
+        cam = camera_from_dict(json.loads(Path(fitted.files["camera"]).read_text())["camera"])
+    out.camera = cam
+    if done("camera"):
+        return out
+    ed_in = {"mesh": file_digest(rec.files["mesh"]), "edit": file_digest(edit),
+             "skeleton": file_digest(skeleton) if skeleton else None}
+    if edit_numbers:
+        ed_in["numbers"] = list(edit_numbers)
+    ed = stage("edit", ed_in, _stage_edit(edit, skeleton, rec.files["mesh"], tuple(edit_numbers)))
+    if done("edit"):
+        return out
+    fill, fill_dir = ("given", None) if background else inpaint_method(cfg)  # stop before missing weights
+    inp = stage("inpaint", {"up": m.digest, "bg": file_digest(background) if background else None,
+                            "cfg": c["inpaint"], "method": fill, "weights": str(fill_dir) if fill_dir else None},
+                stage_inpaint(cfg, background, m.files, fill, fill_dir))
+    files.update(inp.files)
+    if done("inpaint"):
+        return out
+    rd_in = {"mesh": file_digest(ed.files["mesh"]), "bg": inp.digest, "up": rc.digest, "cfg": c["render"]}
+    if fitted is not None:
+        rd_in["camera"] = fitted.digest
+    rd = stage("render", rd_in, _stage_render(cfg, cam, ed.files["mesh"], inp.files["background"], rendered))
+    files.update({k: v for k, v in rd.files.items() if k != "mask"})
+    files["render_mask"] = rd.files["mask"]
+    if done("render"):
+        return out
+    if cfg.enhance.method != "coarse" and enhanced is None:
+        enhance_weights(cfg, enhance_params(cfg, case))  # stop *before* the stage
+    en = stage("enhance", {"render": rd.digest, "photo": m.digest, "case": case, "cfg": c["enhance"]},
+               stage_enhance(cfg, case, files, enhanced, enhance_cache))
+    files.update(en.files)
+    if done("enhance") or not cfg.evaluate.enabled:
+        return out
+    _check_metric_weights(cfg)
+    ev = stage("evaluate", {"enhanced": file_digest(en.files["enhanced"]), "coarse": file_digest(files["coarse"]),
+                            "case": case, "cfg": c["evaluate"], "method": cfg.enhance.method},
+               _stage_evaluate(cfg, case, files))
+    out.metrics = dict(ev.summary)
+    return out
 
 
 def _write_manifest(out: SculptResult, files: Dict[str, str]) -> None:
