@@ -32,7 +32,7 @@ import tiny_sdxl as TS
 from sculptjax.diffusion.enhance import EnhanceConfig
 from sculptjax.precision import cast_floating
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 H = W = 64
 CFG = EnhanceConfig(class_name="dog", num_inference_steps=10, mask_dilation=9, azimuth=170.0)

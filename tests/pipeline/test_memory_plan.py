@@ -20,7 +20,7 @@ import torch
 from sculptjax.diffusion.enhance import EnhanceConfig
 from sculptjax.pipeline.memory_plan import GIB, StagePlan, memory_warning, plan_table, plans_json
 
-pytestmark = pytest.mark.slow  # one tiny enhancement, compiled and planned: collected first
+pytestmark = pytest.mark.heavy  # one tiny enhancement, compiled and planned: collected first
 
 TESTS = Path(__file__).resolve().parents[1]
 S = 16  # image side; the tiny VAE halves it

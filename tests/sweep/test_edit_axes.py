@@ -15,7 +15,7 @@ from sculptjax.io import load_image
 from sculptjax.pipeline.edit_axes import edit_number_paths, edit_numbers, parse_edit_override, split_edit_overrides
 from sculptjax.sweep import load_case_manifest, load_sweep, run_sweep, save_case_manifest
 
-pytestmark = pytest.mark.slow  # collected first (tests/conftest.py)
+pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
 REPO = Path(__file__).resolve().parents[2]
 DEGREES = [0, 20, 40]
