@@ -5,7 +5,9 @@ an ARAP drag of the top of the head (feet fixed) and a turntable rotation. Its n
 them, are what ``deform.edit_params`` exposes as traced: the shoulder's angle about the viewing
 axis, the drag's offset ``by`` (x, y, z) and the rotation's degrees. The target is the render of
 ``make_edit_fn(spec)(true numbers)`` from the reference camera (albedo, analytic silhouette
-antialiasing); the fit starts near the identity edit (``START``) and runs Adam on
+antialiasing); the fit starts near the identity edit (``START``) with the pose angle at each of
+``POSE_STARTS``, runs each through the first, most blurred steps, and goes on with the lowest
+loss. It runs Adam on
 
     L = mean((G_s x - G_s y)^2) + mean((x - y)^2) + w mean(mask(x) * D(y))
 
@@ -19,7 +21,8 @@ The creature is decimated (``--faces``, default 2000 of its 10212 triangles; ver
 its texture) so that a step, whose ARAP adjoint runs tens of GMRES iterations each with a host
 solve, takes about a second on a CPU instead of a minute.
 
-    python experiments/inverse_sculpting.py [--steps 150] [--size 96] [--faces 2000] [--out DIR]
+    python experiments/inverse_sculpting.py [--steps 150] [--size 96] [--faces 2000]
+        [--pose-starts=-45,-15,15,45] [--scout-steps 30] [--out DIR]
 
 writes DIR/inverse_sculpting.png (loss curve; target, start and renders at a few iterations),
 DIR/inverse_sculpting.md (recovered against true numbers) and DIR/inverse_sculpting.json.
@@ -60,8 +63,10 @@ NUMBERS = (("pose left_shoulder rotate_deg[0] (deg)", 0, "rotate_deg", 0, 10.0),
            ("drag by[2] (z, up)", 1, "by", 2, 0.05),
            ("rotate degrees (about z)", 2, "degrees", None, 10.0))
 START = (0.0, 0.0, 0.03, 0.0, 0.0)
-"""The fit's start: no pose, no rotation, a small sideways drag (the ARAP adjoint's GMRES
-stagnated from the rest shape itself, where the drag is the identity)."""
+"""The fit's start (the pose angle replaced by each of POSE_STARTS): no rotation, a small sideways
+drag (the ARAP adjoint's GMRES stagnated from the rest shape itself, where the drag is the identity)."""
+POSE_STARTS = (-45.0, -15.0, 15.0, 45.0)
+"""Starting angles (deg) of the pose, 30° apart over the joint's range in view."""
 SNAPSHOTS = (0, 10, 30, 75)
 
 
@@ -143,8 +148,11 @@ def _blur(x, sigma):
 
 
 def fit(steps: int = 150, size: int = 96, lr: float = 0.08, outside_weight: float = 1.0, faces: int = 2000,
-        verbose: bool = True):
-    """Run the fit; returns a dict of the true, start and fitted numbers, the loss curve and snapshots."""
+        pose_starts=POSE_STARTS, scout_steps: int = 30, verbose: bool = True):
+    """Run the fit; returns a dict of the true, start and fitted numbers, the loss curve and snapshots.
+
+    ``pose_starts``: starting angles (deg) of the pose; each runs ``scout_steps`` steps, the lowest
+    loss goes on (its curve and snapshots are the ones returned)."""
     from scipy.ndimage import distance_transform_edt
 
     image_of, true = make_problem(size, faces)
@@ -169,22 +177,39 @@ def fit(steps: int = 150, size: int = 96, lr: float = 0.08, outside_weight: floa
             upd, state = opt.update(g, state, u)
         return optax.apply_updates(u, upd), state, loss, rgb  # rgb: the render at u, before the update
     sigmas = np.concatenate([np.linspace(6.0, 0.0, max(1, int(0.7 * steps))), np.zeros(steps)])[:steps]
-    u = jnp.asarray(START, jnp.float32) / scale
-    state, losses, snaps, path = opt.init(u), [], {}, []
     t0 = time.perf_counter()
-    for k in range(steps):
-        u_next, state, loss, rgb = step(u, state, jnp.float32(sigmas[k]))
-        if k in SNAPSHOTS:
-            snaps[k] = np.asarray(rgb)
-        u = u_next
-        losses.append(float(loss))
-        path.append(np.asarray(u * scale).tolist())
-        if verbose and (k % 10 == 0 or k == steps - 1):
-            print(f"step {k:4d}  loss {float(loss):.5f}  numbers {np.round(np.asarray(u * scale), 3)}  "
-                  f"{time.perf_counter() - t0:.0f} s", flush=True)
+
+    def run(u, state, ks, snaps, losses, path, label):
+        loss = None
+        for k in ks:
+            u_next, state, loss, rgb = step(u, state, jnp.float32(sigmas[k]))
+            if k in SNAPSHOTS and snaps is not None:
+                snaps[k] = np.asarray(rgb)
+            u = u_next
+            losses.append(float(loss))
+            path.append(np.asarray(u * scale).tolist())
+            if verbose and (k % 10 == 0 or k == ks[-1]):
+                print(f"{label}step {k:4d}  loss {float(loss):.5f}  numbers {np.round(np.asarray(u * scale), 3)}  "
+                      f"{time.perf_counter() - t0:.0f} s", flush=True)
+        return u, state, float("nan") if loss is None else float(loss)
+
+    # a few starts of the pose angle, each run through the first (most blurred) steps; the one with
+    # the lowest loss there goes on: one view's silhouette has a local minimum per limb side
+    scout = min(scout_steps, steps) if len(pose_starts) > 1 else 0
+    runs = []
+    for a in pose_starts:
+        u0 = jnp.asarray(START, jnp.float32).at[0].set(a) / scale
+        losses, path, snaps = [], [], {}
+        u, state, loss = run(u0, opt.init(u0), range(scout), snaps, losses, path, f"start {a:+.0f}°  ")
+        runs.append((loss, a, u, state, losses, path, snaps))
+    scouted = [(a, loss) for loss, a, *_ in runs]
+    _, start_angle, u, state, losses, path, snaps = min(runs, key=lambda r: r[0])
+    u, state, _ = run(u, state, range(scout, steps), snaps, losses, path, "")
     snaps[steps] = np.asarray(step(u, state, jnp.float32(0.0))[3])  # the final render (its update unused)
     seconds = time.perf_counter() - t0
-    return {"true": np.asarray(true), "start": np.asarray(START), "fitted": np.asarray(u * scale),
+    start = np.asarray(START, np.float64).copy()
+    start[0] = start_angle
+    return {"true": np.asarray(true), "start": start, "scouted": scouted, "fitted": np.asarray(u * scale),
             "loss": losses, "path": path, "snapshots": snaps, "target": np.asarray(t_rgb), "seconds": seconds,
             "steps": steps, "size": size, "faces": faces}
 
@@ -228,17 +253,24 @@ def main(argv=None) -> int:
     p.add_argument("--size", type=int, default=96)
     p.add_argument("--lr", type=float, default=0.08)
     p.add_argument("--faces", type=int, default=2000, help="decimate the creature to about this many triangles")
+    p.add_argument("--pose-starts", type=lambda t: tuple(float(x) for x in t.split(",")), default=POSE_STARTS,
+                   help="starting angles of the pose, comma-separated (deg; write --pose-starts=-45,15 when the "
+                        "first is negative)")
+    p.add_argument("--scout-steps", type=int, default=30, help="steps each pose start runs before the best goes on")
     p.add_argument("--out", default="runs/inverse_sculpting")
     args = p.parse_args(argv)
-    res = fit(args.steps, args.size, args.lr, faces=args.faces)
+    res = fit(args.steps, args.size, args.lr, faces=args.faces, pose_starts=args.pose_starts,
+              scout_steps=args.scout_steps)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     figure(res, out / "inverse_sculpting.png")
-    md = table(res)
+    md = table(res) + "\nloss after the scouting steps, per pose start: " + ", ".join(
+        f"{a:+.0f}° {loss:.5f}" for a, loss in res["scouted"]) + "\n"
     (out / "inverse_sculpting.md").write_text(md)
     (out / "inverse_sculpting.json").write_text(json.dumps(
         {"numbers": [n for n, *_ in NUMBERS], "true": res["true"].tolist(), "start": res["start"].tolist(),
-         "fitted": res["fitted"].tolist(), "loss": res["loss"], "path": res["path"], "seconds": res["seconds"],
+         "scouted": res["scouted"], "fitted": res["fitted"].tolist(), "loss": res["loss"], "path": res["path"],
+         "seconds": res["seconds"],
          "steps": res["steps"], "size": res["size"], "faces": res["faces"]}, indent=1))
     print("\n" + md + f"\n{args.steps} steps at {args.size}^2 in {res['seconds']:.1f} s; figure: "
           f"{out / 'inverse_sculpting.png'}")
