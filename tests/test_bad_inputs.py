@@ -200,6 +200,14 @@ CLI_CASES = [
     ("editor-zero-area", "editor {d}/flat.obj --out {out}", "flat.obj"),
     ("editor-missing-edit", "editor {d}/mesh.obj --edit {d}/nothing.yaml --out {out}", "nothing.yaml"),
     ("editor-port", "editor {d}/mesh.obj --port 70000 --out {out}", "--port"),
+    # plan: refused before anything is compiled
+    ("plan-size-not-64", "plan --size 100 --stages metrics --json {out}/plan.json", "multiple of 64"),
+    ("plan-size-nan", "plan --size nan --stages metrics --json {out}/plan.json", "--size"),
+    ("plan-grid-zero", "plan --grid 0 --stages enhance --json {out}/plan.json", "--grid"),
+    ("plan-config-missing", "plan --config {d}/nothing.yaml --stages metrics --json {out}/plan.json", "nothing.yaml"),
+    ("plan-unknown-key", "plan --stages metrics --json {out}/plan.json bogus.key=1", "bogus"),
+    ("plan-json-under-a-file", "plan --stages metrics --json {d}/spec.yaml/plan.json", "spec.yaml"),
+    ("plan-json-is-a-folder", "plan --stages metrics --json {d}", "folder"),
 ]
 
 

@@ -38,13 +38,18 @@ def run(args) -> int:
 
     import jax
 
-    from sculptjax.io.atomic import atomic_path
+    from sculptjax.errors import InputError
+    from sculptjax.io.atomic import atomic_path, check_output_dir
     from sculptjax.pipeline.memory_plan import plan_table, plans_json
     from sculptjax.pipeline.plan_stages import plan_flow
     from sculptjax.pipeline.sculpt import load_pipeline_config
     from sculptjax.precision import resolve_precision
 
     cfg = load_pipeline_config(args.config, list(args.overrides))
+    if args.json:  # before minutes of compiling, not after
+        if Path(args.json).is_dir():
+            raise InputError(f"--json {args.json} is a folder; give a file name")
+        check_output_dir(Path(args.json).absolute().parent)
     prec = resolve_precision(args.precision)
     backend = jax.default_backend()
     plans = plan_flow(cfg, prec, args.size, only=args.stages, grid=args.grid,

@@ -7,6 +7,7 @@ VAE, the base UNet with a depth ControlNet, a refiner) run once on host-resident
 * a network released by its step holds no live device buffer when the next step runs.
 """
 
+import gc
 import importlib.util
 from collections import Counter
 from pathlib import Path
@@ -77,7 +78,8 @@ def _signatures(tree):
 
 @pytest.fixture(scope="module")
 def ran(tiny):
-    """One enhancement; at the start of each step, the (shape, dtype) of every live device array."""
+    """One enhancement; at the start of each step, the (shape, dtype) of every device array alive
+    then and not before the run (other modules on this worker may keep arrays of the same shapes)."""
     from sculptjax.pipeline.enhance_fn import make_enhance_fn
     from sculptjax.pipeline.enhance_images import enhance_photo
 
@@ -86,10 +88,15 @@ def ran(tiny):
     mask[4:12, 5:11] = 1.0
     live = {}
 
+    def alive():
+        return Counter((tuple(a.shape), str(a.dtype)) for a in jax.live_arrays())
+
     def on_program(name):
-        live[name] = Counter((tuple(a.shape), str(a.dtype)) for a in jax.live_arrays())
+        live[name] = alive() - before
 
     fn = make_enhance_fn(tiny["base"], CFG, controlnet=tiny["controlnet"], refiner=tiny["refiner"])
+    gc.collect()
+    before = alive()
     out = enhance_photo(tiny["base"], photo=r.random((S, S, 3)).astype(np.float32),
                         coarse=r.random((S, S, 3)).astype(np.float32), control_depth=r.random((S, S)).astype(np.float32),
                         mask=mask, cfg=CFG, controlnet=tiny["controlnet"], refiner=tiny["refiner"],
