@@ -45,9 +45,11 @@ TEST_CACHE_PRUNE := true
 endif
 PYTEST := HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 $(TEST_CACHE) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist $(TEST_DIST)
 # `make test`: every test not marked slow. pytest's exit 5 (no test collected) fails it.
+# It compiles under XLA:CPU's cheap pipeline (tests/conftest.py, SCULPTJAX_TEST_XLA); the checks
+# that need the default one (marked default_xla) run in one subprocess under it.
 test: $(STAMP_TEST)
 	$(TEST_CACHE_PRUNE)
-	$(PYTEST) -m "not slow" tests; rc=$$?; \
+	SCULPTJAX_TEST_XLA=cheap $(PYTEST) -m "not slow" tests; rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; exit $$rc
 
 # `make test-slow`: only the tests marked slow (sizes a property needs that do not fit `make test`;

@@ -7,6 +7,18 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")
 
+CHEAP_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+"""XLA:CPU's cheap compile pipeline as flags (``tests/models/fast_compile.FAST_COMPILE``'s form)."""
+
+TEST_XLA = os.environ.get("SCULPTJAX_TEST_XLA", "default")
+"""``cheap`` (what `make test` sets): every program of the run compiles under ``CHEAP_XLA_FLAGS``,
+and the checks marked ``default_xla`` run in one subprocess under the default pipeline
+(``tests/test_default_pipeline.py``); ``default``: everything under the default pipeline."""
+if TEST_XLA not in ("cheap", "default"):
+    raise RuntimeError(f"SCULPTJAX_TEST_XLA={TEST_XLA!r}: expected 'cheap' or 'default'")
+if TEST_XLA == "cheap" and CHEAP_XLA_FLAGS not in os.environ["XLA_FLAGS"]:
+    os.environ["XLA_FLAGS"] = f"{os.environ['XLA_FLAGS']} {CHEAP_XLA_FLAGS}".strip()
+
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -31,6 +43,18 @@ def pytest_collection_modifyitems(config, items):
     `make test-slow` runs them.)"""
     first = {item.module for item in items if item.get_closest_marker("heavy") is not None}
     items.sort(key=lambda item: item.module not in first)  # a stable sort keeps the order within each
+    delegate = any(item.nodeid.endswith(DEFAULT_XLA_RUNNER) for item in items)
+    if TEST_XLA == "cheap" and delegate:  # without the runner in the run they run here, cheap
+        exact = [item for item in items if item.get_closest_marker("default_xla") is not None]
+        if exact:
+            config.hook.pytest_deselected(items=exact)
+            items[:] = [item for item in items if item.get_closest_marker("default_xla") is None]
+        config.stash[DEFAULT_XLA_TESTS] = [item.nodeid for item in exact]
+
+
+DEFAULT_XLA_RUNNER = "test_default_pipeline.py::test_exact_checks_pass_under_the_default_pipeline"
+DEFAULT_XLA_TESTS = pytest.StashKey[list]()
+"""The node ids of the collected ``default_xla`` tests a cheap run left to its subprocess."""
 
 
 @pytest.fixture

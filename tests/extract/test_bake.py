@@ -33,7 +33,9 @@ def _atlas(name):
     return name, field, uv_atlas(iso.mesh, pack=PackOptions(resolution=SIZE, padding=4))
 
 
-@pytest.fixture(scope="module", params=["sphere", "torus"])
+# the torus's worst pixel (a maximum over 8 views) is within 10 % of its bound, and the cheap
+# pipeline's rounding moves it past it: that case runs under the default pipeline
+@pytest.fixture(scope="module", params=["sphere", pytest.param("torus", marks=pytest.mark.default_xla)])
 def atlas(request):
     return _atlas(request.param)
 

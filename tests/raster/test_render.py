@@ -152,6 +152,7 @@ def test_render_bad_input():
             render(Scene.create([_sphere()], CAM), outputs=outputs)
 
 
+@pytest.mark.default_xla  # bit for bit across two programs: the cheap pipeline's codegen differs
 def test_selected_outputs_equal_the_full_render_and_the_rest_are_none(tmp_path, sphere_pre):
     scene = Scene.create([_ball(OFFSET)], CAM)
     cases = {"albedo": (("rgb", "mask", "depth"), ("control_depth",)),

@@ -1,0 +1,29 @@
+"""The ``default_xla`` checks of a cheap run (`make test`, ``SCULPTJAX_TEST_XLA=cheap``), run in one
+subprocess under XLA:CPU's default compile pipeline: they compare programs bit for bit, which the
+cheap pipeline's codegen does not keep (tests/conftest.py leaves them out of the cheap run)."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import CHEAP_XLA_FLAGS, DEFAULT_XLA_TESTS, TEST_XLA
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.skipif(TEST_XLA != "cheap", reason="a default-pipeline run runs the default_xla checks in place")
+def test_exact_checks_pass_under_the_default_pipeline(request):
+    ids = request.config.stash.get(DEFAULT_XLA_TESTS, [])
+    if not ids:
+        pytest.skip("no default_xla check is in this run")
+    flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if f not in CHEAP_XLA_FLAGS.split())
+    env = dict(os.environ, SCULPTJAX_TEST_XLA="default", XLA_FLAGS=flags)
+    env.pop("PYTEST_XDIST_WORKER", None)
+    env.pop("SCULPTJAX_TEST_PROFILE", None)
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:xdist", "-p", "no:cacheprovider",
+                        "-o", "addopts=", *ids], cwd=ROOT, env=env, capture_output=True, text=True, timeout=3000)
+    assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-2000:]
+    assert f"{len(ids)} passed" in r.stdout, r.stdout[-3000:]
