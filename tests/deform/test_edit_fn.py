@@ -61,26 +61,44 @@ CASES = {
 # antialiasing's silhouette terms add up instead of cancelling; the render at the spec's numbers
 # is subtracted, so that the float32 loss is small and keeps the digits a difference quotient needs
 W_IMAGE = jnp.asarray(np.random.default_rng(1).uniform(0.5, 1.5, (RES, RES, 3)), jnp.float32)
-_IMAGE_FNS = {}
+ZERO_IMAGE = jnp.zeros((RES, RES, 3), jnp.float32)
+_IMAGE_PROGRAMS = {}
 
 
-def _image_fns(mesh: Mesh):
-    """(rgb, loss, grad) of the render of a mesh of this topology against a reference render: compiled
-    once per topology and shared by every op's test (the edit's own programs are the only per-op
-    compiles)."""
-    if mesh.num_faces not in _IMAGE_FNS:
-        pre = render_precompute(Scene.create([mesh.replace(vertices=mesh.vertices.astype(jnp.float32))], CAM),
-                                headroom=2.0)
+def _float32(mesh: Mesh) -> Mesh:
+    return mesh.replace(vertices=mesh.vertices.astype(jnp.float32))
 
-        def rgb(vertices, m):
-            scene = Scene.create([m.replace(vertices=vertices.astype(jnp.float32))], CAM)
-            return render(scene, shading="albedo", precomputed=pre, outputs=("rgb",)).rgb
 
-        def loss(vertices, m, ref):
-            return jnp.sum(W_IMAGE * (rgb(vertices, m) - ref))
+def _image_loss(vertices, m: Mesh, ref, pre):
+    """The weighted sum of (albedo render of ``m`` at ``vertices``) - ``ref``, and that render."""
+    rgb = render(Scene.create([_float32(m.replace(vertices=vertices))], CAM), shading="albedo", precomputed=pre,
+                 outputs=("rgb",)).rgb
+    return jnp.sum(W_IMAGE * (rgb - ref)), rgb
 
-        _IMAGE_FNS[mesh.num_faces] = (jax.jit(rgb), jax.jit(loss), jax.jit(jax.grad(loss)))
-    return _IMAGE_FNS[mesh.num_faces]
+
+def _image_program(mesh: Mesh):
+    """(render precompute, terms) for meshes of this topology: ``terms(m, ref)`` is the image loss
+    of ``m`` against ``ref``, its gradient in the vertices and the render, in float32. One program
+    gives the values, the gradient and the reference render, compiled once per topology and shared
+    by every op's test (the edit's own programs are the only per-op compiles)."""
+    if mesh.num_faces not in _IMAGE_PROGRAMS:
+        m32 = _float32(mesh)
+        pre = render_precompute(Scene.create([m32], CAM), headroom=2.0)
+
+        def terms(vertices, m, ref):
+            (loss, rgb), grad = jax.value_and_grad(_image_loss, has_aux=True)(vertices, m, ref, pre)
+            return loss, grad, rgb
+
+        # compiled with x64 off, so that the float64 drags call the float32 cases' program: the
+        # render is float32 at either precision (the float64 vertices are rounded before it)
+        with jax.enable_x64(False):
+            compiled = jax.jit(terms).lower(m32.vertices, m32, ZERO_IMAGE).compile()
+
+        def image_terms(m, ref):
+            return compiled(m.vertices.astype(jnp.float32), _float32(m), ref)
+
+        _IMAGE_PROGRAMS[mesh.num_faces] = (pre, image_terms)
+    return _IMAGE_PROGRAMS[mesh.num_faces]
 
 
 def _direction(unravel, flat):
@@ -117,15 +135,15 @@ def test_gradients_match_finite_differences(name, precision):
     fwd = jax.jit(lambda x: edit(unravel(x)))
     vjp = jax.jit(lambda x, ct: jax.vjp(lambda y: edit(unravel(y)).vertices, x)[1](ct)[0])
     base = fwd(flat)
-    image_rgb, image_loss, image_grad = _image_fns(base)
-    ref = image_rgb(base.vertices, base)
+    pre, image_terms = _image_program(base)
+    ref = image_terms(base, ZERO_IMAGE)[2]
     wv = jnp.asarray(np.random.default_rng(3).standard_normal(base.vertices.shape), precision)
 
     def losses(m):
-        return np.array([float(jnp.sum(wv * m.vertices)), float(image_loss(m.vertices, m, ref))])
+        return np.array([float(jnp.sum(wv * m.vertices)), float(image_terms(m, ref)[0])])
 
     d = _direction(unravel, flat).astype(precision)
-    cts = (wv, image_grad(base.vertices, base, ref).astype(precision))
+    cts = (wv, image_terms(base, ref)[1].astype(precision))
     g = np.array([float(jnp.dot(vjp(flat, ct), d)) for ct in cts])
     # 0.1 degree / 1 mm for the vertices; 100x less for the image, which is only piecewise smooth:
     # it jumps where a pixel centre crosses an edge the antialiasing does not cover (the pose's
@@ -136,7 +154,7 @@ def test_gradients_match_finite_differences(name, precision):
     # the image: as exact as the rasterizer's silhouette gradient (tests/raster/test_gradients.py)
     np.testing.assert_allclose(g[1], fd[1], rtol=0.1)
     if name == "rotate":  # jax.grad of the composed image loss is that VJP
-        direct = jax.grad(lambda x: image_loss(fwd(x).vertices, base, ref))(flat)
+        direct = jax.jit(jax.grad(lambda x: _image_loss(edit(unravel(x)).vertices, base, ref, pre)[0]))(flat)
         np.testing.assert_allclose(float(jnp.dot(direct, d)), g[1], rtol=1e-4)
 
 
