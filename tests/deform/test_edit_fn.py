@@ -169,6 +169,13 @@ def program_all():
     return build_edit_program(SPEC_ALL, MESH, skeleton=SKELETON, camera=CAM)
 
 
+@pytest.fixture(scope="module")
+def edit_fn_all():
+    """``make_edit_fn`` of SPEC_ALL under one ``jax.jit``, shared by the tests that call it: they
+    compile the same program."""
+    return jax.jit(make_edit_fn(SPEC_ALL, MESH, skeleton=SKELETON, camera=CAM))
+
+
 def test_params_pytree_has_the_spec_keys():
     p = edit_params(SPEC_ALL)
     assert len(p) == len(SPEC_ALL.ops)
@@ -182,11 +189,10 @@ def test_params_pytree_has_the_spec_keys():
     assert sorted(vec) == ["axis", "center", "degrees"]
 
 
-def test_function_at_the_spec_numbers_is_apply_edits(program_all):
+def test_function_at_the_spec_numbers_is_apply_edits(program_all, edit_fn_all):
     ref = apply_edits(SPEC_ALL, MESH, skeleton=SKELETON, camera=CAM)
     assert ref.log == program_all.reference.log and len(ref.log) == len(SPEC_ALL.ops) and len(ref.objects) == 2
-    fn = jax.jit(make_edit_fn(SPEC_ALL, MESH, skeleton=SKELETON, camera=CAM))
-    out = fn(edit_params(SPEC_ALL))
+    out = edit_fn_all(edit_params(SPEC_ALL))
     # jitted against eager float32 (and a 20-iteration ARAP that amplifies rounding differences)
     np.testing.assert_allclose(np.asarray(out.vertices), np.asarray(ref.mesh.vertices), atol=2e-4)
     np.testing.assert_array_equal(np.asarray(out.faces), np.asarray(ref.mesh.faces))
@@ -194,9 +200,9 @@ def test_function_at_the_spec_numbers_is_apply_edits(program_all):
     np.testing.assert_allclose(np.asarray(sk.rest_transforms), np.asarray(ref.skeleton.rest_transforms), atol=1e-5)
 
 
-def test_new_numbers_do_not_recompile_and_a_sweep_vmaps(program_all):
+def test_new_numbers_do_not_recompile_and_a_sweep_vmaps(program_all, edit_fn_all):
     p = edit_params(SPEC_ALL)
-    fn = jax.jit(program_all.mesh)
+    fn = edit_fn_all
     outs = []
     for k, a in enumerate([42.0, 10.0, -30.0]):
         q = jax.tree_util.tree_map(lambda x: x * (1.0 + 0.1 * k), p)
