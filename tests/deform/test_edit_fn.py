@@ -83,15 +83,15 @@ def _image_program(mesh: Mesh):
     by every op's test (the edit's own programs are the only per-op compiles)."""
     if mesh.num_faces not in _IMAGE_PROGRAMS:
         m32 = _float32(mesh)
-        pre = render_precompute(Scene.create([m32], CAM), headroom=2.0)
 
         def terms(vertices, m, ref):
             (loss, rgb), grad = jax.value_and_grad(_image_loss, has_aux=True)(vertices, m, ref, pre)
             return loss, grad, rgb
 
-        # compiled with x64 off, so that the float64 drags call the float32 cases' program: the
-        # render is float32 at either precision (the float64 vertices are rounded before it)
+        # planned and compiled with x64 off, so that the float64 drags call the float32 cases'
+        # program: the render is float32 at either precision (float64 vertices are rounded first)
         with jax.enable_x64(False):
+            pre = render_precompute(Scene.create([m32], CAM), headroom=2.0)
             compiled = jax.jit(terms).lower(m32.vertices, m32, ZERO_IMAGE).compile()
 
         def image_terms(m, ref):
