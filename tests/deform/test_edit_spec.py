@@ -3,6 +3,7 @@ render; the `sculptjax edit` command writes mesh + render + depth."""
 
 import argparse
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -84,19 +85,43 @@ def _principal_angle(mask):
     return 0.5 * np.degrees(np.arctan2(2 * np.mean(x * y), np.mean(x * x) - np.mean(y * y)))
 
 
-@pytest.mark.parametrize("frame,elevation", [("camera", 0.0), ("world", 90.0)])
-def test_42_degree_rotation_measured_on_the_render(frame, elevation):
+ROTATION_VIEWS = [("camera", 0.0), ("world", 90.0)]
+
+
+def _rotation_camera(elevation):
+    return Camera.from_spherical(elevation, 0.0, 3.8, 20.0, width=256)
+
+
+@pytest.fixture(scope="module")
+def rotation_precompute():
+    """One render plan of the bar measured over both views of the rotation test: the renders
+    before and after the rotation, in either view, then run one compiled program (a plan only
+    sizes the rasterizer's triangle lists, and a triangle that exceeds one spills into the next)."""
+    from sculptjax.raster.render import render_precompute
+
+    cams = [_rotation_camera(e) for _, e in ROTATION_VIEWS]
+    both = jax.tree_util.tree_map(lambda *leaves: jnp.stack(leaves), *cams)
+    return render_precompute(Scene.create([_bar()], cams[0]), both, headroom=2.0)
+
+
+@pytest.mark.parametrize("frame,elevation", ROTATION_VIEWS)
+def test_42_degree_rotation_measured_on_the_render(frame, elevation, rotation_precompute):
     """About the camera's viewing axis (or world z seen from straight above) through the centroid,
     the rotation is an exact image rotation: measure it on the silhouette and on landmarks."""
     from sculptjax.raster.render import render
 
     mesh = _bar()
-    cam = Camera.from_spherical(elevation, 0.0, 3.8, 20.0, width=256)
+    cam = _rotation_camera(elevation)
     spec = parse_edit_spec(f"edits:\n  - {{op: rotate, axis: z, frame: {frame}, degrees: 42}}\n", "s.yaml")
     res = apply_edits(spec, mesh, camera=cam)
-    # only the silhouette is measured: the renders compute the mask alone
-    before = np.asarray(render(Scene.create([mesh], cam), outputs=("mask",)).mask)
-    after = np.asarray(render(Scene.create(res.objects, cam), outputs=("mask",)).mask)
+    # only the silhouette is measured: the renders compute the mask alone; the bar before the
+    # edit is the edited object at the identity (the object's name is part of the program)
+    unmoved = res.objects[0].replace(mesh=mesh, transform=jnp.eye(4, dtype=jnp.float32))
+
+    def mask(objects):
+        return np.asarray(render(Scene.create(objects, cam), outputs=("mask",), precomputed=rotation_precompute).mask)
+
+    before, after = mask([unmoved]), mask(res.objects)
     a0, a1 = _principal_angle(before), _principal_angle(after)
     err = ((a1 - a0 - 42.0 + 90.0) % 180.0) - 90.0  # an axis angle is defined modulo 180
     assert abs(err) < 0.5, (a0, a1)
