@@ -74,17 +74,19 @@ def _rel(a, b):
 
 
 def _perturbed(models, seed, u):
-    """The models with every floating parameter multiplied by 1 + d, d ~ U[-u, u] (float32)."""
+    """The models with every floating parameter multiplied by 1 + d, d ~ U[-u, u] (float32). Drawn
+    on the host: drawn by JAX, every distinct leaf shape compiles programs of its own (in one jitted
+    program, a kernel per leaf), more compile time than the perturbed runs themselves take."""
     from sculptjax.models.pipeline import Component
 
-    key = [jax.random.PRNGKey(seed)]
+    rng = np.random.default_rng(seed)
 
     def jitter(c):
-        leaves, tree = jax.tree_util.tree_flatten(c.params)
-        keys = jax.random.split(key[0], len(leaves) + 1)
-        key[0] = keys[0]
-        out = [a * (1.0 + jax.random.uniform(k, a.shape, a.dtype, -u, u)) for a, k in zip(leaves, keys[1:])]
-        return Component(c.module, jax.tree_util.tree_unflatten(tree, out))
+        def leaf(a):
+            a = np.asarray(a)
+            return jax.device_put(a * (1.0 + rng.uniform(-u, u, a.shape)).astype(a.dtype))
+
+        return Component(c.module, jax.tree_util.tree_map(leaf, c.params))
 
     base, refiner, cn = models
     base = base._replace(unet=jitter(base.unet), vae=jitter(base.vae))
