@@ -76,10 +76,34 @@ def _signatures(tree):
     return Counter((tuple(a.shape), str(a.dtype)) for a in jax.tree_util.tree_leaves(tree))
 
 
+def _program_args(tiny):
+    """The shapes of the arguments the enhancement passes its two programs (the host trees that
+    ``run_enhance_fn`` places): (base program's, refiner program's)."""
+    from sculptjax.diffusion.enhance import EnhanceConds
+    from sculptjax.pipeline.memory_plan import abstract_tree
+
+    h = S // 2
+    cond = lambda n, d, p: {"encoder_hidden_states": jax.ShapeDtypeStruct((1, n, d), jnp.float32),  # noqa: E731
+                            "text_embeds": jax.ShapeDtypeStruct((1, p), jnp.float32),
+                            "time_ids": jax.ShapeDtypeStruct((1, 6 if d == 64 else 5), jnp.float32)}
+    conds = EnhanceConds(cond(77, 64, 32), cond(77, 64, 32), cond(77, 64, 32), cond(5, 32, 32), cond(5, 32, 32))
+    f32 = lambda *s: jax.ShapeDtypeStruct(s, jnp.float32)  # noqa: E731
+    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    grid = {k: f32(1) for k in ("tau_f", "tau_A", "guidance_scale", "controlnet_scale")}
+    up, cp = abstract_tree(tiny["base"].unet.params), abstract_tree(tiny["controlnet"].params)
+    base_args = (up, cp, f32(h, h, 4), f32(h, h, 4), f32(1, S, S, 3), f32(S, S), conds, key, grid)
+    refiner_args = (abstract_tree(tiny["refiner"].unet.params), f32(1, h, h, 4), f32(h, h, 4), f32(S, S), conds, key)
+    return base_args, refiner_args
+
+
 @pytest.fixture(scope="module")
 def ran(tiny):
     """One enhancement; at the start of each step, the (shape, dtype) of every device array alive
-    then and not before the run (other modules on this worker may keep arrays of the same shapes)."""
+    then and not before the run (other modules on this worker may keep arrays of the same shapes).
+
+    Its two programs are compiled ahead of the run from the arguments' shapes and run as those
+    executables (a call with other shapes or shardings fails), so the analysis the plan is compared
+    with is the one of the programs that ran, and neither compiles twice."""
     from sculptjax.pipeline.enhance_fn import make_enhance_fn
     from sculptjax.pipeline.enhance_images import enhance_photo
 
@@ -95,6 +119,8 @@ def ran(tiny):
         live[name] = alive() - before
 
     fn = make_enhance_fn(tiny["base"], CFG, controlnet=tiny["controlnet"], refiner=tiny["refiner"])
+    base_args, refiner_args = _program_args(tiny)
+    fn = fn._replace(run=fn.run.lower(*base_args).compile(), refine=fn.refine.lower(*refiner_args).compile())
     gc.collect()
     before = alive()
     out = enhance_photo(tiny["base"], photo=r.random((S, S, 3)).astype(np.float32),
@@ -104,8 +130,8 @@ def ran(tiny):
     return dict(fn=fn, live=live, image=out.image)
 
 
-def _analysis(fn_program, plan: StagePlan, args):
-    m = fn_program.lower(*args).compile().memory_analysis()
+def _analysis(compiled, plan: StagePlan):
+    m = compiled.memory_analysis()
     return (m.argument_size_in_bytes, m.output_size_in_bytes, m.temp_size_in_bytes, m.alias_size_in_bytes) == \
         (plan.argument_bytes, plan.output_bytes, plan.temp_bytes, plan.alias_bytes), m
 
@@ -119,29 +145,17 @@ def plans(tiny):
 
 
 def test_plan_equals_the_memory_analysis_of_the_programs_that_ran(tiny, ran, plans):
-    from sculptjax.pipeline.memory_plan import abstract_tree, tree_nbytes
+    from sculptjax.pipeline.memory_plan import tree_nbytes
 
     base_plan, refiner_plan = plans["fp32"]
     assert (base_plan.stage, refiner_plan.stage) == ("enhance/base", "enhance/refiner")
     fn = ran["fn"]
-    h = S // 2
-    # the arguments the enhancement passed (host trees placed by run_enhance_fn): their shapes
-    cond = lambda n, d, p: {"encoder_hidden_states": jax.ShapeDtypeStruct((1, n, d), jnp.float32),  # noqa: E731
-                            "text_embeds": jax.ShapeDtypeStruct((1, p), jnp.float32),
-                            "time_ids": jax.ShapeDtypeStruct((1, 6 if d == 64 else 5), jnp.float32)}
-    from sculptjax.diffusion.enhance import EnhanceConds
-
-    conds = EnhanceConds(cond(77, 64, 32), cond(77, 64, 32), cond(77, 64, 32), cond(5, 32, 32), cond(5, 32, 32))
-    f32 = lambda *s: jax.ShapeDtypeStruct(s, jnp.float32)  # noqa: E731
-    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
-    grid = {k: f32(1) for k in ("tau_f", "tau_A", "guidance_scale", "controlnet_scale")}
-    up, cp = abstract_tree(tiny["base"].unet.params), abstract_tree(tiny["controlnet"].params)
-    base_args = (up, cp, f32(h, h, 4), f32(h, h, 4), f32(1, S, S, 3), f32(S, S), conds, key, grid)
-    same, m = _analysis(fn.run, base_plan, base_args)
+    base_args, refiner_args = _program_args(tiny)
+    same, m = _analysis(fn.run, base_plan)
     assert same, (m, base_plan)
-    refiner_args = (abstract_tree(tiny["refiner"].unet.params), f32(1, h, h, 4), f32(h, h, 4), f32(S, S), conds, key)
-    same, m = _analysis(fn.refine, refiner_plan, refiner_args)
+    same, m = _analysis(fn.refine, refiner_plan)
     assert same, (m, refiner_plan)
+    up, cp = base_args[:2]
     assert base_plan.params_bytes == tree_nbytes((up, cp)) > 0
     # the peak: every placed argument (read by the program or not), the results and the temporaries
     for plan, args in ((base_plan, base_args), (refiner_plan, refiner_args)):
