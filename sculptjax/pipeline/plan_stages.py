@@ -110,7 +110,8 @@ def _module_with_dtype(cls, cfg, precision: Precision):
 
 def plan_reconstruct(arch: Callable[[str], dict], precision: Precision, rcfg=None) -> List[StagePlan]:
     """One training step of each phase of ``rcfg`` (default: the official zero123 run) with the
-    Zero-1-to-3 guidance (UNet and VAE from ``arch``) as the step's traced argument."""
+    Zero-1-to-3 guidance (UNet and VAE from ``arch``) as the step's traced argument. Phases of
+    equal shapes (reference and view resolutions, batch) share one plan, compiled once."""
     from sculptjax.nerf.config import ReconstructConfig
     from sculptjax.nerf.train import init_train_state, make_guided_step, make_optimizer, phases, prepare_reference
     from sculptjax.nerf.zero123 import Zero123Guidance
@@ -129,27 +130,39 @@ def plan_reconstruct(arch: Callable[[str], dict], precision: Precision, rcfg=Non
     opt = make_optimizer(rcfg.optim.lr, rcfg.optim.beta1, rcfg.optim.beta2, rcfg.optim.eps)
     state = jax.eval_shape(lambda: init_train_state(jax.random.PRNGKey(0), rcfg.field.field_config(), opt))
     weights = abstract_tree(rcfg.loss.weights().as_arrays())
-    plans = []
+    plans, planned = [], {}
     for i, ph in enumerate(phases(rcfg)):
         r = ph.ref_resolution
+        what = (f"SDS step from step {ph.start}: ref {r}², {ph.batch}x{ph.rand_resolution}² views, "
+                f"{rcfg.num_samples} samples, chunks of {rcfg.chunk} rays, Zero-1-to-3 UNet at {g}² latents")
+        # the step program depends on the phase's shapes only (not its start): phases of equal
+        # shapes run one program, compiled and planned once
+        shapes = (r, ph.rand_resolution, ph.batch)
+        if shapes in planned:
+            plans.append(planned[shapes]._replace(stage=f"reconstruct/phase{i}", what=what, compile_s=0.0))
+            continue
         ref = jax.eval_shape(lambda: prepare_reference(jnp.zeros((r, r, 3)), jnp.zeros((r, r)), rcfg, r))
         step = jax.jit(make_guided_step(rcfg, ph, opt))
-        plans.append(plan_program(
-            f"reconstruct/phase{i}", step, (state, ref, guidance, weights), params=(up, vp), precision=precision.name,
-            what=f"SDS step from step {ph.start}: ref {r}², {ph.batch}x{ph.rand_resolution}² views, "
-                 f"{rcfg.num_samples} samples, chunks of {rcfg.chunk} rays, Zero-1-to-3 UNet at {g}² latents"))
+        planned[shapes] = plan_program(f"reconstruct/phase{i}", step, (state, ref, guidance, weights), params=(up, vp),
+                                       precision=precision.name, what=what)
+        plans.append(planned[shapes])
     return plans
 
 
 def plan_segment(arch: Callable[[str], dict], precision: Precision,
                  names: Sequence[str] = ("sam-vit-base", "sam-vit-huge")) -> List[StagePlan]:
-    """SAM's image encoder and mask decoder (one box prompt) at its 1024² input."""
+    """SAM's image encoder and mask decoder (one box prompt) at its 1024² input; names of equal
+    architectures share one plan, compiled once."""
     from sculptjax.models.sam.config import SamConfig
     from sculptjax.models.sam.model import SamModel
 
-    plans = []
+    plans, planned = [], {}
     for name in names:
         cfg = SamConfig.from_dict(arch(name))
+        what = f"SAM {name[8:]} encoder + decoder, {cfg.vision.image_size}²"
+        if cfg in planned:  # another name for the same architecture: the same program
+            plans.append(planned[cfg]._replace(stage=f"segment/{name}", what=what, compile_s=0.0))
+            continue
         module = _module_with_dtype(SamModel, cfg, precision)
         s, m = cfg.vision.image_size, 4 * cfg.prompt.embedding_size
         args = (_sds((1, s, s, cfg.vision.num_channels)), _sds((1, 1, 2)), _sds((1, 1), jnp.int32), _sds((1, 4)),
@@ -163,8 +176,9 @@ def plan_segment(arch: Callable[[str], dict], precision: Precision,
             return module.apply({"params": to_float32(p)}, to_float32(emb[0]), None, None, box, None, False,
                                 method=SamModel.decode)
 
-        plans.append(plan_program(f"segment/{name}", jax.jit(segment), (params, args[0], args[3]), params=params,
-                                  precision=precision.name, what=f"SAM {name[8:]} encoder + decoder, {s}²"))
+        planned[cfg] = plan_program(f"segment/{name}", jax.jit(segment), (params, args[0], args[3]), params=params,
+                                    precision=precision.name, what=what)
+        plans.append(planned[cfg])
     return plans
 
 

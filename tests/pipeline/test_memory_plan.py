@@ -326,10 +326,11 @@ def test_the_flow_plan_names_every_stage_in_its_json(tiny):
     from sculptjax.pipeline.plan_stages import PLAN_GROUPS, plan_flow
 
     cfg = PipelineConfig()
-    # a small reconstruction (the official phases, few samples and rays) keeps the compile short
+    # a small reconstruction (the official phases, few samples and rays) keeps the compile short;
+    # its phases have equal shapes, so they run one program and one compile plans all three
     cfg.reconstruct.overrides = ["num_samples=8", "chunk=64", "reference.resolutions=[16,16,16]",
-                                 "random_views.resolutions=[8,8,8]", "guidance.resolution=64",
-                                 "field.log2_hashmap_size=8", "field.n_levels=2"]
+                                 "random_views.resolutions=[8,8,8]", "random_views.batch_sizes=[1,1,1]",
+                                 "guidance.resolution=64", "field.log2_hashmap_size=8", "field.n_levels=2"]
     seen = []
     plans = plan_flow(cfg, "fp32", 64, arch=_tiny_flow_arch(tiny), grid=2, progress=seen.append)
     js = json.loads(json.dumps(plans_json(plans, backend="cpu", size=64)))
@@ -337,6 +338,13 @@ def test_the_flow_plan_names_every_stage_in_its_json(tiny):
     for word in ("reconstruct", "dreambooth", "enhance", "refiner", "segment", "metrics"):
         assert any(word in n for n in names), (word, names)
     assert names[:3] == ["reconstruct/phase0", "reconstruct/phase1", "reconstruct/phase2"]
+    # one program of equal shapes planned once: the same figures under each name, one compile
+    figures = lambda p: p._replace(stage="", what="", compile_s=0.0)  # noqa: E731
+    assert figures(plans[0]) == figures(plans[1]) == figures(plans[2])
+    assert plans[0].compile_s > 0 and plans[1].compile_s == plans[2].compile_s == 0.0
+    assert plans[1].what.startswith("SDS step from step 400") and plans[2].what.startswith("SDS step from step 800")
+    sam = {p.stage: p for p in plans}
+    assert figures(sam["segment/sam-vit-base"]) == figures(sam["segment/sam-vit-huge"])  # one tiny config for both
     assert {"enhance/base", "enhance/refiner", "enhance/base-grid2", "enhance/refiner-grid2",
             "segment/sam-vit-base", "metrics/clip"} <= set(names)
     assert len(set(names)) == len(names) == len(plans)
@@ -349,3 +357,30 @@ def test_the_flow_plan_names_every_stage_in_its_json(tiny):
     # the grid of 2 holds more than one setting: its base program's temporaries grow
     base = {p.stage: p for p in plans}
     assert base["enhance/base-grid2"].temp_bytes > base["enhance/base"].temp_bytes
+
+
+def test_reconstruct_phases_of_other_shapes_are_planned_each(tiny, monkeypatch):
+    """The official phases (128/256/512² references, 4x64² / 2x128² / 1x256² views) are three
+    programs: each is compiled (here: handed to the planner) under its own name."""
+    from sculptjax.nerf.config import ReconstructConfig
+    from sculptjax.pipeline import plan_stages
+    from sculptjax.precision import Precision
+
+    asked = []
+
+    def planner(stage, jitted, args, **kw):
+        asked.append((stage, args[1]["rgb"].shape))
+        return StagePlan(stage, kw["precision"], 1, 1, 1, len(asked), 0, 3, 1.0, kw["what"])
+
+    monkeypatch.setattr(plan_stages, "plan_program", planner)
+    plans = plan_stages.plan_reconstruct(_tiny_flow_arch(tiny), Precision("fp32"), ReconstructConfig())
+    assert asked == [("reconstruct/phase0", (128, 128, 3)), ("reconstruct/phase1", (256, 256, 3)),
+                     ("reconstruct/phase2", (512, 512, 3))]
+    assert [p.temp_bytes for p in plans] == [1, 2, 3]
+    same = ReconstructConfig()
+    same.reference.resolutions, same.random_views.resolutions, same.random_views.batch_sizes = [64] * 3, [32] * 3, [2] * 3
+    asked.clear()
+    plans = plan_stages.plan_reconstruct(_tiny_flow_arch(tiny), Precision("fp32"), same)
+    assert [s for s, _ in asked] == ["reconstruct/phase0"]
+    assert [p.stage for p in plans] == ["reconstruct/phase0", "reconstruct/phase1", "reconstruct/phase2"]
+    assert [p.temp_bytes for p in plans] == [1, 1, 1] and [p.compile_s for p in plans] == [1.0, 0.0, 0.0]
