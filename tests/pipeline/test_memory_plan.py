@@ -76,10 +76,34 @@ def _signatures(tree):
     return Counter((tuple(a.shape), str(a.dtype)) for a in jax.tree_util.tree_leaves(tree))
 
 
+def _program_args(tiny):
+    """The shapes of the arguments the enhancement passes its two programs (the host trees that
+    ``run_enhance_fn`` places): (base program's, refiner program's)."""
+    from sculptjax.diffusion.enhance import EnhanceConds
+    from sculptjax.pipeline.memory_plan import abstract_tree
+
+    h = S // 2
+    cond = lambda n, d, p: {"encoder_hidden_states": jax.ShapeDtypeStruct((1, n, d), jnp.float32),  # noqa: E731
+                            "text_embeds": jax.ShapeDtypeStruct((1, p), jnp.float32),
+                            "time_ids": jax.ShapeDtypeStruct((1, 6 if d == 64 else 5), jnp.float32)}
+    conds = EnhanceConds(cond(77, 64, 32), cond(77, 64, 32), cond(77, 64, 32), cond(5, 32, 32), cond(5, 32, 32))
+    f32 = lambda *s: jax.ShapeDtypeStruct(s, jnp.float32)  # noqa: E731
+    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+    grid = {k: f32(1) for k in ("tau_f", "tau_A", "guidance_scale", "controlnet_scale")}
+    up, cp = abstract_tree(tiny["base"].unet.params), abstract_tree(tiny["controlnet"].params)
+    base_args = (up, cp, f32(h, h, 4), f32(h, h, 4), f32(1, S, S, 3), f32(S, S), conds, key, grid)
+    refiner_args = (abstract_tree(tiny["refiner"].unet.params), f32(1, h, h, 4), f32(h, h, 4), f32(S, S), conds, key)
+    return base_args, refiner_args
+
+
 @pytest.fixture(scope="module")
 def ran(tiny):
     """One enhancement; at the start of each step, the (shape, dtype) of every device array alive
-    then and not before the run (other modules on this worker may keep arrays of the same shapes)."""
+    then and not before the run (other modules on this worker may keep arrays of the same shapes).
+
+    Its two programs are compiled ahead of the run from the arguments' shapes and run as those
+    executables (a call with other shapes or shardings fails), so the analysis the plan is compared
+    with is the one of the programs that ran, and neither compiles twice."""
     from sculptjax.pipeline.enhance_fn import make_enhance_fn
     from sculptjax.pipeline.enhance_images import enhance_photo
 
@@ -95,6 +119,8 @@ def ran(tiny):
         live[name] = alive() - before
 
     fn = make_enhance_fn(tiny["base"], CFG, controlnet=tiny["controlnet"], refiner=tiny["refiner"])
+    base_args, refiner_args = _program_args(tiny)
+    fn = fn._replace(run=fn.run.lower(*base_args).compile(), refine=fn.refine.lower(*refiner_args).compile())
     gc.collect()
     before = alive()
     out = enhance_photo(tiny["base"], photo=r.random((S, S, 3)).astype(np.float32),
@@ -104,8 +130,8 @@ def ran(tiny):
     return dict(fn=fn, live=live, image=out.image)
 
 
-def _analysis(fn_program, plan: StagePlan, args):
-    m = fn_program.lower(*args).compile().memory_analysis()
+def _analysis(compiled, plan: StagePlan):
+    m = compiled.memory_analysis()
     return (m.argument_size_in_bytes, m.output_size_in_bytes, m.temp_size_in_bytes, m.alias_size_in_bytes) == \
         (plan.argument_bytes, plan.output_bytes, plan.temp_bytes, plan.alias_bytes), m
 
@@ -119,29 +145,17 @@ def plans(tiny):
 
 
 def test_plan_equals_the_memory_analysis_of_the_programs_that_ran(tiny, ran, plans):
-    from sculptjax.pipeline.memory_plan import abstract_tree, tree_nbytes
+    from sculptjax.pipeline.memory_plan import tree_nbytes
 
     base_plan, refiner_plan = plans["fp32"]
     assert (base_plan.stage, refiner_plan.stage) == ("enhance/base", "enhance/refiner")
     fn = ran["fn"]
-    h = S // 2
-    # the arguments the enhancement passed (host trees placed by run_enhance_fn): their shapes
-    cond = lambda n, d, p: {"encoder_hidden_states": jax.ShapeDtypeStruct((1, n, d), jnp.float32),  # noqa: E731
-                            "text_embeds": jax.ShapeDtypeStruct((1, p), jnp.float32),
-                            "time_ids": jax.ShapeDtypeStruct((1, 6 if d == 64 else 5), jnp.float32)}
-    from sculptjax.diffusion.enhance import EnhanceConds
-
-    conds = EnhanceConds(cond(77, 64, 32), cond(77, 64, 32), cond(77, 64, 32), cond(5, 32, 32), cond(5, 32, 32))
-    f32 = lambda *s: jax.ShapeDtypeStruct(s, jnp.float32)  # noqa: E731
-    key = jax.ShapeDtypeStruct((2,), jnp.uint32)
-    grid = {k: f32(1) for k in ("tau_f", "tau_A", "guidance_scale", "controlnet_scale")}
-    up, cp = abstract_tree(tiny["base"].unet.params), abstract_tree(tiny["controlnet"].params)
-    base_args = (up, cp, f32(h, h, 4), f32(h, h, 4), f32(1, S, S, 3), f32(S, S), conds, key, grid)
-    same, m = _analysis(fn.run, base_plan, base_args)
+    base_args, refiner_args = _program_args(tiny)
+    same, m = _analysis(fn.run, base_plan)
     assert same, (m, base_plan)
-    refiner_args = (abstract_tree(tiny["refiner"].unet.params), f32(1, h, h, 4), f32(h, h, 4), f32(S, S), conds, key)
-    same, m = _analysis(fn.refine, refiner_plan, refiner_args)
+    same, m = _analysis(fn.refine, refiner_plan)
     assert same, (m, refiner_plan)
+    up, cp = base_args[:2]
     assert base_plan.params_bytes == tree_nbytes((up, cp)) > 0
     # the peak: every placed argument (read by the program or not), the results and the temporaries
     for plan, args in ((base_plan, base_args), (refiner_plan, refiner_args)):
@@ -312,10 +326,11 @@ def test_the_flow_plan_names_every_stage_in_its_json(tiny):
     from sculptjax.pipeline.plan_stages import PLAN_GROUPS, plan_flow
 
     cfg = PipelineConfig()
-    # a small reconstruction (the official phases, few samples and rays) keeps the compile short
+    # a small reconstruction (the official phases, few samples and rays) keeps the compile short;
+    # its phases have equal shapes, so they run one program and one compile plans all three
     cfg.reconstruct.overrides = ["num_samples=8", "chunk=64", "reference.resolutions=[16,16,16]",
-                                 "random_views.resolutions=[8,8,8]", "guidance.resolution=64",
-                                 "field.log2_hashmap_size=8", "field.n_levels=2"]
+                                 "random_views.resolutions=[8,8,8]", "random_views.batch_sizes=[1,1,1]",
+                                 "guidance.resolution=64", "field.log2_hashmap_size=8", "field.n_levels=2"]
     seen = []
     plans = plan_flow(cfg, "fp32", 64, arch=_tiny_flow_arch(tiny), grid=2, progress=seen.append)
     js = json.loads(json.dumps(plans_json(plans, backend="cpu", size=64)))
@@ -323,6 +338,13 @@ def test_the_flow_plan_names_every_stage_in_its_json(tiny):
     for word in ("reconstruct", "dreambooth", "enhance", "refiner", "segment", "metrics"):
         assert any(word in n for n in names), (word, names)
     assert names[:3] == ["reconstruct/phase0", "reconstruct/phase1", "reconstruct/phase2"]
+    # one program of equal shapes planned once: the same figures under each name, one compile
+    figures = lambda p: p._replace(stage="", what="", compile_s=0.0)  # noqa: E731
+    assert figures(plans[0]) == figures(plans[1]) == figures(plans[2])
+    assert plans[0].compile_s > 0 and plans[1].compile_s == plans[2].compile_s == 0.0
+    assert plans[1].what.startswith("SDS step from step 400") and plans[2].what.startswith("SDS step from step 800")
+    sam = {p.stage: p for p in plans}
+    assert figures(sam["segment/sam-vit-base"]) == figures(sam["segment/sam-vit-huge"])  # one tiny config for both
     assert {"enhance/base", "enhance/refiner", "enhance/base-grid2", "enhance/refiner-grid2",
             "segment/sam-vit-base", "metrics/clip"} <= set(names)
     assert len(set(names)) == len(names) == len(plans)
@@ -335,3 +357,30 @@ def test_the_flow_plan_names_every_stage_in_its_json(tiny):
     # the grid of 2 holds more than one setting: its base program's temporaries grow
     base = {p.stage: p for p in plans}
     assert base["enhance/base-grid2"].temp_bytes > base["enhance/base"].temp_bytes
+
+
+def test_reconstruct_phases_of_other_shapes_are_planned_each(tiny, monkeypatch):
+    """The official phases (128/256/512² references, 4x64² / 2x128² / 1x256² views) are three
+    programs: each is compiled (here: handed to the planner) under its own name."""
+    from sculptjax.nerf.config import ReconstructConfig
+    from sculptjax.pipeline import plan_stages
+    from sculptjax.precision import Precision
+
+    asked = []
+
+    def planner(stage, jitted, args, **kw):
+        asked.append((stage, args[1]["rgb"].shape))
+        return StagePlan(stage, kw["precision"], 1, 1, 1, len(asked), 0, 3, 1.0, kw["what"])
+
+    monkeypatch.setattr(plan_stages, "plan_program", planner)
+    plans = plan_stages.plan_reconstruct(_tiny_flow_arch(tiny), Precision("fp32"), ReconstructConfig())
+    assert asked == [("reconstruct/phase0", (128, 128, 3)), ("reconstruct/phase1", (256, 256, 3)),
+                     ("reconstruct/phase2", (512, 512, 3))]
+    assert [p.temp_bytes for p in plans] == [1, 2, 3]
+    same = ReconstructConfig()
+    same.reference.resolutions, same.random_views.resolutions, same.random_views.batch_sizes = [64] * 3, [32] * 3, [2] * 3
+    asked.clear()
+    plans = plan_stages.plan_reconstruct(_tiny_flow_arch(tiny), Precision("fp32"), same)
+    assert [s for s, _ in asked] == ["reconstruct/phase0"]
+    assert [p.stage for p in plans] == ["reconstruct/phase0", "reconstruct/phase1", "reconstruct/phase2"]
+    assert [p.temp_bytes for p in plans] == [1, 1, 1] and [p.compile_s for p in plans] == [1.0, 0.0, 0.0]
