@@ -11,6 +11,8 @@ import pytest
 
 from tests.conftest import CHEAP_XLA_FLAGS, DEFAULT_XLA_TESTS, TEST_XLA
 
+pytestmark = pytest.mark.heavy  # its subprocess runs a share of the suite: collected first
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
