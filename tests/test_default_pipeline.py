@@ -24,7 +24,8 @@ def test_exact_checks_pass_under_the_default_pipeline(request):
     flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if f not in CHEAP_XLA_FLAGS.split())
     env = dict(os.environ, SCULPTJAX_TEST_XLA="default", XLA_FLAGS=flags)
     env.pop("PYTEST_XDIST_WORKER", None)
-    env.pop("SCULPTJAX_TEST_PROFILE", None)
+    if "SCULPTJAX_TEST_PROFILE" in env:  # the subprocess's own file beside this worker's
+        env["SCULPTJAX_TEST_PROFILE"] += f".default-{os.environ.get('PYTEST_XDIST_WORKER', 'main')}"
     r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:xdist", "-p", "no:cacheprovider",
                         "-o", "addopts=", *ids], cwd=ROOT, env=env, capture_output=True, text=True, timeout=3000)
     assert r.returncode == 0, r.stdout[-6000:] + r.stderr[-2000:]

@@ -74,6 +74,7 @@ def compacted(bumpy, views):
     return {k: _fragments_and_gradient(views, f, attr, p) for k, p in plans.items()}
 
 
+@pytest.mark.default_xla  # bit for bit across two programs: the cheap pipeline's codegen differs
 def test_compacted_fragments_equal_uncompacted(compacted):
     ref = compacted["off"][0]
     for name in ("measured", "tight"):
@@ -87,6 +88,7 @@ def test_compacted_fragments_equal_uncompacted(compacted):
     assert int(compacted["tight"][0].spilled.min()) > 0
 
 
+@pytest.mark.default_xla  # shares the fixture of the exact check above: computed in one process
 def test_compaction_overflow_keeps_gradients(compacted):
     ref = np.asarray(compacted["off"][1])
     for name in ("measured", "tight"):

@@ -46,6 +46,7 @@ def problem():
     return mesh, mask, known, free
 
 
+@pytest.mark.default_xla  # its run, not its compile, dominates: the cheap pipeline's code runs it slower
 def test_recovers_the_camera_of_a_render(problem):
     _, mask, fit, _ = problem
     p = fit.params
@@ -59,6 +60,7 @@ def test_recovers_the_camera_of_a_render(problem):
     assert abs(float(INIT.azimuth - TRUE.azimuth)) > 5 and abs(float(INIT.distance / TRUE.distance) - 1) > 0.05
 
 
+@pytest.mark.default_xla  # its run, not its compile, dominates: the cheap pipeline's code runs it slower
 def test_free_field_of_view_recovers_angles_and_image_scale(problem):
     """Distance and field of view trade against each other (only perspective tells them apart);
     the angles, the principal point and the image scale f / d are what a silhouette pins down."""
@@ -72,6 +74,7 @@ def test_free_field_of_view_recovers_angles_and_image_scale(problem):
     assert abs(float(p.cx - TRUE.cx)) < 0.5 and abs(float(p.cy - TRUE.cy)) < 0.5
 
 
+@pytest.mark.default_xla  # its run, not its compile, dominates: the cheap pipeline's code runs it slower
 def test_best_start_and_returned_camera_agree(problem):
     _, _, fit, _ = problem
     losses = np.asarray(fit.start_losses)

@@ -235,6 +235,7 @@ def test_each_textured_object_samples_its_own_texture(sphere_pre):
         assert np.all(np.isclose(rgb[hit][:, None], np.eye(3)[None], atol=1e-5).all(-1).any(-1))
 
 
+@pytest.mark.default_xla  # bit for bit across two programs: the cheap pipeline's codegen differs
 def test_render_attributes_equal_interpolate_over_rasterize():
     """render's attribute planes give what rasterize + interpolate + texture give, values and
     gradients, also for homogeneous triangles (a floor through the eye plane, the sphere cut by
