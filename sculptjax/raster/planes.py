@@ -58,10 +58,13 @@ def attribute_planes(s: TriangleSetup, corners: Optional[Float[Array, "C 3 F"]])
     if corners is None:
         return jnp.stack(rows, 0)
     a = jnp.pad(corners.astype(jnp.float32), ((0, 0), (0, 0), (0, 1)))  # (C, 3, F+1)
-    for ac in a:
-        rel = ac - ac[0:1]
-        rows += [ac[0]] + [corner_sum(rel * wk) for wk in (wa, wb, wc)]
-    return jnp.stack(rows, 0)
+    # all channels at once, (C, F+1) arrays: a loop over the channels traced (and so compiled,
+    # forward and backward) the same arithmetic once per channel
+    rel = a - a[:, 0:1]
+    per_channel = [a[:, 0]] + [rel[:, 0] * wk[0] + rel[:, 1] * wk[1] + rel[:, 2] * wk[2] for wk in (wa, wb, wc)]
+    n_ch = a.shape[0]
+    channel_rows = jnp.stack(per_channel, 1).reshape(4 * n_ch, -1)  # a_0, P, Q, R of each channel
+    return jnp.concatenate([jnp.stack(rows, 0), channel_rows], 0)
 
 
 def eval_planes(planes: Float[Array, "R F1"], tri_id: Int[Array, "H W"]
@@ -70,14 +73,15 @@ def eval_planes(planes: Float[Array, "R F1"], tri_id: Int[Array, "H W"]
     0 where ``tri_id`` is -1.
 
     planes: ``attribute_planes`` rows; tri_id: (H, W) from the rasterizer's visibility pass.
-    One scalar gather per row and pixel (XLA:CPU fuses those into the arithmetic).
+    One gather of all rows per pixel (XLA:CPU fuses it into the arithmetic; its transpose is
+    one scatter-add, not one per row).
     """
     height, width = tri_id.shape
     n_ch = (planes.shape[0] - 5) // 4
     X, Y = pixel_grid_ndc(height, width)
     tid = tri_id.reshape(-1)
     t = jnp.maximum(tid, 0)
-    c = [row.at[t].get(mode="promise_in_bounds") for row in planes]
+    c = planes.at[:, t].get(mode="promise_in_bounds")  # (R, H*W)
     u, v = X - c[0], Y - c[1]
     den = c[2] * u + c[3] * v + c[4]
     inv = 1.0 / jnp.where(den == 0, 1.0, den)
@@ -85,6 +89,6 @@ def eval_planes(planes: Float[Array, "R F1"], tri_id: Int[Array, "H W"]
     depth = jnp.where(hit, inv, 0.0).reshape(height, width)
     if not n_ch:
         return jnp.zeros((height, width, 0), jnp.float32), depth
-    out = jnp.stack([c[r] + (c[r + 1] * u + c[r + 2] * v + c[r + 3]) * inv
-                     for r in range(5, 5 + 4 * n_ch, 4)], 1)
+    g = c[5:].reshape(n_ch, 4, -1)  # all channels at once (see attribute_planes)
+    out = (g[:, 0] + (g[:, 1] * u + g[:, 2] * v + g[:, 3]) * inv).T
     return jnp.where(hit[:, None], out, 0.0).reshape(height, width, n_ch), depth
