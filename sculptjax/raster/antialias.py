@@ -99,12 +99,12 @@ def _facing(pos, faces, t):
     return det > 0
 
 
-def _pairs(color, tri, zw, pos, faces, topo, XA, YA, XB, YB, horizontal: bool, height: int, width: int):
-    """Colour deltas (for the A and B pixel of each pair) of one set of adjacent pixel pairs.
+def _pairs(color, tri, zw, pos, faces, topo, XA, YA, XB, YB, horizontal, height: int, width: int):
+    """Colour deltas (for the A and B pixel of each pair) of a list of adjacent pixel pairs.
 
-    As in nvdiffrast, an edge is handled by the horizontal pairs when it is more vertical than
-    horizontal on screen (in pixels) and by the vertical pairs otherwise, so that each edge
-    contributes its coverage once.
+    horizontal: per pair, whether B is right of A (else below it). As in nvdiffrast, an edge is
+    handled by the horizontal pairs when it is more vertical than horizontal on screen (in
+    pixels) and by the vertical pairs otherwise, so that each edge contributes its coverage once.
     """
     ta, tb = tri[0], tri[1]
     za, zb = zw[0], zw[1]
@@ -136,7 +136,7 @@ def _pairs(color, tri, zw, pos, faces, topo, XA, YA, XB, YB, horizontal: bool, h
     gys = jnp.take_along_axis(jax.lax.stop_gradient(jnp.stack(gy, -1)), edge[..., None], -1)[..., 0]
     # Normal in pixel units: dq/dj = dq/dX * 2/W, dq/di = -dq/dY * 2/H.
     nxp, nyp = jnp.abs(gxs) * (2.0 / width), jnp.abs(gys) * (2.0 / height)
-    mine = (nxp >= nyp) if horizontal else (nxp < nyp)
+    mine = jnp.where(horizontal, nxp >= nyp, nxp < nyp)
     opp = topo[ft0, edge]
     sil = (opp < 0) | (_facing(pos, faces, jnp.maximum(opp, 0)) != _facing(pos, faces, ft0))
     ok = active & sil & mine & (t <= 1.0)
@@ -157,17 +157,25 @@ def antialias_view(color: Float[Array, "H W C"], tri: Int[Array, "H W"], zw: Flo
     h, w = tri.shape
     i, j = jnp.meshgrid(jnp.arange(h, dtype=jnp.int32), jnp.arange(w, dtype=jnp.int32), indexing="ij")
     X, Y = pixel_ndc(i, j, h, w)
-    out = color
-    # Horizontal pairs (i, j) - (i, j + 1).
+    # Horizontal pairs (i, j) - (i, j + 1), then vertical pairs (i, j) - (i + 1, j), flattened
+    # into one list of pairs: one ``_pairs`` for both directions (two calls compiled the whole
+    # per-pair computation, and its gradient, twice).
     L, R = (slice(None), slice(None, -1)), (slice(None), slice(1, None))
-    da, db = _pairs((color[L], color[R]), (tri[L], tri[R]), (zw[L], zw[R]), pos, faces, topo,
-                    X[L], Y[L], X[R], Y[R], True, h, w)
-    out = out + jnp.pad(da, ((0, 0), (0, 1), (0, 0))) + jnp.pad(db, ((0, 0), (1, 0), (0, 0)))
-    # Vertical pairs (i, j) - (i + 1, j).
     U, D = (slice(None, -1), slice(None)), (slice(1, None), slice(None))
-    da, db = _pairs((color[U], color[D]), (tri[U], tri[D]), (zw[U], zw[D]), pos, faces, topo,
-                    X[U], Y[U], X[D], Y[D], False, h, w)
-    out = out + jnp.pad(da, ((0, 1), (0, 0), (0, 0))) + jnp.pad(db, ((1, 0), (0, 0), (0, 0)))
+    n_h = h * (w - 1)
+    both = lambda a, first, second: jnp.concatenate([a[first].reshape((-1,) + a.shape[2:]),
+                                                     a[second].reshape((-1,) + a.shape[2:])], 0)
+    A = lambda a: both(a, L, U)
+    B = lambda a: both(a, R, D)
+    horizontal = jnp.arange(n_h + (h - 1) * w) < n_h
+    da, db = _pairs((A(color), B(color)), (A(tri), B(tri)), (A(zw), B(zw)), pos, faces, topo,
+                    A(X), A(Y), B(X), B(Y), horizontal, h, w)
+    c = color.shape[-1]
+    out = color
+    out = out + jnp.pad(da[:n_h].reshape(h, w - 1, c), ((0, 0), (0, 1), (0, 0)))
+    out = out + jnp.pad(db[:n_h].reshape(h, w - 1, c), ((0, 0), (1, 0), (0, 0)))
+    out = out + jnp.pad(da[n_h:].reshape(h - 1, w, c), ((0, 1), (0, 0), (0, 0)))
+    out = out + jnp.pad(db[n_h:].reshape(h - 1, w, c), ((1, 0), (0, 0), (0, 0)))
     return out
 
 
