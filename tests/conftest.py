@@ -52,7 +52,7 @@ def pytest_collection_modifyitems(config, items):
         config.stash[DEFAULT_XLA_TESTS] = [item.nodeid for item in exact]
 
 
-DEFAULT_XLA_RUNNER = "test_default_pipeline.py::test_exact_checks_pass_under_the_default_pipeline"
+DEFAULT_XLA_RUNNER = "test_default_pipeline.py::test_default_xla_tests_pass_under_the_default_pipeline"
 DEFAULT_XLA_TESTS = pytest.StashKey[list]()
 """The node ids of the collected ``default_xla`` tests a cheap run left to its subprocess."""
 

@@ -1,6 +1,7 @@
-"""The ``default_xla`` checks of a cheap run (`make test`, ``SCULPTJAX_TEST_XLA=cheap``), run in one
-subprocess under XLA:CPU's default compile pipeline: they compare programs bit for bit, which the
-cheap pipeline's codegen does not keep (tests/conftest.py leaves them out of the cheap run)."""
+"""The ``default_xla`` tests of a cheap run (`make test`, ``SCULPTJAX_TEST_XLA=cheap``), run in one
+subprocess under XLA:CPU's default compile pipeline (tests/conftest.py leaves them out of the cheap
+run): checks whose outcome depends on that pipeline's rounding (programs agreeing bit for bit),
+and tests whose run outweighs their compile (the cheap pipeline's code runs them slower)."""
 
 import os
 import subprocess
@@ -16,14 +17,15 @@ pytestmark = pytest.mark.heavy  # its subprocess runs a share of the suite: coll
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.skipif(TEST_XLA != "cheap", reason="a default-pipeline run runs the default_xla checks in place")
-def test_exact_checks_pass_under_the_default_pipeline(request):
+@pytest.mark.skipif(TEST_XLA != "cheap", reason="a default-pipeline run runs the default_xla tests in place")
+def test_default_xla_tests_pass_under_the_default_pipeline(request):
     ids = request.config.stash.get(DEFAULT_XLA_TESTS, [])
     if not ids:
-        pytest.skip("no default_xla check is in this run")
+        pytest.skip("no default_xla test is in this run")
     flags = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if f not in CHEAP_XLA_FLAGS.split())
     env = dict(os.environ, SCULPTJAX_TEST_XLA="default", XLA_FLAGS=flags)
     env.pop("PYTEST_XDIST_WORKER", None)
+    env.pop("PYTEST_ADDOPTS", None)  # e.g. xdist's -n, which this one-process run does not take
     if "SCULPTJAX_TEST_PROFILE" in env:  # the subprocess's own file beside this worker's
         env["SCULPTJAX_TEST_PROFILE"] += f".default-{os.environ.get('PYTEST_XDIST_WORKER', 'main')}"
     r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:xdist", "-p", "no:cacheprovider",
