@@ -1,6 +1,7 @@
 """Compile time of the rasterizer's programs on XLA:CPU (render, its gradient, rasterize).
 
     python -m benchmarks.raster_compile [--configs r64_albedo_aa grad64_official_aa ...] [--reps 1]
+                                        [--pipelines default no-fusion-emitters cheap cheap-no-fe]
 
 Every configuration is a one-object scene (a trimesh icosphere with vertex colours) rendered
 through the public API inside ``jax.jit`` with a fixed ``render_precompute``, so the program
@@ -8,7 +9,9 @@ compiled is the one ``render`` compiles for those options. The table shows, per 
 the median wall and CPU (process) seconds of ``lowered.compile()``, the number of fusions and
 while loops of the compiled program, and the median time of one call of it. CPU seconds are
 the steadier figure on a shared machine: XLA compiles kernels on several threads, and wall time
-follows whatever else runs.
+follows whatever else runs. ``--pipelines`` compiles each configuration under several XLA:CPU
+option sets (``PIPELINES``) in the same process, one row each, so they are compared under the same
+load; the default is XLA's default pipeline alone.
 """
 
 from __future__ import annotations
@@ -40,6 +43,16 @@ CONFIGS = {
     "ras64": ("rasterize", dict(res=64)),
     "ras96_b3": ("rasterize", dict(res=96, batch=3)),
     "ras64_cull_db": ("rasterize", dict(res=64, cull_backfaces=True, derivatives=True)),
+}
+
+# name: XLA:CPU compile options (None: the default pipeline); "cheap" is `make test`'s pipeline less
+# its fusion flag, "cheap-no-fe" all of it (tests/conftest.py)
+PIPELINES = {
+    "default": None,
+    "no-fusion-emitters": {"xla_cpu_use_fusion_emitters": False},
+    "cheap": {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True},
+    "cheap-no-fe": {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True,
+                    "xla_cpu_use_fusion_emitters": False},
 }
 
 
@@ -83,14 +96,15 @@ def program(kind: str, opts: dict):
     raise ValueError(kind)
 
 
-def measure(name: str, reps: int, calls: int) -> dict:
+def measure(name: str, reps: int, calls: int, pipeline: str = "default") -> dict:
     kind, opts = CONFIGS[name]
+    options = PIPELINES[pipeline]
     wall, cpu = [], []
     for _ in range(reps):
         f, args = program(kind, opts)
         lowered = f.lower(*args)
         t0, p0 = time.perf_counter(), time.process_time()
-        compiled = lowered.compile()
+        compiled = lowered.compile(compiler_options=options) if options else lowered.compile()
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - p0)
     jax.block_until_ready(compiled(*args))
@@ -109,12 +123,16 @@ def main(argv=None):
     ap.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
     ap.add_argument("--reps", type=int, default=1, help="compiles per configuration (median)")
     ap.add_argument("--calls", type=int, default=5, help="timed calls of each compiled program (median)")
+    ap.add_argument("--pipelines", nargs="+", default=["default"], choices=list(PIPELINES),
+                    help="XLA:CPU option sets to compile each configuration under (one row each)")
     args = ap.parse_args(argv)
-    print(f"{'configuration':22s} {'wall s':>7s} {'cpu s':>7s} {'fusions':>8s} {'whiles':>7s} {'call ms':>8s}")
+    print(f"{'configuration':22s} {'pipeline':19s} {'wall s':>7s} {'cpu s':>7s} {'fusions':>8s} {'whiles':>7s} "
+          f"{'call ms':>8s}")
     for name in args.configs:
-        r = measure(name, args.reps, args.calls)
-        print(f"{name:22s} {r['wall']:7.2f} {r['cpu']:7.2f} {r['fusions']:8d} {r['whiles']:7d} {r['run_ms']:8.2f}",
-              flush=True)
+        for pipeline in args.pipelines:
+            r = measure(name, args.reps, args.calls, pipeline)
+            print(f"{name:22s} {pipeline:19s} {r['wall']:7.2f} {r['cpu']:7.2f} {r['fusions']:8d} {r['whiles']:7d} "
+                  f"{r['run_ms']:8.2f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,13 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")
 
-CHEAP_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+NO_FUSION_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+"""XLA:CPU's classic loop-fusion code generation instead of its MLIR fusion emitters: about a third
+less compile time for the rasterizer's programs, whose code runs as fast (faster under the cheap
+pipeline); outputs equal to float32 rounding."""
+
+CHEAP_XLA_FLAGS = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
+                   + NO_FUSION_EMITTERS)
 """XLA:CPU's cheap compile pipeline as flags (``tests/models/fast_compile.FAST_COMPILE``'s form)."""
 
 TEST_XLA = os.environ.get("SCULPTJAX_TEST_XLA", "default")

@@ -19,6 +19,7 @@ import pytest
 from sculptjax.errors import ConfigError
 from sculptjax.sharding import (DATA_AXIS, batch_sharding, device_count, make_mesh, pad_batch, padded_size,
                                 replicated, select_devices, unpad_batch)
+from tests.conftest import CHEAP_XLA_FLAGS
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py): the 4-device subprocess is long
 
@@ -79,10 +80,6 @@ def test_cli_rejects_more_devices_than_present(tmp_path, capsys):
     stderr = capsys.readouterr().err
     assert rc == 2 and f"devices={n + 3}" in stderr and "Traceback" not in stderr, stderr
     assert not (tmp_path / "out").exists()
-
-
-CHEAP_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
-"""The subprocess's form of ``tests/models/fast_compile.FAST_COMPILE``."""
 
 
 @pytest.fixture(scope="module", params=[pytest.param(CHEAP_XLA_FLAGS, id="cheap-xla"),

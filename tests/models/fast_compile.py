@@ -8,7 +8,8 @@ with the default pipeline to float32 rounding)."""
 import jax
 import pytest
 
-FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True,
+                "xla_cpu_use_fusion_emitters": False}
 
 XLA_PIPELINES = [pytest.param(FAST_COMPILE, id="cheap-xla"),
                  pytest.param(None, id="default-xla", marks=pytest.mark.slow)]
