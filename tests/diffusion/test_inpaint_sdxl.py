@@ -67,7 +67,6 @@ def _diffusers(ref, monkeypatch, image, mask, noise, **kw):
     return seen["latents"].numpy()[0].transpose(1, 2, 0), out[0]
 
 
-@pytest.mark.default_xla  # its run, not its compile, dominates: the cheap pipeline's code runs it slower
 @pytest.mark.parametrize("scheduler,strength,negative", [("ddim", 1.0, "blurry, low quality"), ("ddim", 0.6, None),
                                                           ("euler", 0.99, None)])
 def test_matches_diffusers(tiny, inputs, monkeypatch, scheduler, strength, negative):

@@ -38,7 +38,6 @@ def _diffusers_invert_and_reconstruct(m, z0, cond, n):
     return np.stack(traj), x[0].numpy().transpose(1, 2, 0)
 
 
-@pytest.mark.default_xla  # its run, not its compile, dominates: the cheap pipeline's code runs it slower
 def test_inversion_matches_diffusers_and_reconstructs_as_well(rng):
     # the micro UNet: parity of the inversion loop needs a real conditioned UNet, not a deep one
     m, _, (module, params) = TS.tiny_unet(micro=True)

@@ -233,7 +233,6 @@ def _torch_pnp_reference(m, src, cond, ts_sched, tau_f, tau_A, g, res_sites, att
     return z[0].numpy().transpose(1, 2, 0)
 
 
-@pytest.mark.default_xla  # its run, not its compile, dominates: the cheap pipeline's code runs it slower
 def test_pnp_matches_diffusers_hook_reference(rng):
     from diffusers import DDIMScheduler
 

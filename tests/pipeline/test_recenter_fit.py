@@ -44,7 +44,6 @@ def fitted_run(photo_case, tmp_path_factory):
     return res, run
 
 
-@pytest.mark.default_xla  # its run, not its compile, dominates: the cheap pipeline's code runs it slower
 def test_camera_stage_recovers_the_photo_camera(fitted_run):
     res, run = fitted_run
     assert res.stages["camera"].ran
@@ -59,7 +58,6 @@ def test_camera_stage_recovers_the_photo_camera(fitted_run):
     assert rec["iou_init"] < 0.9 < rec["iou_fit"]
 
 
-@pytest.mark.default_xla  # its run, not its compile, dominates: the cheap pipeline's code runs it slower
 def test_render_stage_uses_the_fitted_camera(fitted_run):
     res, run = fitted_run
     from sculptjax.io import load_mask

@@ -35,7 +35,7 @@ def asymmetric_mesh() -> Mesh:
 @pytest.fixture(scope="module")
 def problem():
     """The mask of a render of TRUE; a fit with the field of view known (the pipeline's case:
-    the reference camera's), and one with it free too (the same compiled program)."""
+    the reference camera's), and one with it free too."""
     mesh = asymmetric_mesh()
     cam = params_camera(TRUE, width=SIZE, height=SIZE)
     scene = Scene.create([mesh], cam)
@@ -46,7 +46,6 @@ def problem():
     return mesh, mask, known, free
 
 
-@pytest.mark.default_xla  # its run, not its compile, dominates: the cheap pipeline's code runs it slower
 def test_recovers_the_camera_of_a_render(problem):
     _, mask, fit, _ = problem
     p = fit.params
@@ -60,7 +59,6 @@ def test_recovers_the_camera_of_a_render(problem):
     assert abs(float(INIT.azimuth - TRUE.azimuth)) > 5 and abs(float(INIT.distance / TRUE.distance) - 1) > 0.05
 
 
-@pytest.mark.default_xla  # its run, not its compile, dominates: the cheap pipeline's code runs it slower
 def test_free_field_of_view_recovers_angles_and_image_scale(problem):
     """Distance and field of view trade against each other (only perspective tells them apart);
     the angles, the principal point and the image scale f / d are what a silhouette pins down."""
@@ -74,7 +72,6 @@ def test_free_field_of_view_recovers_angles_and_image_scale(problem):
     assert abs(float(p.cx - TRUE.cx)) < 0.5 and abs(float(p.cy - TRUE.cy)) < 0.5
 
 
-@pytest.mark.default_xla  # its run, not its compile, dominates: the cheap pipeline's code runs it slower
 def test_best_start_and_returned_camera_agree(problem):
     _, _, fit, _ = problem
     losses = np.asarray(fit.start_losses)

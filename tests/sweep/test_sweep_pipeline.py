@@ -14,7 +14,6 @@ pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 REPO = Path(__file__).resolve().parents[2]
 
 
-@pytest.mark.default_xla  # its run, not its compile, dominates: the cheap pipeline's code runs it slower
 def test_coarse_sweep_over_builtin_cases(builtin_cases, tmp_path):
     cases = load_case_manifest(builtin_cases)
     subset = [c for c in cases if c.category in ("rotation", "translation")]
