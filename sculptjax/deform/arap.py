@@ -28,7 +28,7 @@ from __future__ import annotations
 import collections
 import hashlib
 import threading
-from typing import NamedTuple, Optional
+from typing import Callable, NamedTuple, Optional
 
 import equinox as eqx
 import jax
@@ -329,11 +329,41 @@ def _make_adjoint():
     return optx.ImplicitAdjoint(linear_solver=gmres)
 
 
+class _State(NamedTuple):
+    error: Float[Array, ""]  # max |y_{n+1} - y_n| / tol of the last step (inf before the first)
+    steps: Int[Array, ""]
+
+
+class _FixedPoint(optx.AbstractFixedPointSolver):
+    """``optx.FixedPointIteration`` (absolute tolerance, max norm) whose tolerance and step limit are
+    traced: one compiled solve serves every ``max_iters`` and ``tol``. ``optx.fixed_point`` wants
+    its ``max_steps`` as a Python int, so the limit is part of the termination test instead."""
+
+    atol: Float[Array, ""]
+    max_iters: Int[Array, ""]
+    rtol: float = 0.0
+    norm: Callable = optx.max_norm
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        return _State(jnp.array(jnp.inf, y.dtype), jnp.array(0, jnp.int32))
+
+    def step(self, fn, y, args, options, state, tags):
+        new_y, aux = fn(y, args)
+        # tol = 0 divides by zero: inf (or nan once converged exactly), never below 1
+        error = self.norm((y - new_y) / self.atol.astype(y.dtype))
+        return new_y, _State(error, state.steps + 1), aux
+
+    def terminate(self, fn, y, args, options, state, tags):
+        return (state.error < 1) | (state.steps >= self.max_iters), optx.RESULTS.successful
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        return y, aux, {}
+
+
 @eqx.filter_jit
-def _solve_jit(data: ArapData, targets, init, max_iters: int, tol: float):
+def _solve_jit(data: ArapData, targets, init, max_iters, tol):
     y0 = init[data.free_ids]
-    solver = optx.FixedPointIteration(rtol=0.0, atol=float(tol), norm=optx.max_norm)
-    sol = optx.fixed_point(_step, solver, y0, args=(data, targets), max_steps=max_iters,
+    sol = optx.fixed_point(_step, _FixedPoint(tol, max_iters), y0, args=(data, targets), max_steps=None,
                            adjoint=_make_adjoint(), throw=False)
     xp = jnp.concatenate([sol.value, targets.astype(sol.value.dtype)], 0)
     x = xp[data.inv_order]
@@ -368,7 +398,8 @@ def arap_solve(data: ArapData, handle_targets: Float[Array, "B 3"], *, max_iters
     init = jnp.asarray(init, dt)
     if init.shape != data.rest.shape:
         raise InputError(f"init must have shape {data.rest.shape}, got {init.shape}")
-    return _solve_jit(data, tgt.astype(dt), init, int(max_iters), float(tol))
+    # traced, not static: new values reuse the compiled solve
+    return _solve_jit(data, tgt.astype(dt), init, jnp.asarray(int(max_iters), jnp.int32), jnp.asarray(float(tol), dt))
 
 
 def arap(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"], handle_ids: Int[Array, "B"],

@@ -38,7 +38,8 @@ def _igl(V, F, b, bc, U, iters):
 
 
 def test_handles_at_rest_give_rest_shape():
-    V, F, b, _ = _problem()
+    # the float32 test's handles: the same shapes, so the same compiled solve
+    V, F, b, _ = _problem(seed=2)
     r = arap(jnp.asarray(V, jnp.float32), F, b, jnp.asarray(V[b], jnp.float32), max_iters=5, tol=0.0)
     np.testing.assert_allclose(np.asarray(r.vertices), V, atol=2e-6)
     assert float(r.energy) < 1e-8
@@ -93,12 +94,15 @@ def test_implicit_gradient_matches_finite_differences(x64):
     def loss(t):
         return jnp.sum(w * arap_solve(data, t, max_iters=500, tol=1e-11).vertices)
 
+    # one compiled program gives the gradient and the losses of the differences (an eager grad of
+    # the jitted solve compiles its forward, linearised and transposed parts apart)
+    value_and_grad = jax.jit(jax.value_and_grad(loss))
     t0 = jnp.asarray(bc)
-    g = np.asarray(jax.grad(loss)(t0))
+    g = np.asarray(value_and_grad(t0)[1])
     eps = 1e-5
     for i, j in [(0, 0), (2, 1), (4, 2)]:
         e = jnp.zeros_like(t0).at[i, j].set(eps)
-        fd = (float(loss(t0 + e)) - float(loss(t0 - e))) / (2 * eps)
+        fd = (float(value_and_grad(t0 + e)[0]) - float(value_and_grad(t0 - e)[0])) / (2 * eps)
         assert abs(g[i, j] - fd) <= 1e-4 * max(1.0, abs(fd)), (i, j, g[i, j], fd)
 
 
