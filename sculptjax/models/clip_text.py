@@ -246,7 +246,7 @@ def load_text_encoder(path, dtype=jnp.float32, *, subfolder: str = "text_encoder
     config.json unless ``with_projection`` says. Missing/unexpected/mis-shaped keys, a pickle
     file or a folder without config.json raise a sculptjax error naming it.
     """
-    from sculptjax.models.convert import torch_to_flax
+    from sculptjax.models.convert import init_template, torch_to_flax
     from sculptjax.models.load_unet import find_component_dir, read_diffusers_weights
 
     from sculptjax.precision import param_dtype_of
@@ -255,6 +255,6 @@ def load_text_encoder(path, dtype=jnp.float32, *, subfolder: str = "text_encoder
     folder = find_component_dir(path, subfolder)
     cfg = read_clip_text_config(folder, with_projection)
     module = CLIPTextEncoder(cfg, dtype=dtype)
-    template = jax.eval_shape(lambda: module.init(jax.random.PRNGKey(0), jnp.zeros((1, 2), jnp.int32)))["params"]
+    template = init_template(module, jnp.zeros((1, 2), jnp.int32))
     sd, file = read_diffusers_weights(folder, variant=variant, allow_pickle=allow_pickle)
     return module, torch_to_flax(sd, template, file=file, key_map=_key_map, dtype=dtype)

@@ -27,6 +27,7 @@ the key(s) and the file.
 
 from __future__ import annotations
 
+import functools
 import re
 from typing import Any, Callable, Dict, Iterable, Mapping, Optional, Tuple
 
@@ -43,6 +44,7 @@ __all__ = [
     "unflatten_params",
     "torch_to_flax",
     "flax_to_torch",
+    "init_template",
 ]
 
 _WEIGHT_LEAVES = ("kernel", "scale", "embedding", "weight")
@@ -113,6 +115,43 @@ def _to_layout(arr: np.ndarray, leaf: str, want: Tuple[int, ...]) -> np.ndarray:
         elif arr.ndim == 3:  # conv1d (O, I, k) -> (k, I, O)
             arr = np.transpose(arr, (2, 1, 0))
     return arr
+
+
+def init_template(module, *args, method=None, **kwargs) -> Dict[str, Any]:
+    """``jax.eval_shape(module.init, PRNGKey(0), *args, method=method, **kwargs)['params']``: the
+    parameter tree of ``module`` as ``jax.ShapeDtypeStruct`` leaves.
+
+    Tracing a large module's init takes seconds, so the tree is kept per (module, method, argument
+    shapes and dtypes): loading another checkpoint of the same architecture and dtype reuses it.
+    Only the arguments' shapes and dtypes reach the trace (array leaves, ``None`` allowed); with
+    another kind of leaf, or an unhashable module, it is traced afresh. A fresh copy of the
+    nested dicts is returned each time."""
+    leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
+    if all(hasattr(a, "shape") and hasattr(a, "dtype") for a in leaves) and _hashable((module, method)):
+        specs = tuple(jax.ShapeDtypeStruct(tuple(a.shape), a.dtype, weak_type=bool(getattr(a, "weak_type", False)))
+                      for a in leaves)
+        return jax.tree_util.tree_map(lambda x: x, _cached_template(module, method, treedef, specs))
+    return _trace_template(module, method, args, kwargs)
+
+
+def _hashable(x) -> bool:
+    try:
+        hash(x)
+    except TypeError:
+        return False
+    return True
+
+
+def _trace_template(module, method, args, kwargs):
+    extra = {} if method is None else {"method": method}
+    return jax.eval_shape(lambda k, a, kw: module.init(k, *a, **extra, **kw), jax.random.PRNGKey(0), args,
+                          kwargs)["params"]
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_template(module, method, treedef, specs):
+    args, kwargs = jax.tree_util.tree_unflatten(treedef, specs)
+    return _trace_template(module, method, args, kwargs)
 
 
 def torch_to_flax(

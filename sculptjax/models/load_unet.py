@@ -10,13 +10,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Dict, Optional, Tuple
 
-import jax
 import jax.numpy as jnp
 
 from sculptjax.errors import MissingWeightsError, WeightsError
 from sculptjax.io.config_json import read_config_json
 from sculptjax.io.weights import find_safetensors, load_weights, resolve_model_dir
-from sculptjax.models.convert import torch_to_flax
+from sculptjax.models.convert import init_template, torch_to_flax
 from sculptjax.models.unet import UNet2DCondition
 from sculptjax.models.unet_config import UNetConfig
 from sculptjax.precision import param_dtype_of
@@ -71,7 +70,7 @@ def unet_from_config(config: Dict[str, Any] | UNetConfig, dtype=jnp.float32, rem
 
 
 def _template(module, init_args, init_kwargs):
-    return jax.eval_shape(lambda: module.init(jax.random.PRNGKey(0), *init_args, **init_kwargs))["params"]
+    return init_template(module, *init_args, **init_kwargs)
 
 
 def load_unet(path, dtype=jnp.float32, *, variant: Optional[str] = None, allow_pickle: bool = False,

@@ -356,7 +356,7 @@ def load_vae(path, dtype=jnp.float32, *, variant: Optional[str] = None,
     ``load_pipeline`` does). A missing config.json, an unknown block type, a
     missing/unexpected/mis-shaped key or a pickle file raises a sculptjax error naming it.
     """
-    from sculptjax.models.convert import torch_to_flax
+    from sculptjax.models.convert import init_template, torch_to_flax
     from sculptjax.models.load_unet import find_component_dir, read_diffusers_weights
 
     from sculptjax.precision import param_dtype_of
@@ -366,7 +366,6 @@ def load_vae(path, dtype=jnp.float32, *, variant: Optional[str] = None,
     cfg = read_vae_config(folder)
     module = AutoencoderKL(cfg, dtype=dtype)
     f = cfg.downscale
-    template = jax.eval_shape(lambda: module.init(jax.random.PRNGKey(0),
-                                                  jnp.zeros((1, f, f, cfg.in_channels), dtype)))["params"]
+    template = init_template(module, jnp.zeros((1, f, f, cfg.in_channels), dtype))
     sd, file = read_diffusers_weights(folder, variant=variant, allow_pickle=allow_pickle)
     return module, torch_to_flax(sd, template, file=file, key_map=_legacy_key, dtype=dtype)

@@ -18,7 +18,7 @@ import numpy as np
 from sculptjax.errors import MissingWeightsError, WeightsError
 from sculptjax.io.config_json import read_config_json
 from sculptjax.io.weights import find_safetensors, load_safetensors, load_weights, resolve_model_dir
-from sculptjax.models.convert import torch_to_flax
+from sculptjax.models.convert import init_template, torch_to_flax
 
 __all__ = ["load_hf_folder", "convert_state_dict", "expected_layout"]
 
@@ -93,6 +93,5 @@ def convert_state_dict(module, state_dict, example_shape: Tuple[int, ...], where
 
     dtype = param_dtype_of(dtype)
     x = jax.ShapeDtypeStruct(example_shape, jnp.float32)
-    init = (lambda k, a: module.init(k, a, method=method)) if method is not None else module.init
-    template = jax.eval_shape(init, jax.random.PRNGKey(0), x)["params"]
+    template = init_template(module, x, method=method)
     return torch_to_flax(state_dict, template, file=where, key_map=key_map, ignore=ignore, dtype=dtype)

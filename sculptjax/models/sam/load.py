@@ -15,7 +15,7 @@ from typing import NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 
-from sculptjax.models.convert import torch_to_flax
+from sculptjax.models.convert import init_template, torch_to_flax
 from sculptjax.models.sam.config import SamConfig
 from sculptjax.models.sam.model import SamModel
 from sculptjax.models.sam.processing import SamProcessorConfig
@@ -56,7 +56,7 @@ def _template(module: SamModel, cfg: SamConfig):
     args = (jax.ShapeDtypeStruct((1, s, s, cfg.vision.num_channels), f32),
             jax.ShapeDtypeStruct((1, 1, 2), f32), jax.ShapeDtypeStruct((1, 1), jnp.int32),
             jax.ShapeDtypeStruct((1, 4), f32), jax.ShapeDtypeStruct((1, m, m), f32))
-    return jax.eval_shape(lambda k, *a: module.init(k, *a), jax.random.PRNGKey(0), *args)["params"]
+    return init_template(module, *args)
 
 
 def load_sam(path="facebook/sam-vit-base", *, dtype=jnp.float32, allow_pickle: bool = False,
