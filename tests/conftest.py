@@ -8,9 +8,10 @@ os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=true")
 
 NO_FUSION_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
-"""XLA:CPU's classic loop-fusion code generation instead of its MLIR fusion emitters: about a third
-less compile time for the rasterizer's programs, whose code runs as fast (faster under the cheap
-pipeline); outputs equal to float32 rounding."""
+"""XLA:CPU's classic loop-fusion code generation instead of its MLIR fusion emitters: a third or
+more less compile time for the rasterizer's programs, whose code runs as fast to 1.3x slower at
+the default optimisation level and about twice as fast under the cheap pipeline; outputs equal to
+float32 rounding."""
 
 CHEAP_XLA_FLAGS = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
                    + NO_FUSION_EMITTERS)
