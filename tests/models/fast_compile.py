@@ -8,8 +8,16 @@ with the default pipeline to float32 rounding)."""
 import jax
 import pytest
 
-FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True,
-                "xla_cpu_use_fusion_emitters": False}
+from tests.conftest import CHEAP_XLA_FLAGS
+
+
+def _option(value: str):
+    return {"true": True, "false": False}.get(value, int(value) if value.isdigit() else value)
+
+
+FAST_COMPILE = {name.removeprefix("--"): _option(value)
+                for name, value in (flag.split("=", 1) for flag in CHEAP_XLA_FLAGS.split())}
+"""``tests/conftest.CHEAP_XLA_FLAGS`` as ``compiler_options``: one definition of the cheap pipeline."""
 
 XLA_PIPELINES = [pytest.param(FAST_COMPILE, id="cheap-xla"),
                  pytest.param(None, id="default-xla", marks=pytest.mark.slow)]
