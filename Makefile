@@ -45,18 +45,19 @@ TEST_CACHE_PRUNE := true
 endif
 PYTEST := HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 $(TEST_CACHE) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist $(TEST_DIST)
 # `make test`: every test not marked slow. pytest's exit 5 (no test collected) fails it.
-# It compiles under XLA:CPU's cheap pipeline (tests/conftest.py, SCULPTJAX_TEST_XLA); the checks
-# that need the default one (marked default_xla) run in one subprocess under it.
+# It compiles under XLA:CPU's cheap pipeline (tests/conftest.py, SCULPTJAX_TEST_XLA).
 test: $(STAMP_TEST)
 	$(TEST_CACHE_PRUNE)
 	SCULPTJAX_TEST_XLA=cheap $(PYTEST) -m "not slow" tests; rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; exit $$rc
 
-# `make test-slow`: only the tests marked slow (sizes a property needs that do not fit `make test`;
-# each has a fast twin there). No test marked slow (exit 5) is no failure: the set may be empty.
+# `make test-slow`: the tests marked slow (sizes a property needs that do not fit `make test`; each
+# has a fast twin there) and those marked default_xla (programs that agree bit for bit under the
+# default pipeline: `make test` checks them to rounding), under the default pipeline. No test
+# marked (exit 5) is no failure: the set may be empty.
 test-slow: $(STAMP_TEST)
 	$(TEST_CACHE_PRUNE)
-	$(PYTEST) -m slow tests; rc=$$?; \
+	$(PYTEST) -m "slow or default_xla" tests; rc=$$?; \
 	  if [ $$rc -eq 5 ]; then echo "make test-slow: no test is marked slow" >&2; rc=0; fi; exit $$rc
 
 # The peers of the benchmarks: pyrender on OSMesa and Mitsuba 3 (llvm_ad_rgb needs libllvm19).

@@ -18,9 +18,8 @@ CHEAP_XLA_FLAGS = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expens
 """XLA:CPU's cheap compile pipeline as flags (``tests/models/fast_compile.FAST_COMPILE``'s form)."""
 
 TEST_XLA = os.environ.get("SCULPTJAX_TEST_XLA", "default")
-"""``cheap`` (what `make test` sets): every program of the run compiles under ``CHEAP_XLA_FLAGS``,
-and the checks marked ``default_xla`` run in one subprocess under the default pipeline
-(``tests/test_default_pipeline.py``); ``default``: everything under the default pipeline."""
+"""``cheap`` (what `make test` sets): every program of the run compiles under ``CHEAP_XLA_FLAGS``;
+``default`` (`make test-slow`, a plain pytest): under XLA:CPU's default pipeline."""
 if TEST_XLA not in ("cheap", "default"):
     raise RuntimeError(f"SCULPTJAX_TEST_XLA={TEST_XLA!r}: expected 'cheap' or 'default'")
 if TEST_XLA == "cheap" and CHEAP_XLA_FLAGS not in os.environ["XLA_FLAGS"]:
@@ -50,18 +49,21 @@ def pytest_collection_modifyitems(config, items):
     `make test-slow` runs them.)"""
     first = {item.module for item in items if item.get_closest_marker("heavy") is not None}
     items.sort(key=lambda item: item.module not in first)  # a stable sort keeps the order within each
-    delegate = any(item.nodeid.endswith(DEFAULT_XLA_RUNNER) for item in items)
-    if TEST_XLA == "cheap" and delegate:  # without the runner in the run they run here, cheap
-        exact = [item for item in items if item.get_closest_marker("default_xla") is not None]
-        if exact:
-            config.hook.pytest_deselected(items=exact)
-            items[:] = [item for item in items if item.get_closest_marker("default_xla") is None]
-        config.stash[DEFAULT_XLA_TESTS] = [item.nodeid for item in exact]
 
 
-DEFAULT_XLA_RUNNER = "test_default_pipeline.py::test_default_xla_tests_pass_under_the_default_pipeline"
-DEFAULT_XLA_TESTS = pytest.StashKey[list]()
-"""The node ids of the collected ``default_xla`` tests a cheap run left to its subprocess."""
+def assert_programs_agree(got, want) -> None:
+    """Two programs' outputs that agree bit for bit under XLA:CPU's default pipeline (a subset of
+    a render's outputs, a compaction of its triangles): exactly there (the ``default_xla`` tests,
+    which `make test-slow` runs under it), to float32 rounding under the cheap one, whose code
+    generation rounds each program its own way (to a few ulps of the array's largest value);
+    integer and boolean arrays exactly under both."""
+    got, want = np.asarray(got), np.asarray(want)
+    if TEST_XLA == "default" or not np.issubdtype(want.dtype, np.floating):
+        np.testing.assert_array_equal(got, want)
+    else:
+        eps = float(np.finfo(want.dtype).eps)
+        scale = float(np.abs(want).max()) if want.size else 0.0
+        np.testing.assert_allclose(got, want, rtol=4 * eps, atol=8 * eps * scale)
 
 
 @pytest.fixture

@@ -34,8 +34,9 @@ def _atlas(name):
 
 
 # the torus's worst pixel (a maximum over 8 views) is within 10 % of its bound, and the cheap
-# pipeline's rounding moves it past it: that case runs under the default pipeline
-@pytest.fixture(scope="module", params=["sphere", pytest.param("torus", marks=pytest.mark.default_xla)])
+# pipeline's rounding moves it past it: that case runs in `make test-slow`, under the default
+# pipeline; the sphere runs the same bake and checks in `make test`
+@pytest.fixture(scope="module", params=["sphere", pytest.param("torus", marks=pytest.mark.slow)])
 def atlas(request):
     return _atlas(request.param)
 

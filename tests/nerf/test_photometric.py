@@ -30,7 +30,6 @@ def _sphere_views(cams):
     return np.stack(imgs).astype(np.float32), np.stack(masks)
 
 
-@pytest.mark.default_xla  # its run, not its compile, dominates: the cheap pipeline's code runs it slower
 def test_fits_analytic_sphere():
     cams = [Camera.from_spherical(e, a, 2.5, 35.0, width=20) for e, a in
             [(0, 0), (0, 90), (0, 180), (0, -90), (60, 45), (-30, -135), (30, 200), (45, -20)]]

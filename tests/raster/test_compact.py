@@ -14,6 +14,7 @@ from sculptjax.raster import interpolate, raster_plan, rasterize, render, render
 from sculptjax.raster.clip import triangle_setup
 from sculptjax.raster.compact import candidates
 from sculptjax.raster.render import _render_jit
+from tests.conftest import assert_programs_agree
 
 RES = 64
 
@@ -74,13 +75,13 @@ def compacted(bumpy, views):
     return {k: _fragments_and_gradient(views, f, attr, p) for k, p in plans.items()}
 
 
-@pytest.mark.default_xla  # bit for bit across two programs: the cheap pipeline's codegen differs
+@pytest.mark.default_xla  # bit for bit under the default pipeline (make test-slow); here to rounding
 def test_compacted_fragments_equal_uncompacted(compacted):
     ref = compacted["off"][0]
     for name in ("measured", "tight"):
         got = compacted[name][0]
-        np.testing.assert_array_equal(np.asarray(got.tri_id), np.asarray(ref.tri_id))
-        np.testing.assert_array_equal(np.asarray(got.zw), np.asarray(ref.zw))
+        assert_programs_agree(got.tri_id, ref.tri_id)
+        assert_programs_agree(got.zw, ref.zw)
         np.testing.assert_allclose(np.asarray(got.bary), np.asarray(ref.bary), atol=1e-6)
         np.testing.assert_allclose(np.asarray(got.bary_db), np.asarray(ref.bary_db), rtol=1e-4,
                                    atol=1e-6 * float(np.abs(np.asarray(ref.bary_db)).max()))
@@ -88,7 +89,6 @@ def test_compacted_fragments_equal_uncompacted(compacted):
     assert int(compacted["tight"][0].spilled.min()) > 0
 
 
-@pytest.mark.default_xla  # shares the fixture of the exact check above: computed in one process
 def test_compaction_overflow_keeps_gradients(compacted):
     ref = np.asarray(compacted["off"][1])
     for name in ("measured", "tight"):

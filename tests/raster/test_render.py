@@ -12,6 +12,8 @@ import trimesh
 from sculptjax.core import Camera, Mesh, Scene, SceneObject, sample_spherical_cameras
 from sculptjax.errors import InputError
 from sculptjax.raster import RasterPlan, control_depth_map, render, render_precompute, write_render_outputs
+from tests.conftest import assert_programs_agree
+from tests.models.fast_compile import DEFAULT_COMPILE
 
 RES = 48
 
@@ -152,7 +154,7 @@ def test_render_bad_input():
             render(Scene.create([_sphere()], CAM), outputs=outputs)
 
 
-@pytest.mark.default_xla  # bit for bit across two programs: the cheap pipeline's codegen differs
+@pytest.mark.default_xla  # bit for bit under the default pipeline (make test-slow); here to rounding
 def test_selected_outputs_equal_the_full_render_and_the_rest_are_none(tmp_path, sphere_pre):
     scene = Scene.create([_ball(OFFSET)], CAM)
     cases = {"albedo": (("rgb", "mask", "depth"), ("control_depth",)),
@@ -164,7 +166,7 @@ def test_selected_outputs_equal_the_full_render_and_the_rest_are_none(tmp_path, 
             for name in full._fields:
                 got = getattr(part, name)
                 if name in outputs:
-                    np.testing.assert_array_equal(np.asarray(got), np.asarray(getattr(full, name)))
+                    assert_programs_agree(got, getattr(full, name))
                 else:
                     assert got is None, name
     with pytest.raises(InputError, match="control_depth"):
@@ -235,7 +237,6 @@ def test_each_textured_object_samples_its_own_texture(sphere_pre):
         assert np.all(np.isclose(rgb[hit][:, None], np.eye(3)[None], atol=1e-5).all(-1).any(-1))
 
 
-@pytest.mark.default_xla  # bit for bit across two programs: the cheap pipeline's codegen differs
 def test_render_attributes_equal_interpolate_over_rasterize():
     """render's attribute planes give what rasterize + interpolate + texture give, values and
     gradients, also for homogeneous triangles (a floor through the eye plane, the sphere cut by
@@ -277,7 +278,9 @@ def test_render_attributes_equal_interpolate_over_rasterize():
         def weighted(t, cam):
             out = f(t, cam)  # one render per evaluation
             return jnp.sum(out[0] * w) + jnp.sum(out[1] * w[..., 0]), out
-        return jax.jit(jax.grad(weighted, has_aux=True))
+        # the default pipeline: the cheap one's rounding of the texture coordinates moves a
+        # texel lookup of the random texture past the bound at single pixels
+        return jax.jit(jax.grad(weighted, has_aux=True), compiler_options=DEFAULT_COMPILE)
 
     ours_grad, reference_grad = values_and_grad(ours), values_and_grad(reference)
     for cam, cut in cams:
