@@ -30,7 +30,6 @@ import pytest
 
 import tiny_sdxl as TS
 from sculptjax.diffusion.enhance import EnhanceConfig
-from sculptjax.precision import cast_floating
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 
@@ -39,9 +38,15 @@ CFG = EnhanceConfig(class_name="dog", num_inference_steps=10, mask_dilation=9, a
 
 
 def _in(component, dtype):
+    """The component computing in ``dtype``, its floating parameters rounded to it on the host: cast
+    by JAX, every distinct leaf shape would compile a conversion program of its own."""
     from sculptjax.models.pipeline import Component
 
-    return Component(component.module.clone(dtype=dtype), cast_floating(component.params, dtype))
+    def leaf(a):
+        a = np.asarray(a)
+        return jax.device_put(a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a)
+
+    return Component(component.module.clone(dtype=dtype), jax.tree_util.tree_map(leaf, component.params))
 
 
 @functools.lru_cache(maxsize=None)
