@@ -30,8 +30,11 @@ def test_view_suffix_rule(az, view):
 
 
 def test_ablations_and_injection_layer_selection():
-    _, _, (module, _) = TS.tiny_unet()
-    sites = module.site_names()
+    from sculptjax.models.unet import UNet2DCondition
+    from sculptjax.models.unet_config import UNetConfig
+
+    # the injection sites are a function of the config alone: no weights to build and load
+    sites = UNet2DCondition(UNetConfig.from_dict(TS.UNET_CONFIG)).site_names()
     ours = select_injection_plan(sites, EnhanceConfig())
     assert ours.resnets == ("up_blocks.0.resnets.0", "up_blocks.0.resnets.1", "up_blocks.0.resnets.2")
     assert ours.attentions == sites["attentions"]  # every decoder self-attention
@@ -62,22 +65,7 @@ def _models():
     rm, rp = TS.tiny_refiner_unet()
     euler = dict(TS.SCHEDULER_CONFIG, _class_name="EulerDiscreteScheduler")
     refiner = Pipeline(Component(rm, rp), None, None, None, None, None, None, euler, {}, Path("tiny-refiner"))
-    from diffusers import ControlNetModel
-
-    from sculptjax.models.load_unet import load_controlnet
-    import tempfile
-    import torch
-
-    torch.manual_seed(5)
-    m, _, _ = TS.tiny_unet(micro=True)
-    cn = ControlNetModel.from_unet(m, conditioning_embedding_out_channels=(8, 16, 16, 32))
-    with torch.no_grad():
-        for p in cn.parameters():
-            if float(p.abs().max()) == 0.0:
-                p.normal_(0.0, 0.05)
-    d = tempfile.mkdtemp()
-    cn.save_pretrained(d)
-    return base, refiner, Component(*load_controlnet(d))
+    return base, refiner, Component(*TS.tiny_micro_controlnet())
 
 
 H = W = 64
