@@ -80,7 +80,9 @@ def test_lora_training_reduces_loss_and_reloads_exactly(rng, tmp_path, xla):
     run = _jit(lambda p: module.apply({"params": p}, x, jnp.int32(400), cond["encoder_hidden_states"],
                                       added_cond={"text_embeds": cond["text_embeds"], "time_ids": cond["time_ids"]}),
                xla)
-    ours = np.asarray(run(merge_lora(params, res.lora)))
+    # the trained adapters through the host, like the reloaded ones: their arrays carry the training
+    # mesh in their type, and ``run`` would compile a second program for merged trees of that type
+    ours = np.asarray(run(merge_lora(params, jax.device_get(res.lora))))
     np.testing.assert_array_equal(np.asarray(run(merge_lora(params, back))), ours)
 
     # the file is diffusers' format: a torch UNet loads it and predicts the same noise
