@@ -226,10 +226,12 @@ def torch_to_flax(
     if problems:
         raise WeightsError(f"weights{where} do not fit the model: " + " | ".join(problems))
 
+    # Cast on the host (numpy rounds to nearest even, as XLA's convert does) and transfer the result:
+    # ``jnp.asarray(arr, dtype=...)`` would compile one convert program per parameter shape.
     def cast(path, arr):
-        dt = dtype if dtype is not None else flat_t[path].dtype
-        if np.issubdtype(np.asarray(arr).dtype, np.floating) or arr.dtype == jnp.bfloat16:
-            return jnp.asarray(arr, dtype=dt)
+        dt = jnp.dtype(dtype if dtype is not None else flat_t[path].dtype)
+        if np.issubdtype(arr.dtype, np.floating) or arr.dtype == jnp.bfloat16:
+            arr = arr.astype(dt, copy=False)
         return jnp.asarray(arr)
 
     return unflatten_params({p: cast(p, out[p]) for p in flat_t})
