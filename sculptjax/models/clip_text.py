@@ -255,6 +255,6 @@ def load_text_encoder(path, dtype=jnp.float32, *, subfolder: str = "text_encoder
     folder = find_component_dir(path, subfolder)
     cfg = read_clip_text_config(folder, with_projection)
     module = CLIPTextEncoder(cfg, dtype=dtype)
-    template = init_template(module, jnp.zeros((1, 2), jnp.int32))
+    template = init_template(module, jax.ShapeDtypeStruct((1, 2), jnp.int32))
     sd, file = read_diffusers_weights(folder, variant=variant, allow_pickle=allow_pickle)
     return module, torch_to_flax(sd, template, file=file, key_map=_key_map, dtype=dtype)

@@ -144,7 +144,8 @@ def _hashable(x) -> bool:
 
 def _trace_template(module, method, args, kwargs):
     extra = {} if method is None else {"method": method}
-    return jax.eval_shape(lambda k, a, kw: module.init(k, *a, **extra, **kw), jax.random.PRNGKey(0), args,
+    # the key is made inside the trace: a concrete one would compile programs of its own
+    return jax.eval_shape(lambda a, kw: module.init(jax.random.PRNGKey(0), *a, **extra, **kw), args,
                           kwargs)["params"]
 
 
@@ -226,13 +227,13 @@ def torch_to_flax(
     if problems:
         raise WeightsError(f"weights{where} do not fit the model: " + " | ".join(problems))
 
-    # Cast on the host (numpy rounds to nearest even, as XLA's convert does) and transfer the result:
-    # ``jnp.asarray(arr, dtype=...)`` would compile one convert program per parameter shape.
+    # Cast on the host (numpy rounds to nearest even, as XLA's convert does) and transfer with
+    # device_put: ``jnp.asarray`` would compile a program per parameter shape (and dtype pair).
     def cast(path, arr):
         dt = jnp.dtype(dtype if dtype is not None else flat_t[path].dtype)
         if np.issubdtype(arr.dtype, np.floating) or arr.dtype == jnp.bfloat16:
             arr = arr.astype(dt, copy=False)
-        return jnp.asarray(arr)
+        return jax.device_put(arr)
 
     return unflatten_params({p: cast(p, out[p]) for p in flat_t})
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Dict, Optional, Tuple
 
+import jax
 import jax.numpy as jnp
 
 from sculptjax.errors import MissingWeightsError, WeightsError
@@ -80,7 +81,8 @@ def load_unet(path, dtype=jnp.float32, *, variant: Optional[str] = None, allow_p
     folder = find_component_dir(path, "unet")
     cfg = UNetConfig.from_file(folder / "config.json")
     module = UNet2DCondition(cfg, dtype=dtype, remat=remat)
-    x, t, ctx, added = module.example_inputs((1, 8, 8))
+    # shapes only: the template needs no input values (and computing zeros compiles programs)
+    x, t, ctx, added = jax.eval_shape(lambda: module.example_inputs((1, 8, 8)))
     template = _template(module, (x, t, ctx), {"added_cond": added})
     sd, file = read_diffusers_weights(folder, variant=variant, allow_pickle=allow_pickle)
     return module, torch_to_flax(sd, template, file=file, dtype=dtype)
@@ -96,7 +98,7 @@ def load_controlnet(path, dtype=jnp.float32, *, variant: Optional[str] = None, a
     cfg = UNetConfig.from_dict(read_config_json(cfg_path, "ControlNet config"), source=str(cfg_path),
                                controlnet=True)
     module = ControlNet(cfg, dtype=dtype)
-    args, kwargs = module.example_inputs((1, 8, 8))
+    args, kwargs = jax.eval_shape(lambda: module.example_inputs((1, 8, 8)))
     template = _template(module, args, kwargs)
     sd, file = read_diffusers_weights(folder, variant=variant, allow_pickle=allow_pickle)
     return module, torch_to_flax(sd, template, file=file, dtype=dtype)

@@ -366,6 +366,6 @@ def load_vae(path, dtype=jnp.float32, *, variant: Optional[str] = None,
     cfg = read_vae_config(folder)
     module = AutoencoderKL(cfg, dtype=dtype)
     f = cfg.downscale
-    template = init_template(module, jnp.zeros((1, f, f, cfg.in_channels), dtype))
+    template = init_template(module, jax.ShapeDtypeStruct((1, f, f, cfg.in_channels), dtype))
     sd, file = read_diffusers_weights(folder, variant=variant, allow_pickle=allow_pickle)
     return module, torch_to_flax(sd, template, file=file, key_map=_legacy_key, dtype=dtype)
