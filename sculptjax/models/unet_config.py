@@ -89,7 +89,9 @@ class UNetConfig:
     conditioning_embedding_out_channels: Tuple[int, ...] = (16, 32, 96, 256)
     global_pool_conditions: bool = False
     bgr_conditioning: bool = False
-    source: str = "<config>"
+    # the file it came from, for error messages: not part of the architecture, so two checkpoints
+    # of one architecture compare (and hash) equal and share traced templates and compiled programs
+    source: str = dataclasses.field(default="<config>", compare=False)
 
     @property
     def time_embed_dim(self) -> int:
