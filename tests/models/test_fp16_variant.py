@@ -106,6 +106,13 @@ def _fp16_only(both, dest):
     return dest
 
 
+def _rounded_to_fp16(a):
+    """``a`` rounded to float16 (to nearest even) and back to its dtype, in numpy: eager jnp casts
+    would compile two programs per parameter shape."""
+    a = np.asarray(a)
+    return a.astype(np.float16).astype(a.dtype)
+
+
 def _same_bits(a, b) -> bool:
     """Two parameter trees of the same structure, dtypes and bytes."""
     if jax.tree_util.tree_structure(a) != jax.tree_util.tree_structure(b):
@@ -128,7 +135,7 @@ def test_fp16_variant_files_load_as_the_fp32_ones_rounded(kind, tmp_path):
     assert _same_bits(load(only, "fp16", None), from_fp32)
     # the fp16 file widened to float32 is the fp32 file's weights rounded to fp16, not the originals
     wide, full = load(only, "fp32", None), load(both, "fp32", None)
-    assert _same_bits(wide, jax.tree_util.tree_map(lambda a: a.astype(jnp.float16).astype(a.dtype), full))
+    assert _same_bits(wide, jax.tree_util.tree_map(_rounded_to_fp16, full))
     assert not _same_bits(wide, full)
     with pytest.raises(MissingWeightsError, match="bf16"):
         load(both, "fp16", "bf16")
@@ -170,5 +177,5 @@ def test_pipeline_fp16_variant(tmp_path):
     for name in ("unet", "text_encoder", "text_encoder_2"):
         assert _same_bits(getattr(a, name).params, getattr(b, name).params), name
     assert {x.dtype for x in jax.tree_util.tree_leaves(b.vae.params)} == {jnp.dtype(jnp.float32)}
-    rounded = jax.tree_util.tree_map(lambda x: x.astype(jnp.float16).astype(jnp.float32), a.vae.params)
+    rounded = jax.tree_util.tree_map(_rounded_to_fp16, a.vae.params)
     assert _same_bits(b.vae.params, rounded)
