@@ -40,7 +40,8 @@ def outputs(models):
     """Ours and diffusers' (residuals, eps) for both guess modes, and our UNet without residuals.
 
     One compiled program serves both parametrizations: the ControlNet runs once per guess mode
-    (static), then one UNet call takes both modes' residuals stacked on the batch axis."""
+    (static), then one UNet call takes both modes' residuals stacked on the batch axis, and zero
+    residuals (adding zeros is exact: the UNet without residuals) for a third batch slice."""
     tu, tc, (unet, up), (cn, cp) = models
     rng = np.random.default_rng(0)
     x, t, ctx, added = sdxl_inputs(rng, 2, 8, 8, SDXL_SMALL)
@@ -50,11 +51,13 @@ def outputs(models):
     def f(up, cp, x, t, ctx, added, img, scale):
         res = [cn.apply({"params": cp}, x, t, ctx, img, conditioning_scale=scale, added_cond=added,
                         guess_mode=g) for g in GUESS_MODES]
-        n = len(GUESS_MODES)
+        n = len(GUESS_MODES) + 1
+        zero = jax.tree_util.tree_map(jnp.zeros_like, res[0])
         eps = unet.apply({"params": up}, *_cat(*[(x, t, ctx)] * n), added_cond=_cat(*[added] * n),
-                         down_residuals=_cat(*[d for d, _ in res]), mid_residual=_cat(*[m for _, m in res]))
-        plain = unet.apply({"params": up}, x, t, ctx, added_cond=added)
-        return res, jnp.split(eps, n), plain
+                         down_residuals=_cat(*[d for d, _ in res + [zero]]),
+                         mid_residual=_cat(*[m for _, m in res + [zero]]))
+        *eps, plain = jnp.split(eps, n)
+        return res, eps, plain
 
     res, eps, plain = jit(f)(up, cp, x, t, ctx, added, img, scale)
     out = {}
