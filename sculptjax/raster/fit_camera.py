@@ -22,7 +22,7 @@ the starts run in one ``lax.map``, and the start with the lowest final plain MSE
 from __future__ import annotations
 
 from functools import partial
-from typing import NamedTuple, Sequence, Tuple, Union
+from typing import NamedTuple, Optional, Sequence, Tuple, Union
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +34,8 @@ from sculptjax.core.camera import Camera, look_at, spherical_position
 from sculptjax.core.mesh import Mesh
 from sculptjax.core.scene import Scene
 from sculptjax.errors import InputError
+from sculptjax.raster.antialias import antialias_topology
+from sculptjax.raster.binning import RasterPlan
 from sculptjax.raster.render import RenderPrecompute, render, render_precompute
 
 __all__ = ["CameraParams", "CameraFit", "camera_params", "params_camera", "fit_camera", "silhouette",
@@ -67,7 +69,8 @@ class CameraFit(NamedTuple):
     Fields: camera (the best fit, at the mask's size), params (its CameraParams, principal point
     in the mask's pixels), loss (its final plain silhouette MSE at the fitting size), start_losses
     (S,) every start's final MSE, history (S, T) every start's loss per step, best (index of the
-    winning start), starts (S, 2) the (elevation, azimuth) each start began at.
+    winning start), starts (S, 2) the (elevation, azimuth) each start began at, plan the raster
+    plan the fit ran with (pass it to further fits to reuse the compiled fit).
     """
 
     camera: Camera
@@ -77,6 +80,7 @@ class CameraFit(NamedTuple):
     history: Float[Array, "S T"]
     best: int
     starts: Float[Array, "S 2"]
+    plan: RasterPlan
 
 
 def camera_params(camera: Camera) -> CameraParams:
@@ -189,7 +193,8 @@ def _fit_mask(fit: Sequence[str]) -> np.ndarray:
 def fit_camera(mesh: Mesh, mask: Float[Array, "H W"], init: Union[Camera, CameraParams], *,
                steps: int = 150, lr: float = 0.05, blur: float = 4.0, blur_min: float = 1.0,
                offsets: Sequence[Tuple[float, float]] = DEFAULT_OFFSETS,
-               fit: Sequence[str] = FIT_FIELDS, size: int = 128) -> CameraFit:
+               fit: Sequence[str] = FIT_FIELDS, size: int = 128,
+               plan: Optional[RasterPlan] = None) -> CameraFit:
     """Fit elevation, azimuth, distance, fovy and principal point so the mesh's silhouette is ``mask``.
 
     Args:
@@ -203,6 +208,10 @@ def fit_camera(mesh: Mesh, mask: Float[Array, "H W"], init: Union[Camera, Camera
         fit: which of FIT_FIELDS to fit.
         size: the longer side, in pixels, of the resolution the fit renders at (the mask is
             resized to it; the returned camera is at the mask's size).
+        plan: the rasterizer's capacities (``RasterPlan``); None measures them over the starts'
+            cameras. The fit compiles once per plan (and shapes, step count): fits of one mesh at
+            one size that pass the same plan, e.g. an earlier fit's ``CameraFit.plan``, share one
+            compiled program. Views the plan does not cover spill (slower, never wrong).
     Returns:
         CameraFit (the best start's camera and numbers, the losses of all starts).
     """
@@ -214,6 +223,8 @@ def fit_camera(mesh: Mesh, mask: Float[Array, "H W"], init: Union[Camera, Camera
     for name, v in (("lr", lr), ("blur", blur), ("blur_min", blur_min)):
         if not np.isfinite(v) or v < 0 or (name == "lr" and v == 0):
             raise InputError(f"fit_camera: {name} must be a finite number > 0, got {v}")
+    if plan is not None and not isinstance(plan, RasterPlan):
+        raise InputError(f"fit_camera: plan must be a RasterPlan or None, got {type(plan).__name__}")
     free = _fit_mask(fit)
     target, scale = _target_at(mask, int(size))
     H, W = np.asarray(mask).shape
@@ -237,7 +248,11 @@ def fit_camera(mesh: Mesh, mask: Float[Array, "H W"], init: Union[Camera, Camera
     scene = _silhouette_scene(mesh, cam0)
     starts = jax.vmap(lambda r: params_camera(_unpack(jnp.zeros(6, jnp.float32), r, h, w, free), width=w, height=h,
                                               near=near, far=far))(jnp.asarray(x0s))
-    pre = render_precompute(scene, starts, headroom=1.5)
+    if plan is None:
+        pre = render_precompute(scene, starts, headroom=1.5)
+    else:
+        faces = jnp.asarray(mesh.faces, jnp.int32)  # the scene's one object: nothing to measure
+        pre = RenderPrecompute(faces, antialias_topology(faces), plan)
     u, final, hist = _fit_starts(scene, pre.faces, pre.topology, target, jnp.asarray(x0s), jnp.asarray(free),
                                  jnp.float32(lr), jnp.float32(blur), jnp.float32(blur_min), near, far,
                                  steps=int(steps), plan=pre.plan)
@@ -245,4 +260,4 @@ def fit_camera(mesh: Mesh, mask: Float[Array, "H W"], init: Union[Camera, Camera
     p = _unpack(u[best] * free, jnp.asarray(x0s[best]), h, w, free)
     p = p._replace(cx=p.cx / scale[0], cy=p.cy / scale[1])
     cam = params_camera(p, width=W, height=H, near=near, far=far)
-    return CameraFit(cam, p, final[best], final, hist, best, jnp.asarray(x0s[:, :2]))
+    return CameraFit(cam, p, final[best], final, hist, best, jnp.asarray(x0s[:, :2]), pre.plan)

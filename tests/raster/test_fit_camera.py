@@ -10,6 +10,7 @@ from sculptjax.core import Camera, Mesh
 from sculptjax.errors import InputError
 from sculptjax.raster import CameraParams, camera_params, fit_camera, params_camera, render, render_precompute
 from sculptjax.core import Scene
+from sculptjax.raster.fit_camera import _fit_starts
 
 SIZE = 96
 STEPS = 150
@@ -35,19 +36,21 @@ def asymmetric_mesh() -> Mesh:
 @pytest.fixture(scope="module")
 def problem():
     """The mask of a render of TRUE; a fit with the field of view known (the pipeline's case:
-    the reference camera's), and one with it free too."""
+    the reference camera's), and one with it free too, run with the first fit's plan (one
+    compiled fit for both: ``free`` is an argument of the program, not part of it)."""
     mesh = asymmetric_mesh()
     cam = params_camera(TRUE, width=SIZE, height=SIZE)
     scene = Scene.create([mesh], cam)
     mask = np.asarray(render(scene, precomputed=render_precompute(scene), outputs=("mask",)).mask)
     known = fit_camera(mesh, mask, INIT._replace(fovy=TRUE.fovy), steps=STEPS, offsets=OFFSETS, size=SIZE,
                        fit=KNOWN_FOVY)
-    free = fit_camera(mesh, mask, INIT, steps=STEPS, offsets=OFFSETS, size=SIZE)
-    return mesh, mask, known, free
+    compiled = _fit_starts._cache_size()
+    free = fit_camera(mesh, mask, INIT, steps=STEPS, offsets=OFFSETS, size=SIZE, plan=known.plan)
+    return mesh, mask, known, free, _fit_starts._cache_size() - compiled
 
 
 def test_recovers_the_camera_of_a_render(problem):
-    _, mask, fit, _ = problem
+    _, mask, fit, _, _ = problem
     p = fit.params
     assert 0.05 < mask.mean() < 0.5  # the object is in view and not filling it
     assert abs(float(p.elevation - TRUE.elevation)) < 0.5
@@ -62,7 +65,7 @@ def test_recovers_the_camera_of_a_render(problem):
 def test_free_field_of_view_recovers_angles_and_image_scale(problem):
     """Distance and field of view trade against each other (only perspective tells them apart);
     the angles, the principal point and the image scale f / d are what a silhouette pins down."""
-    _, _, _, fit = problem
+    _, _, _, fit, _ = problem
     p = fit.params
     assert abs(float(p.elevation - TRUE.elevation)) < 0.5
     assert abs(float(p.azimuth - TRUE.azimuth)) < 0.5
@@ -73,7 +76,7 @@ def test_free_field_of_view_recovers_angles_and_image_scale(problem):
 
 
 def test_best_start_and_returned_camera_agree(problem):
-    _, _, fit, _ = problem
+    _, _, fit, free, recompiled = problem
     losses = np.asarray(fit.start_losses)
     assert fit.best == int(np.argmin(losses)) and float(fit.loss) == losses.min()
     assert fit.history.shape == (len(OFFSETS), STEPS)
@@ -82,6 +85,7 @@ def test_best_start_and_returned_camera_agree(problem):
     again = params_camera(fit.params, width=SIZE, height=SIZE)
     np.testing.assert_allclose(np.asarray(fit.camera.world_to_camera), np.asarray(again.world_to_camera), atol=1e-6)
     assert (fit.camera.width, fit.camera.height) == (SIZE, SIZE)
+    assert free.plan == fit.plan and recompiled == 0  # a fit given a plan reuses its program
 
 
 def test_camera_params_round_trip():
@@ -99,6 +103,7 @@ def test_camera_params_round_trip():
     (dict(offsets=()), "offsets"),
     (dict(steps=0), "steps"),
     (dict(lr=float("nan")), "lr"),
+    (dict(plan=(8, 8)), "plan must be a RasterPlan"),
 ])
 def test_bad_options_are_refused(kwargs, match):
     mesh = asymmetric_mesh()
