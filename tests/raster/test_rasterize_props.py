@@ -36,12 +36,16 @@ def views(sphere):
 @partial(jax.jit, static_argnames=("plan",))
 def _vmap_and_grads(pos, faces, attr, plan):
     """bary via vmap, the gradient of a loss over all views, and the per-view gradients via vmap:
-    one program (eager grad would compile its forward, linearised and transposed parts apart)."""
+    one program (eager grad would compile its forward, linearised and transposed parts apart).
+    The vmapped bary is an auxiliary output of the per-view gradients' forward pass: the program
+    holds the vmapped rasterizer once."""
     def loss(p):
-        return jnp.sum(interpolate(attr, rasterize(p, faces, RES, plan=plan), faces) ** 2)
+        frags = rasterize(p, faces, RES, plan=plan)
+        return jnp.sum(interpolate(attr, frags, faces) ** 2), frags.bary
 
-    via_vmap = jax.vmap(lambda p: rasterize(p, faces, RES, plan=plan).bary)(pos)
-    return via_vmap, jax.grad(loss)(pos), jax.vmap(jax.grad(lambda p: loss(p[None])))(pos)
+    g = jax.grad(lambda p: loss(p)[0])(pos)
+    gv, via_vmap = jax.vmap(jax.grad(loss, has_aux=True))(pos)  # one (V, 4) view per call
+    return via_vmap, g, gv
 
 
 def test_batch_of_8_views_equals_single_views(sphere, views):
