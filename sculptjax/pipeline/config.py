@@ -49,7 +49,10 @@ class RecenterConfig:
     method: how the render is placed in the photo: 'bbox' (the official: the reference camera
     mapped back through the crop) or 'fit' (that camera refined by ``raster.fit_camera`` to the
     photo's mask, the reconstructed mesh's silhouette; ``pipeline/recenter.py``); fit_fovy: fit
-    the field of view too; fit_size, fit_steps: the fit's resolution and Adam steps per start."""
+    the field of view too; fit_size, fit_steps: the fit's resolution and Adam steps per start;
+    fit_starts: how many of ``raster.DEFAULT_OFFSETS``' starts to run, in its order (the camera
+    itself, then +-20 degrees azimuth, +-10 degrees elevation; fewer is faster when the bbox camera
+    is near the photo's)."""
 
     enabled: bool = True
     min_area: float = 0.2
@@ -57,6 +60,7 @@ class RecenterConfig:
     fit_fovy: bool = False
     fit_size: int = 128
     fit_steps: int = 150
+    fit_starts: int = 5
 
 
 @dataclass

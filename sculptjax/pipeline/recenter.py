@@ -105,16 +105,17 @@ def photo_camera(reference: Camera, rec: Recenter) -> Camera:
 
 
 def fit_photo_camera(mesh, mask: np.ndarray, init: Camera, *, fit_fovy: bool = False, size: int = 128,
-                     steps: int = 150) -> Tuple[Camera, dict]:
-    """``init`` refined to the photo's (H, W) mask by the mesh's silhouette (``raster.fit_camera``).
+                     steps: int = 150, starts: int = 5) -> Tuple[Camera, dict]:
+    """``init`` refined to the photo's (H, W) mask by the mesh's silhouette (``raster.fit_camera``
+    from the first ``starts`` of its ``DEFAULT_OFFSETS``).
 
     Returns the fitted camera (the photo's size) and a summary: the fitted numbers, the loss, and
     the silhouette IoU of the initial and the fitted camera at the fitting resolution.
     """
-    from sculptjax.raster import fit_camera
+    from sculptjax.raster import DEFAULT_OFFSETS, fit_camera
 
     fields = ("elevation", "azimuth", "distance", "principal") + (("fovy",) if fit_fovy else ())
-    res = fit_camera(mesh, mask, init, fit=fields, size=size, steps=steps)
+    res = fit_camera(mesh, mask, init, fit=fields, size=size, steps=steps, offsets=DEFAULT_OFFSETS[:starts])
     iou = lambda cam: _silhouette_iou(mesh, np.asarray(mask) > 0.5, cam)
     summary = {"params": {k: float(v) for k, v in res.params._asdict().items()}, "loss": float(res.loss),
                "iou_init": iou(init), "iou_fit": iou(res.camera), "start": res.best}

@@ -58,6 +58,10 @@ def load_pipeline_config(path=None, overrides: Sequence[str] = ()) -> PipelineCo
 
     if cfg.recenter.method not in RECENTER_METHODS:
         raise ConfigError(f"recenter.method={cfg.recenter.method!r} is not one of {list(RECENTER_METHODS)}")
+    from sculptjax.raster.fit_camera import DEFAULT_OFFSETS
+
+    if not 1 <= cfg.recenter.fit_starts <= len(DEFAULT_OFFSETS):
+        raise ConfigError(f"recenter.fit_starts={cfg.recenter.fit_starts} is not in 1..{len(DEFAULT_OFFSETS)}")
     if cfg.stop_after is not None and cfg.stop_after not in STAGES:
         raise ConfigError(f"stop_after={cfg.stop_after!r} is not one of {list(STAGES)}")
     resolve_stage_precisions(cfg)  # an unknown precision name fails here, before any stage
@@ -169,7 +173,7 @@ def _stage_camera(cfg, init, mesh_path, mask_path):
 
         r = cfg.recenter
         cam, summary = fit_photo_camera(load_mesh(mesh_path), load_mask(mask_path), init, fit_fovy=r.fit_fovy,
-                                        size=r.fit_size, steps=r.fit_steps)
+                                        size=r.fit_size, steps=r.fit_steps, starts=r.fit_starts)
         with atomic_path(d / "camera.json") as tmp:
             tmp.write_text(json.dumps({"camera": camera_to_dict(cam), **summary}, indent=1))
         return {"camera": d / "camera.json"}, summary

@@ -36,8 +36,10 @@ def photo_case(builtin_cases, tmp_path_factory):
 def fitted_run(photo_case, tmp_path_factory):
     case, d = photo_case
     run = tmp_path_factory.mktemp("run")
+    # one start (the bbox camera): the best of the default five here, and multi-start selection
+    # is fit_camera's own (tests/raster/test_fit_camera.py)
     cfg = load_pipeline_config(None, ["recenter.method=fit", f"recenter.fit_size={SIZE}", "recenter.fit_steps=80",
-                                      "stop_after=render"])
+                                      "recenter.fit_starts=1", "stop_after=render"])
     res = sculpt(str(d / "photo.png"), class_name=case.class_name, edit=case.edit, cfg=cfg, run_dir=run,
                  mask=str(d / "mask.png"), mesh=case.mesh, background=str(d / "background.png"),
                  category=case.category)
@@ -73,6 +75,9 @@ def test_bbox_runs_have_no_camera_stage_and_bad_methods_are_refused(tmp_path):
     with pytest.raises(ConfigError, match="recenter.method"):
         load_pipeline_config(None, ["recenter.method=snap"])
     assert load_pipeline_config(None, []).recenter.method == "bbox"
+    for n in (0, 6):
+        with pytest.raises(ConfigError, match="recenter.fit_starts"):
+            load_pipeline_config(None, [f"recenter.fit_starts={n}"])
 
 
 def test_camera_records_round_trip():
