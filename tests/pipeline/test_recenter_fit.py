@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sculptjax.core import Camera, Scene
+from sculptjax.core import Camera, Scene, SceneObject
 from sculptjax.errors import ConfigError, InputError
 from sculptjax.io import load_mesh, save_image
 from sculptjax.pipeline.recenter import camera_from_dict, camera_to_dict
@@ -66,7 +66,9 @@ def test_render_stage_uses_the_fitted_camera(fitted_run):
 
     cam = camera_from_dict(json.loads((run / "camera" / "camera.json").read_text())["camera"])
     edited = load_mesh(run / "edit" / "edited.glb")
-    expect = np.asarray(render(Scene.create([edited], cam), outputs=("mask",)).mask)
+    # the render stage's scene and shading: its compiled program, run at the recorded camera
+    scene = Scene.create([SceneObject(edited, jnp.eye(4, dtype=jnp.float32), "edited")], cam)
+    expect = np.asarray(render(scene, shading=load_pipeline_config(None, []).render.shading).mask)
     np.testing.assert_array_equal(load_mask(res.files["render_mask"]) > 0.5, expect > 0.5)
     assert res.stages["render"].ran
 
