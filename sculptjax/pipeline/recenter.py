@@ -116,18 +116,28 @@ def fit_photo_camera(mesh, mask: np.ndarray, init: Camera, *, fit_fovy: bool = F
 
     fields = ("elevation", "azimuth", "distance", "principal") + (("fovy",) if fit_fovy else ())
     res = fit_camera(mesh, mask, init, fit=fields, size=size, steps=steps, offsets=DEFAULT_OFFSETS[:starts])
-    iou = lambda cam: _silhouette_iou(mesh, np.asarray(mask) > 0.5, cam)
+    iou_init, iou_fit = _silhouette_ious(mesh, np.asarray(mask) > 0.5, (init, res.camera))
     summary = {"params": {k: float(v) for k, v in res.params._asdict().items()}, "loss": float(res.loss),
-               "iou_init": iou(init), "iou_fit": iou(res.camera), "start": res.best}
+               "iou_init": iou_init, "iou_fit": iou_fit, "start": res.best}
     return res.camera, summary
 
 
-def _silhouette_iou(mesh, mask: np.ndarray, camera: Camera) -> float:
-    from sculptjax.core import Scene
-    from sculptjax.raster import render
+def _silhouette_ious(mesh, mask: np.ndarray, cameras) -> Tuple[float, ...]:
+    """The IoU of the mesh's silhouette and ``mask`` for each camera (of the mask's size), with one
+    raster plan measured over all of them: one compiled render, where a plan per camera may be two."""
+    import jax
+    import jax.numpy as jnp
 
-    m = np.asarray(render(Scene.create([mesh], camera), outputs=("mask",)).mask) > 0.5
-    return float((m & mask).sum() / max(1, (m | mask).sum()))
+    from sculptjax.core import Scene
+    from sculptjax.raster import render, render_precompute
+
+    scene = Scene.create([mesh], cameras[0])
+    pre = render_precompute(scene, jax.tree.map(lambda *v: jnp.stack([jnp.asarray(x) for x in v]), *cameras))
+    ious = []
+    for cam in cameras:
+        m = np.asarray(render(scene, cam, precomputed=pre, outputs=("mask",)).mask) > 0.5
+        ious.append(float((m & mask).sum() / max(1, (m | mask).sum())))
+    return tuple(ious)
 
 
 def camera_to_dict(camera: Camera) -> dict:
