@@ -105,28 +105,39 @@ def photo_camera(reference: Camera, rec: Recenter) -> Camera:
 
 
 def fit_photo_camera(mesh, mask: np.ndarray, init: Camera, *, fit_fovy: bool = False, size: int = 128,
-                     steps: int = 150) -> Tuple[Camera, dict]:
-    """``init`` refined to the photo's (H, W) mask by the mesh's silhouette (``raster.fit_camera``).
+                     steps: int = 150, starts: int = 5) -> Tuple[Camera, dict]:
+    """``init`` refined to the photo's (H, W) mask by the mesh's silhouette (``raster.fit_camera``
+    from the first ``starts`` of its ``DEFAULT_OFFSETS``).
 
     Returns the fitted camera (the photo's size) and a summary: the fitted numbers, the loss, and
     the silhouette IoU of the initial and the fitted camera at the fitting resolution.
     """
-    from sculptjax.raster import fit_camera
+    from sculptjax.raster import DEFAULT_OFFSETS, fit_camera
 
     fields = ("elevation", "azimuth", "distance", "principal") + (("fovy",) if fit_fovy else ())
-    res = fit_camera(mesh, mask, init, fit=fields, size=size, steps=steps)
-    iou = lambda cam: _silhouette_iou(mesh, np.asarray(mask) > 0.5, cam)
+    res = fit_camera(mesh, mask, init, fit=fields, size=size, steps=steps, offsets=DEFAULT_OFFSETS[:starts])
+    iou_init, iou_fit = _silhouette_ious(mesh, np.asarray(mask) > 0.5, (init, res.camera))
     summary = {"params": {k: float(v) for k, v in res.params._asdict().items()}, "loss": float(res.loss),
-               "iou_init": iou(init), "iou_fit": iou(res.camera), "start": res.best}
+               "iou_init": iou_init, "iou_fit": iou_fit, "start": res.best}
     return res.camera, summary
 
 
-def _silhouette_iou(mesh, mask: np.ndarray, camera: Camera) -> float:
-    from sculptjax.core import Scene
-    from sculptjax.raster import render
+def _silhouette_ious(mesh, mask: np.ndarray, cameras) -> Tuple[float, ...]:
+    """The IoU of the mesh's silhouette and ``mask`` for each camera (of the mask's size), with one
+    raster plan measured over all of them: one compiled render, where a plan per camera may be two."""
+    import jax
+    import jax.numpy as jnp
 
-    m = np.asarray(render(Scene.create([mesh], camera), outputs=("mask",)).mask) > 0.5
-    return float((m & mask).sum() / max(1, (m | mask).sum()))
+    from sculptjax.core import Scene
+    from sculptjax.raster import render, render_precompute
+
+    scene = Scene.create([mesh], cameras[0])
+    pre = render_precompute(scene, jax.tree.map(lambda *v: jnp.stack([jnp.asarray(x) for x in v]), *cameras))
+    ious = []
+    for cam in cameras:
+        m = np.asarray(render(scene, cam, precomputed=pre, outputs=("mask",)).mask) > 0.5
+        ious.append(float((m & mask).sum() / max(1, (m | mask).sum())))
+    return tuple(ious)
 
 
 def camera_to_dict(camera: Camera) -> dict:

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sculptjax.core import Camera, Scene
+from sculptjax.core import Camera, Scene, SceneObject
 from sculptjax.errors import ConfigError, InputError
 from sculptjax.io import load_mesh, save_image
 from sculptjax.pipeline.recenter import camera_from_dict, camera_to_dict
@@ -36,8 +36,10 @@ def photo_case(builtin_cases, tmp_path_factory):
 def fitted_run(photo_case, tmp_path_factory):
     case, d = photo_case
     run = tmp_path_factory.mktemp("run")
+    # one start (the bbox camera): the best of the default five here, and multi-start selection
+    # is fit_camera's own (tests/raster/test_fit_camera.py)
     cfg = load_pipeline_config(None, ["recenter.method=fit", f"recenter.fit_size={SIZE}", "recenter.fit_steps=80",
-                                      "stop_after=render"])
+                                      "recenter.fit_starts=1", "stop_after=render"])
     res = sculpt(str(d / "photo.png"), class_name=case.class_name, edit=case.edit, cfg=cfg, run_dir=run,
                  mask=str(d / "mask.png"), mesh=case.mesh, background=str(d / "background.png"),
                  category=case.category)
@@ -64,7 +66,9 @@ def test_render_stage_uses_the_fitted_camera(fitted_run):
 
     cam = camera_from_dict(json.loads((run / "camera" / "camera.json").read_text())["camera"])
     edited = load_mesh(run / "edit" / "edited.glb")
-    expect = np.asarray(render(Scene.create([edited], cam), outputs=("mask",)).mask)
+    # the render stage's scene and shading: its compiled program, run at the recorded camera
+    scene = Scene.create([SceneObject(edited, jnp.eye(4, dtype=jnp.float32), "edited")], cam)
+    expect = np.asarray(render(scene, shading=load_pipeline_config(None, []).render.shading).mask)
     np.testing.assert_array_equal(load_mask(res.files["render_mask"]) > 0.5, expect > 0.5)
     assert res.stages["render"].ran
 
@@ -73,6 +77,9 @@ def test_bbox_runs_have_no_camera_stage_and_bad_methods_are_refused(tmp_path):
     with pytest.raises(ConfigError, match="recenter.method"):
         load_pipeline_config(None, ["recenter.method=snap"])
     assert load_pipeline_config(None, []).recenter.method == "bbox"
+    for n in (0, 6):
+        with pytest.raises(ConfigError, match="recenter.fit_starts"):
+            load_pipeline_config(None, [f"recenter.fit_starts={n}"])
 
 
 def test_camera_records_round_trip():
