@@ -107,13 +107,16 @@ def euler_to_matrix(angles_deg: Float[Array, "... 3"], order: str = "xyz") -> Fl
 def _jacobi_eigh(a, sweeps: int):
     """Cyclic Jacobi on a symmetric 3x3 (components ``a[i][j]``): eigenvalues [3], eigenvectors
     v[i][k] (column k is the k-th eigenvector)."""
-    a = {(i, j): a[i][j] for i in range(3) for j in range(i, 3)}
-    g = lambda i, j: a[(min(i, j), max(i, j))]
-    one = jnp.ones_like(a[(0, 0)])
+    keys = [(i, j) for i in range(3) for j in range(i, 3)]
+    one = jnp.ones_like(a[0][0])
     zero = jnp.zeros_like(one)
-    v = [[one if i == j else zero for j in range(3)] for i in range(3)]
     tiny = jnp.finfo(one.dtype).tiny
-    for _ in range(sweeps):
+
+    def sweep(_, carry):
+        upper, v = carry
+        a = dict(zip(keys, upper))
+        v = [list(row) for row in v]
+        g = lambda i, j: a[(min(i, j), max(i, j))]  # noqa: E731
         for p, q in ((0, 1), (0, 2), (1, 2)):
             r = 3 - p - q
             apq, app, aqq = g(p, q), g(p, p), g(q, q)
@@ -133,9 +136,15 @@ def _jacobi_eigh(a, sweeps: int):
                 vip, viq = v[i][p], v[i][q]
                 v[i][p] = c * vip - s * viq
                 v[i][q] = s * vip + c * viq
-        # a barrier per sweep stops XLA from re-computing the whole chain inside one huge fusion
-        a, v = jax.lax.optimization_barrier((a, v))
-    return [a[(0, 0)], a[(1, 1)], a[(2, 2)]], v
+        return tuple(a[k] for k in keys), tuple(tuple(row) for row in v)
+
+    # one sweep per loop iteration: the program holds the sweep once, not ``sweeps`` times (the
+    # rotations appear in every ARAP program, several times in a gradient's), and XLA does not
+    # re-compute the whole chain inside one huge fusion
+    v0 = tuple(tuple(one if i == j else zero for j in range(3)) for i in range(3))
+    upper, v = jax.lax.fori_loop(0, sweeps, sweep, (tuple(a[i][j] for i, j in keys), v0))
+    a = dict(zip(keys, upper))
+    return [a[(0, 0)], a[(1, 1)], a[(2, 2)]], [list(row) for row in v]
 
 
 def _dot(x, y):
