@@ -75,10 +75,13 @@ def abstract_tree(tree, dtype=None):
 
 def abstract_params(module, *init_args, dtype=None, **init_kwargs):
     """The parameter tree of ``module.init(key, *init_args, **init_kwargs)`` as ShapeDtypeStructs in
-    ``dtype`` (floating leaves), from ``jax.eval_shape``: no parameter is computed or allocated."""
-    shapes = jax.eval_shape(lambda a, kw: module.init(jax.random.PRNGKey(0), *a, **kw), init_args,
-                            init_kwargs)["params"]
-    return abstract_tree(shapes, dtype)
+    ``dtype`` (floating leaves), from ``jax.eval_shape``: no parameter is computed or allocated.
+    The trace is kept per module and argument shapes (``models.convert.init_template``): the plans
+    that share a network (the SDXL UNet of DreamBooth and of each enhancement program) trace its
+    init once, and so does a loader of the same architecture."""
+    from sculptjax.models.convert import init_template
+
+    return abstract_tree(init_template(module, *init_args, **init_kwargs), dtype)
 
 
 def tree_nbytes(tree) -> int:
