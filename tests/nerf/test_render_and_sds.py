@@ -27,19 +27,24 @@ def test_ray_aabb():
     assert hit.tolist() == [True, True, False]
 
 
+# jitted (n static), as the renderer calls them: one program per call, not one per op
+_stratified = jax.jit(stratified_edges, static_argnums=3)
+_importance = jax.jit(importance_edges, static_argnums=3)
+
+
 def test_stratified_and_importance(key):
     near, far = jnp.array([1.0, 2.0]), jnp.array([3.0, 5.0])
-    e = stratified_edges(key, near, far, 16)
+    e = _stratified(key, near, far, 16)
     assert e.shape == (2, 17)
     assert bool(jnp.all(jnp.diff(e, axis=-1) >= 0))
     np.testing.assert_allclose(e[:, 0], near); np.testing.assert_allclose(e[:, -1], far)
     # all weight in one bin: resampled edges fall inside that bin
     w = jnp.zeros((2, 16)).at[:, 5].set(1.0)
-    f = importance_edges(key, e, w, 64, pad=0.0)
+    f = _importance(key, e, w, 64, pad=0.0)
     lo, hi = e[:, 5:6], e[:, 6:7]
     assert bool(jnp.all((f >= lo - 1e-5) & (f <= hi + 1e-5)))
     # uniform weights: the resampled points are (close to) uniform over [near, far]
-    g = importance_edges(key, e, jnp.ones((2, 16)), 2000)
+    g = _importance(key, e, jnp.ones((2, 16)), 2000)
     np.testing.assert_allclose(jnp.mean(g, axis=-1), 0.5 * (near + far), rtol=0.02)
 
 
@@ -57,30 +62,40 @@ def test_composite_matches_closed_form():
     np.testing.assert_allclose(out["depth"], [(1 - np.exp(-s * L) * (1 + s * L)) / s], rtol=1e-4)
 
 
+# jitted (the config static), as training calls them: one program per function, not one per op
+_init_field = jax.jit(init_field, static_argnums=1)
+
+
 def test_field_blob_and_normals(key):
-    params = init_field(key, TINY)
+    params = _init_field(key, TINY)
     # the blob bias dominates at init: dense at the centre, empty outside the bound
     pts = jnp.array([[0.0, 0.0, 0.0], [0.9, 0.0, 0.0], [1.5, 0.0, 0.0]])
-    sigma, albedo = field_apply(params, pts, TINY)
+    sigma, albedo = jax.jit(field_apply, static_argnums=2)(params, pts, TINY)
     assert float(sigma[0]) > 5.0 and float(sigma[1]) < float(sigma[0]) and float(sigma[2]) == 0.0
     assert albedo.shape == (3, 3) and bool(jnp.all((albedo > 0) & (albedo < 1)))
     # analytic normals of the blob point outward (radially) and have unit length
     x = jnp.array([[0.3, 0.1, -0.2], [-0.1, 0.35, 0.2]])
-    _, _, n = field_with_normals(jax.tree_util.tree_map(jnp.zeros_like, params), x, TINY)
+    _, _, n = jax.jit(field_with_normals, static_argnums=2)(jax.tree_util.tree_map(jnp.zeros_like, params), x, TINY)
     np.testing.assert_allclose(jnp.linalg.norm(n, axis=-1), 1.0, rtol=1e-5)
     np.testing.assert_allclose(n, x / jnp.linalg.norm(x, axis=-1, keepdims=True), atol=1e-5)
 
 
-def test_occupancy_grid(key):
-    grid = occupancy_grid_init(16)
-    dens = lambda p: jnp.where(jnp.linalg.norm(p, axis=-1) < 0.4, 100.0, 0.0)
-    grid = occupancy_grid_update(grid, key, dens, 1.0, decay=0.0, threshold=0.01)
-    assert 0 < int(grid.occupied.sum()) < 16 ** 3 // 4
+@jax.jit
+def _occupancy_case(key):
+    """A grid refreshed from a ball of density (radius 0.4), three lookups and 32 samples of a ray
+    along x: one program."""
+    dens = lambda p: jnp.where(jnp.linalg.norm(p, axis=-1) < 0.4, 100.0, 0.0)  # noqa: E731
+    grid = occupancy_grid_update(occupancy_grid_init(16), key, dens, 1.0, decay=0.0, threshold=0.01)
     inside = occupancy_lookup(grid, jnp.array([[0.0, 0.0, 0.0], [0.9, 0.9, 0.9], [2.0, 0, 0]]), 1.0)
-    assert inside.tolist() == [True, False, False]
     o = jnp.array([[-3.0, 0.0, 0.0]]); d = jnp.array([[1.0, 0.0, 0.0]])
     near, far, _ = ray_aabb(o, d, 1.0)
-    e = occupied_edges(key, grid, o, d, near, far, 32, 1.0)
+    return grid, inside, occupied_edges(key, grid, o, d, near, far, 32, 1.0)
+
+
+def test_occupancy_grid(key):
+    grid, inside, e = _occupancy_case(key)
+    assert 0 < int(grid.occupied.sum()) < 16 ** 3 // 4
+    assert inside.tolist() == [True, False, False]
     mid = 0.5 * (e[:, 1:] + e[:, :-1])
     # every sample lies in the occupied slab |x| < ~0.5 (t in [2.5, 3.5])
     assert bool(jnp.all((mid > 2.4) & (mid < 3.6)))
@@ -134,14 +149,12 @@ def test_sds_with_analytic_guidance_converges_to_target(key):
 def _chunk_loss(p, render, rcfg, o, d, bg):
     out = render(p, TINY, rcfg, o, d, jax.random.PRNGKey(0), bg)
     # (normal_perturb_delta is left out: its perturbation is random, drawn per chunk)
-    return jnp.sum(out["rgb"] ** 2) + jnp.sum(out["normal"] ** 2) + jnp.sum(out["opacity"])
+    return jnp.sum(out["rgb"] ** 2) + jnp.sum(out["normal"] ** 2) + jnp.sum(out["opacity"]), out
 
 
-# one compiled forward and one compiled gradient per (render, config): the gradient program is the
-# one whose memory is analysed, so the compared gradients come from the programs that were measured
-_render_jit = jax.jit(lambda p, render, rcfg, o, d, bg: render(p, TINY, rcfg, o, d, jax.random.PRNGKey(0), bg),
-                      static_argnums=(1, 2))
-_chunk_grad = jax.jit(jax.grad(_chunk_loss), static_argnums=(1, 2))
+# one compiled program per (render, config) gives the outputs and the gradient: the compared
+# outputs and gradients come from the programs whose memory is analysed
+_chunk_grad = jax.jit(jax.grad(_chunk_loss, has_aux=True), static_argnums=(1, 2))
 
 
 def test_chunked_render_equals_render_and_bounds_memory(key):
@@ -149,7 +162,7 @@ def test_chunked_render_equals_render_and_bounds_memory(key):
     # a gradient through analytic normals whose memory follows the chunk, not the number of rays
     from sculptjax.nerf.volume_render import RenderConfig, render_rays, render_rays_chunked
 
-    params = init_field(key, TINY)
+    params = _init_field(key, TINY)
     r = 96
     o = jnp.broadcast_to(jnp.array([0.0, 0.0, 3.0]), (r, 3))
     d = jax.random.normal(jax.random.PRNGKey(2), (r, 3)) * 0.15 + jnp.array([0.0, 0.0, -1.0])
@@ -158,19 +171,18 @@ def test_chunked_render_equals_render_and_bounds_memory(key):
 
     whole = RenderConfig(num_samples=32, randomized=False, normals=True, chunk=r)
     part = RenderConfig(num_samples=32, randomized=False, normals=True, chunk=16)
-    a = _render_jit(params, render_rays, whole, o, d, bg)
-    b = _render_jit(params, render_rays_chunked, part, o, d, bg)
-    assert set(a) == set(b)
-    for k in ("rgb", "opacity", "depth", "weights", "normal", "sample_normals"):
-        np.testing.assert_allclose(np.asarray(b[k]), np.asarray(a[k]), rtol=1e-5, atol=1e-6)
-    mem, grads = {}, {}
+    mem, grads, outs = {}, {}, {}
     for name, render, rcfg in (("whole", render_rays, whole), ("part", render_rays_chunked, part)):
         compiled = _chunk_grad.lower(params, render, rcfg, o, d, bg).compile()
-        grads[name] = compiled(params, o, d, bg)
+        grads[name], outs[name] = compiled(params, o, d, bg)
         m = compiled.memory_analysis()
         if m is None:
             pytest.skip("this backend reports no memory analysis")
         mem[name] = m.temp_size_in_bytes
+    a, b = outs["whole"], outs["part"]
+    assert set(a) == set(b)
+    for k in ("rgb", "opacity", "depth", "weights", "normal", "sample_normals"):
+        np.testing.assert_allclose(np.asarray(b[k]), np.asarray(a[k]), rtol=1e-5, atol=1e-6)
     for x, y in zip(jax.tree_util.tree_leaves(grads["whole"]), jax.tree_util.tree_leaves(grads["part"])):
         np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-3, atol=1e-5 * float(jnp.abs(x).max() + 1e-30))
     assert mem["part"] < 0.5 * mem["whole"]
