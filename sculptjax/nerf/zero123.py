@@ -18,6 +18,7 @@ Weights: a diffusers-format Zero-1-to-3 folder with ``unet/``, ``vae/``, ``image
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -163,7 +164,7 @@ def load_zero123_guidance(path, image: Float[Array, "H W 3"], mask: Float[Array,
     ``vae_precision`` (float32 under fp16). Latents, the CFG combination, the SDS loss and so the
     gradients reaching the field stay float32.
     """
-    from sculptjax.models import load_clip_vision, load_unet, load_vae, vae_encode
+    from sculptjax.models import load_clip_vision, load_unet, load_vae
 
     p = resolve_precision(precision)
     root = check_zero123_folder(path)
@@ -171,19 +172,27 @@ def load_zero123_guidance(path, image: Float[Array, "H W 3"], mask: Float[Array,
     vae, vae_params = load_vae(root / "vae", vae_precision(p))
     clip, clip_params = load_clip_vision(str(root / "image_encoder"), dtype=p)
     cc_k, cc_b = load_cc_projection(root / "cc_projection")
-    img = jnp.asarray(image, jnp.float32)
-    m = jnp.asarray(mask, jnp.float32)[..., None]
-    rgb = (img * m + (1.0 - m))[None]
-    rgb = jnp.clip(jax.image.resize(rgb, (1, sds.resolution, sds.resolution, 3), "linear", antialias=True), 0, 1)
-    emb = clip.embed(clip_params, clip_preprocess(rgb, clip.cfg.image_size).astype(p.compute_dtype))
-    emb = to_float32(emb)[:, None, :]
+    emb, lat = _input_view(clip, clip_params, vae, vae_params, jnp.asarray(image, jnp.float32),
+                           jnp.asarray(mask, jnp.float32), sds.resolution, p.compute_dtype)
     if emb.shape[-1] + 4 != cc_k.shape[0]:
         raise WeightsError(f"{root}: image_encoder gives {emb.shape[-1]}-d embeddings but cc_projection takes "
                            f"{cc_k.shape[0]} = D + 4 inputs")
-    lat = vae_encode(vae, vae_params, rgb * 2.0 - 1.0).mode()
     f32 = lambda v: jnp.asarray(v, jnp.float32)
     return Zero123Guidance(unet_params, vae_params, cc_k, cc_b, emb, lat, f32(elevation), f32(azimuth),
                            f32(distance), f32(guidance_scale), _alphas(root), unet, vae, sds)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 2, 6, 7))
+def _input_view(clip, clip_params, vae, vae_params, image, mask, resolution: int, compute_dtype):
+    """The input view composited on white and resized to ``resolution``: its CLIP embedding
+    (1, 1, D) and its VAE latent (the posterior's mode), float32, in one program."""
+    from sculptjax.models import vae_encode
+
+    m = mask[..., None]
+    rgb = (image * m + (1.0 - m))[None]
+    rgb = jnp.clip(jax.image.resize(rgb, (1, resolution, resolution, 3), "linear", antialias=True), 0, 1)
+    emb = clip.embed(clip_params, clip_preprocess(rgb, clip.cfg.image_size).astype(compute_dtype))
+    return to_float32(emb)[:, None, :], vae_encode(vae, vae_params, rgb * 2.0 - 1.0).mode()
 
 
 def _alphas(root: Path) -> Float[Array, "T"]:
