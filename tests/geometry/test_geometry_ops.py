@@ -2,12 +2,19 @@
 
 import igl
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
 
 from sculptjax import geometry as G
+
+# One compiled program per mesh and check: the operators run op by op otherwise, one tiny
+# program per primitive and shape.
+_dense_laplacian = jax.jit(lambda v, f: G.cotangent_laplacian(v, f).todense())
+_apply_laplacian = jax.jit(lambda v, f, x: G.laplacian_apply(G.cotangent_weights(v, f), f, x))
+_mass_and_area = jax.jit(lambda v, f, kind: (G.mass_matrix(v, f, kind), G.face_areas(v, f).sum()),
+                         static_argnums=2)
+_normals = jax.jit(lambda v, f: (G.face_normals(v, f), G.vertex_normals(v, f)))
 
 
 def _meshes():
@@ -26,11 +33,11 @@ def test_cotangent_laplacian_matches_igl(k):
     ours = G.cotangent_laplacian_scipy(v, f).toarray()
     np.testing.assert_allclose(ours, ref, atol=1e-10)
     with jax.enable_x64(True):
-        dense = np.asarray(G.cotangent_laplacian(jnp.asarray(v), jnp.asarray(f)).todense())
+        dense = np.asarray(_dense_laplacian(np.asarray(v, np.float64), np.asarray(f, np.int64)))
         np.testing.assert_allclose(dense, ref, atol=1e-10)
         x = np.random.default_rng(0).standard_normal((len(v), 3))
-        w = G.cotangent_weights(jnp.asarray(v), jnp.asarray(f))
-        np.testing.assert_allclose(np.asarray(G.laplacian_apply(w, jnp.asarray(f), jnp.asarray(x))), ref @ x, atol=1e-9)
+        lx = _apply_laplacian(np.asarray(v, np.float64), np.asarray(f, np.int64), x)
+        np.testing.assert_allclose(np.asarray(lx), ref @ x, atol=1e-9)
     # null space: constants
     np.testing.assert_allclose(ours @ np.ones(len(v)), 0.0, atol=1e-10)
 
@@ -42,16 +49,16 @@ def test_mass_matrix_matches_igl(k, kind, igl_kind):
     v, f = _meshes()[k]
     ref = igl.massmatrix(np.asarray(v, np.float64), np.asarray(f, np.int64), igl_kind).diagonal()
     with jax.enable_x64(True):
-        ours = np.asarray(G.mass_matrix(jnp.asarray(v), jnp.asarray(f), kind))
+        ours, area = _mass_and_area(np.asarray(v, np.float64), np.asarray(f, np.int64), kind)
+        ours = np.asarray(ours)
     np.testing.assert_allclose(ours, ref, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(ours.sum(), G.face_areas(jnp.asarray(v), jnp.asarray(f)).sum(), rtol=1e-5)
+    np.testing.assert_allclose(ours.sum(), float(area), rtol=1e-5)
 
 
 def test_normals_match_trimesh():
     v, f = _meshes()[1]
     tm = trimesh.Trimesh(v, f, process=False)
-    fn = np.asarray(G.face_normals(jnp.asarray(v, jnp.float32), jnp.asarray(f)))
-    vn = np.asarray(G.vertex_normals(jnp.asarray(v, jnp.float32), jnp.asarray(f)))
+    fn, vn = map(np.asarray, _normals(np.asarray(v, np.float32), np.asarray(f, np.int32)))
     np.testing.assert_allclose(fn, tm.face_normals, atol=1e-5)
     # trimesh weights vertex normals by angle by default, so compare with our own area weighting
     acc = np.zeros_like(v)
