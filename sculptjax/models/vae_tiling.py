@@ -3,6 +3,7 @@ tile, overlaps cross-faded, so memory is bounded by one tile's decoder activatio
 
 from __future__ import annotations
 
+import functools
 from typing import Optional
 
 import jax
@@ -61,6 +62,14 @@ def vae_tiled_decode(module: AutoencoderKL, params, z: Float[Array, "B h w c"], 
     limit = ts - extent
     rows = [[_decode_jit(module, params, z[:, i:i + tl, j:j + tl]) for j in range(0, z.shape[2], stride)]
             for i in range(0, z.shape[1], stride)]
+    return _assemble(rows, extent, limit)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _assemble(rows, extent: int, limit: int):
+    """Cross-fade the decoded tiles (rows of columns) and crop them into one image: one compiled
+    program for all the blends, which op by op would each compile several tiny ones."""
+    rows = [list(row) for row in rows]
     out_rows = []
     for i, row in enumerate(rows):
         pieces = []
