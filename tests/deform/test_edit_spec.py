@@ -104,6 +104,14 @@ def rotation_precompute():
     return render_precompute(Scene.create([_bar()], cams[0]), both, headroom=2.0)
 
 
+@jax.jit
+def _project_from_centre(cam, before, after):
+    """Pixel offsets of the vertices from the principal point, before and after the edit (one
+    compiled program: the projection op by op would compile a tiny one per primitive)."""
+    c = jnp.stack([cam.cx, cam.cy])
+    return cam.project(before)[0] - c, cam.project(after)[0] - c
+
+
 @pytest.mark.parametrize("frame,elevation", ROTATION_VIEWS)
 def test_42_degree_rotation_measured_on_the_render(frame, elevation, rotation_precompute):
     """About the camera's viewing axis (or world z seen from straight above) through the centroid,
@@ -126,10 +134,8 @@ def test_42_degree_rotation_measured_on_the_render(frame, elevation, rotation_pr
     err = ((a1 - a0 - 42.0 + 90.0) % 180.0) - 90.0  # an axis angle is defined modulo 180
     assert abs(err) < 0.5, (a0, a1)
     # projected landmarks: every vertex turns by exactly 42 degrees about the principal point
-    p0, _ = cam.project(mesh.vertices)
-    p1, _ = cam.project(res.objects[0].world_mesh().vertices)
-    c = jnp.array([cam.cx, cam.cy])
-    d0, d1 = np.asarray(p0 - c), np.asarray(p1 - c)
+    p0, p1 = _project_from_centre(cam, mesh.vertices, res.objects[0].world_mesh().vertices)
+    d0, d1 = np.asarray(p0), np.asarray(p1)
     far = np.linalg.norm(d0, axis=1) > 10
     ang = np.degrees(np.arctan2(-d1[far, 1], d1[far, 0]) - np.arctan2(-d0[far, 1], d0[far, 0]))
     np.testing.assert_allclose((ang + 180) % 360 - 180, 42.0, atol=1e-2)
