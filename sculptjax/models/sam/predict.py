@@ -109,9 +109,10 @@ def predict_masks(sam: Sam, emb: SamImageEmbedding, points=None, labels=None, bo
     the image, a box with x1 < x0 or y1 < y0, or no prompt at all.
     """
     points, labels, box = _check_prompts(points, labels, box, emb.size)
-    pts = None if points is None else jnp.asarray(scale_coordinates(points, emb.size, emb.resized))[None]
-    lab = None if labels is None else jnp.asarray(labels, jnp.int32)[None]
-    bx = None if box is None else jnp.asarray(scale_coordinates(box, emb.size, emb.resized))[None]
+    # batched on the host: indexing a device array would compile a program per prompt shape
+    pts = None if points is None else jnp.asarray(scale_coordinates(points, emb.size, emb.resized)[None])
+    lab = None if labels is None else jnp.asarray(np.asarray(labels, np.int32)[None])
+    bx = None if box is None else jnp.asarray(scale_coordinates(box, emb.size, emb.resized)[None])
     mask = None
     if mask_input is not None:
         m = 4 * sam.module.cfg.prompt.embedding_size
@@ -120,4 +121,10 @@ def predict_masks(sam: Sam, emb: SamImageEmbedding, points=None, labels=None, bo
             raise InputError(f"mask_input must be ({m}, {m}) low-resolution logits, got shape {mask.shape}")
         mask = mask[None]
     low, iou = _decode(sam.module, sam.params, emb.embedding, pts, lab, bx, mask, multimask)
-    return postprocess_masks(low[0], emb.size, emb.resized, sam.processor), iou[0]
+    return _postprocess(low, iou, tuple(emb.size), tuple(emb.resized), sam.processor)
+
+
+@functools.partial(jax.jit, static_argnames=("size", "resized", "proc"))
+def _postprocess(low, iou, size, resized, proc):
+    # one compiled program per photo size: the resizes op by op would compile several each
+    return postprocess_masks(low[0], size, resized, proc), iou[0]
