@@ -66,6 +66,16 @@ def assert_programs_agree(got, want) -> None:
         np.testing.assert_allclose(got, want, rtol=4 * eps, atol=8 * eps * scale)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def one_torch_thread():
+    """torch on one intra-op thread for the whole run: its references are tiny networks whose ops
+    gain nothing from more threads, and with one pytest worker per core its waiting threads spin,
+    so the same forward pass costs several times the CPU."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 @pytest.fixture
 def key():
     """A fixed PRNG key: tests are deterministic."""

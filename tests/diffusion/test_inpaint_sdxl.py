@@ -11,7 +11,6 @@ import tiny_sdxl as TS
 from sculptjax.diffusion import SDXLInpaintConfig, inpaint_background, inpaint_start, sdxl_inpaint
 from sculptjax.errors import InputError, WeightsError
 from sculptjax.models.pipeline import load_pipeline
-from tests.torch_threads import one_torch_thread  # noqa: F401  (autouse: the torch reference pipeline on one thread)
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 

@@ -15,7 +15,6 @@ from sculptjax.diffusion.sampling import ddim_sample
 from sculptjax.errors import InputError
 from sculptjax.models.injection import InjectionPlan
 from tests.models.fast_compile import jit as cheap_jit
-from tests.torch_threads import one_torch_thread  # noqa: F401  (autouse: the torch references on one thread)
 import pnp_standin as S
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)

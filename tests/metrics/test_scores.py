@@ -15,16 +15,6 @@ from sculptjax.metrics.preprocess import IMAGENET_MEAN, IMAGENET_STD
 SCORES = {"dino": dino_score, "clip": clip_i_score, "midas": d_rmse}
 
 
-@pytest.fixture(autouse=True)
-def _torch_on_one_thread():
-    """Run the torch references on one thread: the tests' workers already use every core, and
-    torch's extra threads only add spinning CPU time to such tiny models."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _images(rng, n, sizes=((40, 56), (33, 33), (64, 48))):
     return [rng.integers(0, 256, sizes[i % len(sizes)] + (3,), dtype=np.uint8) for i in range(n)]
 

@@ -12,7 +12,6 @@ from sculptjax.errors import InputError
 from sculptjax.models.load_unet import load_controlnet, load_unet
 from test_unet_common import SDXL_SMALL, nchw, nhwc, perturb_, rel_err, sdxl_inputs, torch_added
 from tests.models.fast_compile import jit
-from tests.torch_threads import one_torch_thread  # noqa: F401  (autouse: the torch references on one thread)
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 

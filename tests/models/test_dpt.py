@@ -11,15 +11,6 @@ from tests.metrics.helpers import dpt_folder, rel_err, vit_folder
 from tests.models.fast_compile import jit
 
 
-@pytest.fixture(autouse=True)
-def _torch_on_one_thread():
-    """Run the torch references on one thread: the tests' workers already use every core, and
-    torch's extra threads only add spinning CPU time to such tiny models."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 CONFIGS = {
     "large-like": dict(),
     "hybrid": dict(hybrid=True),

@@ -14,7 +14,6 @@ from sculptjax.errors import ConfigError, MissingWeightsError
 from sculptjax.models.pipeline import (encode_prompt_sdxl, load_pipeline, sdxl_conditioning, sdxl_time_ids,
                                        unet_eps_fn)
 from tests.models.fast_compile import jit
-from tests.torch_threads import one_torch_thread  # noqa: F401  (autouse: the torch references on one thread)
 
 pytestmark = pytest.mark.heavy  # collected first (tests/conftest.py)
 

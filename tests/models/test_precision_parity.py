@@ -29,7 +29,6 @@ if __name__ == "__main__":  # run as a script: the repository root first on the 
 from tests.diffusion import tiny_sdxl as TS  # noqa: E402
 from tests.models.fast_compile import jit  # noqa: E402
 from tests.models.sam_folder import tiny_sam_folder  # noqa: E402
-from tests.torch_threads import one_torch_thread  # noqa: E402, F401  (autouse: the torch references on one thread)
 
 RATIO = 1.5
 DTYPES = {"bf16": (jnp.bfloat16, torch.bfloat16), "fp16": (jnp.float16, torch.float16)}

@@ -15,7 +15,6 @@ from sculptjax.models.sam.processing import scale_coordinates
 from tests.metrics.helpers import rel_err
 from tests.models.fast_compile import jit
 from tests.models.sam_folder import tiny_sam_folder
-from tests.torch_threads import one_torch_thread  # noqa: F401  (autouse: the torch references on one thread)
 
 H, W = 120, 100  # the photo: shrunk to 64 x 53 and padded to 64 x 64 for the tiny model
 

@@ -13,7 +13,6 @@ from sculptjax.errors import ConfigError, MissingWeightsError, WeightsError
 from sculptjax.models.load_unet import load_unet
 from test_unet_common import SD1_TINY, SDXL_SMALL, nchw, nhwc, perturb_, rel_err, sdxl_inputs, torch_added
 from tests.models.fast_compile import jit
-from tests.torch_threads import one_torch_thread  # noqa: F401  (autouse: the torch references on one thread)
 
 CASES = {
     "sd1": (SD1_TINY, 2, 8, 8),

@@ -15,16 +15,6 @@ from sculptjax.models.vae_tiling import vae_tiled_decode
 from tests.models.fast_compile import jit
 
 
-@pytest.fixture(autouse=True)
-def _torch_on_one_thread():
-    """Run the torch references on one thread: the tests' workers already use every core, and
-    torch's extra threads only add spinning CPU time to such tiny models."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _rel(a, b):
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
