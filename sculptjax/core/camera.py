@@ -28,7 +28,7 @@ from sculptjax.errors import InputError
 
 __all__ = ["Camera", "look_at", "sample_spherical_cameras", "spherical_position"]
 
-_GL_TO_CV = jnp.diag(jnp.array([1.0, -1.0, -1.0]))
+_GL_TO_CV = np.diag(np.array([1.0, -1.0, -1.0], np.float32))  # numpy: importing compiles nothing
 
 
 def spherical_position(elevation_deg, azimuth_deg, distance) -> Float[Array, "... 3"]:
