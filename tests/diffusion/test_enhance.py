@@ -1,5 +1,6 @@
 """The composed enhancement stage: view rule, ablation switches, end to end on tiny components
-(UNet, depth ControlNet, VAE, refiner built with diffusers) with blend-in exactness, and the CLI."""
+(UNet, depth ControlNet, VAE, refiner built with diffusers) with blend-in exactness, bf16 against
+fp32, and the CLI."""
 
 import dataclasses
 import functools
@@ -138,6 +139,87 @@ def test_enhance_end_to_end_blend_in_is_exact(enhanced):
     far = np.ones((H, W), bool)
     far[19:45, 15:49] = False
     np.testing.assert_array_equal(out.background[far], photo[far])
+
+
+def _in_dtype(component, dtype):
+    """The component computing in ``dtype``, its floating parameters rounded to it on the host (what
+    the loaders give for that precision): cast by JAX, every distinct leaf shape would compile a
+    conversion program of its own."""
+    from sculptjax.models.pipeline import Component
+
+    def leaf(a):
+        a = np.asarray(a)
+        return jax.device_put(a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a)
+
+    return Component(component.module.clone(dtype=dtype), jax.tree_util.tree_map(leaf, component.params))
+
+
+def _perturbed(models, seed, u):
+    """(base, refiner, controlnet) with every floating parameter multiplied by 1 + d, d ~ U[-u, u]
+    (float32), drawn on the host: drawn by JAX, every distinct leaf shape compiles programs of its
+    own, more compile time than the perturbed runs take."""
+    from sculptjax.models.pipeline import Component
+
+    rng = np.random.default_rng(seed)
+
+    def jitter(c):
+        def leaf(a):
+            a = np.asarray(a)
+            return jax.device_put(a * (1.0 + rng.uniform(-u, u, a.shape)).astype(a.dtype))
+
+        return Component(c.module, jax.tree_util.tree_map(leaf, c.params))
+
+    base, refiner, cn = models
+    return base._replace(unet=jitter(base.unet), vae=jitter(base.vae)), refiner._replace(unet=jitter(refiner.unet)), \
+        jitter(cn)
+
+
+def _rel_l2(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+def test_bf16_enhancement_within_twice_the_bf16_weight_noise_spread(enhanced):
+    """The whole tiny enhancement (depth-ControlNet DDIM inversion, PnP sampling with injection,
+    blend-in, the refiner handoff, ``CFG``'s 10 steps) in bf16 against the fp32 one: the bf16 models
+    are the fp32 ones with their parameters rounded to bf16 and ``dtype=bfloat16``.
+
+    The bound on the decoded image, relative L2 against the fp32 image. A bf16 run is the fp32 run
+    with two kinds of relative perturbations of at most bf16's unit roundoff u = 2^-8: every weight
+    rounded, and every network op's output rounded (the float32 parts of the policy, the latents,
+    scheduler, CFG and blend-in, add none). How far such perturbations move the decoded image
+    depends on the trajectory (the inversion, the CFG amplification, the refiner), so the test
+    measures it: the spread S is the largest relative L2 distance to the fp32 image of fp32 runs
+    whose weights are multiplied by 1 + d, d uniform in [-u, u] (two draws). To first order the
+    image error is linear in the perturbations, and the activations' roundings are perturbations
+    of the same relative size at the outputs of the same layers, so the bf16 error is at most the
+    weights' share plus the activations' share: ``err <= 2 S``. Too loose a network (a bf16 op that
+    loses more than bf16's digits, a float32 island left in bf16) breaks it; so would a trajectory
+    that amplifies errors differently from weight noise, which is what the factor 2 leaves room
+    for. The fp32 runs are the module's one compiled program: the perturbed weights are its
+    parameters."""
+    from sculptjax.pipeline.enhance_images import enhance_photo
+
+    fn, kw = enhanced["fn"], enhanced["kw"]
+    m32 = (enhanced["base"], enhanced["refiner"], enhanced["controlnet"])
+
+    def run(models, enhance_fn=None):
+        base, refiner, cn = models
+        return enhance_photo(base, cfg=CFG, enhance_fn=enhance_fn, **dict(kw, refiner=refiner, controlnet=cn)).image
+
+    img32 = run(m32, fn)
+    u = 2.0 ** -8  # bf16's unit roundoff: 8 significant bits
+    spread = max(_rel_l2(run(_perturbed(m32, seed, u), fn), img32) for seed in (1, 2))
+    bf16 = jnp.bfloat16
+    base, refiner, cn = m32
+    m16 = (base._replace(unet=_in_dtype(base.unet, bf16), vae=_in_dtype(base.vae, bf16)),
+           refiner._replace(unet=_in_dtype(refiner.unet, bf16)), _in_dtype(cn, bf16))
+    img16 = run(m16)
+    err = _rel_l2(img16, img32)
+    assert img16.dtype == np.float32 and np.isfinite(img16).all()
+    assert 1e-4 < spread < 0.5  # the weight noise moves the image, and not beyond recognition
+    assert err > 1e-4  # the bf16 run is not the fp32 run
+    assert err <= 2 * spread, f"bf16 image error {err:.3e} > 2 x spread {spread:.3e}"
 
 
 def test_enhance_input_errors(rng):
