@@ -1,5 +1,12 @@
-"""fit_camera: a render of a known camera is recovered from its silhouette alone (angles within
-0.5 degrees, distance within 1 %), the best start wins, and bad inputs are refused."""
+"""fit_camera: a render of a known camera is recovered from its silhouette alone, the best start
+wins, and bad inputs are refused.
+
+The fits run at two sizes of one 96 px mask (``FITS``): ``96px`` (slow, `make test-slow`) fits at
+the mask's size for 150 steps and recovers the angles within 0.5 degrees, the distance and image
+scale within 1 % and the principal point within 0.5 px; ``64px`` (`make test`) runs the same fit at
+64 px (the mask resized to it) for 100 steps and recovers the angles within 1 degree, distance and
+image scale within 0.5 % and the principal point within 0.4 px: bounds a fit that does not move
+from its start (5 and 8 degrees, 7 % off) fails."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -13,12 +20,19 @@ from sculptjax.core import Scene
 from sculptjax.raster.fit_camera import _fit_starts
 
 SIZE = 96
-STEPS = 150
 TRUE = CameraParams(*map(jnp.float32, (15.0, 30.0, 3.0, 30.0, SIZE / 2 + 2.0, SIZE / 2 - 1.5)))
 # A start off in every number: 5 deg, -8 deg, +7 % distance, +2 deg field of view, 2 px.
 INIT = CameraParams(*map(jnp.float32, (20.0, 22.0, 3.2, 32.0, SIZE / 2, SIZE / 2)))
 OFFSETS = ((0.0, 0.0), (0.0, -15.0), (0.0, 15.0))
 KNOWN_FOVY = ("elevation", "azimuth", "distance", "principal")
+# Per fit: its size and steps, and the bounds on angles (deg), distance and image scale (ratio)
+# and principal point (mask px). 64 px is about half a 96 px fit's cost at 100 steps; fitted at
+# 64 px, a 64 px mask leaves elevation 2 degrees off (too coarse a silhouette), the 96 px mask
+# resized to 64 px pins it to about 0.6 degrees.
+FITS = {
+    "96px": dict(size=96, steps=150, angle=0.5, scale=0.01, px=0.5),
+    "64px": dict(size=64, steps=100, angle=1.0, scale=0.005, px=0.4),
+}
 
 
 def asymmetric_mesh() -> Mesh:
@@ -33,30 +47,33 @@ def asymmetric_mesh() -> Mesh:
     return Mesh.create(m.vertices, m.faces)
 
 
-@pytest.fixture(scope="module")
-def problem():
+@pytest.fixture(scope="module", params=[pytest.param("96px", marks=pytest.mark.slow), "64px"])
+def problem(request):
     """The mask of a render of TRUE; a fit with the field of view known (the pipeline's case:
     the reference camera's), and one with it free too, run with the first fit's plan (one
-    compiled fit for both: ``free`` is an argument of the program, not part of it)."""
+    compiled fit for both: ``free`` is an argument of the program, not part of it); the fits'
+    entry of FITS."""
+    case = FITS[request.param]
+    steps, size = case["steps"], case["size"]
     mesh = asymmetric_mesh()
     cam = params_camera(TRUE, width=SIZE, height=SIZE)
     scene = Scene.create([mesh], cam)
     mask = np.asarray(render(scene, precomputed=render_precompute(scene), outputs=("mask",)).mask)
-    known = fit_camera(mesh, mask, INIT._replace(fovy=TRUE.fovy), steps=STEPS, offsets=OFFSETS, size=SIZE,
+    known = fit_camera(mesh, mask, INIT._replace(fovy=TRUE.fovy), steps=steps, offsets=OFFSETS, size=size,
                        fit=KNOWN_FOVY)
     compiled = _fit_starts._cache_size()
-    free = fit_camera(mesh, mask, INIT, steps=STEPS, offsets=OFFSETS, size=SIZE, plan=known.plan)
-    return mesh, mask, known, free, _fit_starts._cache_size() - compiled
+    free = fit_camera(mesh, mask, INIT, steps=steps, offsets=OFFSETS, size=size, plan=known.plan)
+    return mesh, mask, known, free, _fit_starts._cache_size() - compiled, case
 
 
 def test_recovers_the_camera_of_a_render(problem):
-    _, mask, fit, _, _ = problem
-    p = fit.params
+    _, mask, fit, _, _, case = problem
+    p, angle, px = fit.params, case["angle"], case["px"]
     assert 0.05 < mask.mean() < 0.5  # the object is in view and not filling it
-    assert abs(float(p.elevation - TRUE.elevation)) < 0.5
-    assert abs(float(p.azimuth - TRUE.azimuth)) < 0.5
-    assert abs(float(p.distance / TRUE.distance) - 1.0) < 0.01
-    assert abs(float(p.cx - TRUE.cx)) < 0.5 and abs(float(p.cy - TRUE.cy)) < 0.5
+    assert abs(float(p.elevation - TRUE.elevation)) < angle
+    assert abs(float(p.azimuth - TRUE.azimuth)) < angle
+    assert abs(float(p.distance / TRUE.distance) - 1.0) < case["scale"]
+    assert abs(float(p.cx - TRUE.cx)) < px and abs(float(p.cy - TRUE.cy)) < px
     assert float(p.fovy) == pytest.approx(float(TRUE.fovy), abs=1e-4)  # not fitted: kept
     # the start was off by more than the tolerances
     assert abs(float(INIT.azimuth - TRUE.azimuth)) > 5 and abs(float(INIT.distance / TRUE.distance) - 1) > 0.05
@@ -65,21 +82,21 @@ def test_recovers_the_camera_of_a_render(problem):
 def test_free_field_of_view_recovers_angles_and_image_scale(problem):
     """Distance and field of view trade against each other (only perspective tells them apart);
     the angles, the principal point and the image scale f / d are what a silhouette pins down."""
-    _, _, _, fit, _ = problem
-    p = fit.params
-    assert abs(float(p.elevation - TRUE.elevation)) < 0.5
-    assert abs(float(p.azimuth - TRUE.azimuth)) < 0.5
+    _, _, _, fit, _, case = problem
+    p, angle, px = fit.params, case["angle"], case["px"]
+    assert abs(float(p.elevation - TRUE.elevation)) < angle
+    assert abs(float(p.azimuth - TRUE.azimuth)) < angle
     focal = lambda q: 1.0 / (float(q.distance) * np.tan(np.deg2rad(float(q.fovy)) / 2))
-    assert abs(focal(p) / focal(TRUE) - 1.0) < 0.01
+    assert abs(focal(p) / focal(TRUE) - 1.0) < case["scale"]
     assert abs(focal(INIT) / focal(TRUE) - 1.0) > 0.1
-    assert abs(float(p.cx - TRUE.cx)) < 0.5 and abs(float(p.cy - TRUE.cy)) < 0.5
+    assert abs(float(p.cx - TRUE.cx)) < px and abs(float(p.cy - TRUE.cy)) < px
 
 
 def test_best_start_and_returned_camera_agree(problem):
-    _, _, fit, free, recompiled = problem
+    _, _, fit, free, recompiled, case = problem
     losses = np.asarray(fit.start_losses)
     assert fit.best == int(np.argmin(losses)) and float(fit.loss) == losses.min()
-    assert fit.history.shape == (len(OFFSETS), STEPS)
+    assert fit.history.shape == (len(OFFSETS), case["steps"])
     assert float(fit.history[fit.best, -1]) < 0.1 * float(fit.history[fit.best, 0])
     np.testing.assert_allclose(np.asarray(fit.starts)[:, 1] - float(INIT.azimuth), [0.0, -15.0, 15.0], atol=1e-5)
     again = params_camera(fit.params, width=SIZE, height=SIZE)
