@@ -40,6 +40,7 @@ CONFIGS = {
     "r96_official_s4": ("render", dict(res=96, sub=4, shading="official")),
     "r64_cull_official": ("render", dict(res=64, shading="official", cull_backfaces=True)),
     "grad64_official_aa": ("grad", dict(res=64, shading="official")),
+    "grad64_official_noaa": ("grad", dict(res=64, shading="official", antialias=False)),
     "ras64": ("rasterize", dict(res=64)),
     "ras96_b3": ("rasterize", dict(res=96, batch=3)),
     "ras64_cull_db": ("rasterize", dict(res=64, cull_backfaces=True, derivatives=True)),

@@ -2,7 +2,8 @@
 
 Each test (setup, call and teardown together) gets one JSON line: its wall and CPU seconds
 (user + sys of the pytest process, and of the subprocesses it waited for), the number of XLA
-backend compilations and their seconds, and the compilations over one second by function name.
+backend compilations and their seconds, the seconds spent tracing to jaxprs and lowering them to
+StableHLO, and the compilations over one second by function name.
 Under pytest-xdist each worker writes ``FILE.<worker id>``. ``python -m tests.compile_profile
 FILE...`` sums the lines per module, slowest first, and lists the slowest tests: the CPU seconds
 divided by the worker count estimate the suite's wall time on an otherwise idle machine."""
@@ -17,6 +18,8 @@ from collections import defaultdict
 import pytest
 
 COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+TRACE_EVENT = "/jax/core/compile/jaxpr_trace_duration"
+LOWER_EVENT = "/jax/core/compile/jaxpr_to_mlir_module_duration"
 
 
 def _cpu_seconds() -> tuple[float, float]:
@@ -31,11 +34,14 @@ class CompileProfile:
     def __init__(self, path: str):
         self.path = path
         self.compiles: list[tuple[str, float]] = []
+        self.staging = {TRACE_EVENT: 0.0, LOWER_EVENT: 0.0}
         self.out = None
 
     def _listen(self, event: str, duration: float, **kwargs) -> None:
         if event == COMPILE_EVENT:
             self.compiles.append((str(kwargs.get("fun_name", "?")), float(duration)))
+        elif event in self.staging:
+            self.staging[event] += float(duration)
 
     def pytest_configure(self, config):
         import jax.monitoring
@@ -52,6 +58,7 @@ class CompileProfile:
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(self, item, nextitem):
         self.compiles = []
+        self.staging = dict.fromkeys(self.staging, 0.0)
         wall, (own, children) = time.perf_counter(), _cpu_seconds()
         yield
         own_after, children_after = _cpu_seconds()
@@ -63,6 +70,8 @@ class CompileProfile:
             "child_cpu": children_after - children,
             "compiles": len(self.compiles),
             "compile_s": sum(seconds for _, seconds in self.compiles),
+            "trace_s": self.staging[TRACE_EVENT],
+            "lower_s": self.staging[LOWER_EVENT],
             "big": sorted(((n, round(s, 2)) for n, s in self.compiles if s > 1.0), key=lambda x: -x[1]),
         }
         self.out.write(json.dumps(record) + "\n")
