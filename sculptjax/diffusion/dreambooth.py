@@ -8,6 +8,8 @@ Notation (DreamBooth eq. 1-2, DDPM epsilon-prediction loss):
     L(phi)    = || eps_{theta + LoRA(phi)}(z_t, t, c_inst) - n ||^2
                 + lambda_prior || eps(z^cls_t, t, c_cls) - n' ||^2    (prior preservation, optional)
 
+With prior preservation the two terms are a ``lax.scan`` of one UNet pass over (instance, class),
+so the program holds one copy of the UNet's forward and backward (its compile about halves).
 Only the LoRA tree phi is trained (optax AdamW), the UNet params theta stay frozen. An optimizer
 step averages the gradients of ``grad_accumulation`` micro-batches of one image each; those are
 data-parallel over the devices of ``devices`` (``sculptjax.sharding``: each device runs its share
@@ -106,6 +108,12 @@ def train_dreambooth(module, params, instance_latent: Float[Array, "h w C"], ins
         raise InputError(f"train_dreambooth: instance latent must be (h, w, C), got {instance_latent.shape}")
     if (class_latents is None) != (class_cond is None):
         raise InputError("train_dreambooth: prior preservation needs both class_latents and class_cond")
+    if class_cond is not None and _shapes(class_cond) != _shapes(instance_cond):
+        raise InputError(f"train_dreambooth: class_cond must have the keys and shapes of instance_cond "
+                         f"(both prompts encoded alike): {_shapes(class_cond)} vs {_shapes(instance_cond)}")
+    if class_latents is not None and class_latents.shape[1:] != instance_latent.shape:
+        raise InputError(f"train_dreambooth: class latents {class_latents.shape} must be (K,) + the instance "
+                         f"latent's shape {instance_latent.shape}")
     dt = resolve_precision(cfg.precision).compute_dtype
     mod = module.clone(dtype=dt, remat=cfg.remat)
     frozen = cast_floating(params, dt)
@@ -121,15 +129,22 @@ def train_dreambooth(module, params, instance_latent: Float[Array, "h w C"], ins
         z_inst = data["z"][None].astype(jnp.float32)
         k1, k2, k3, k4, k5 = jax.random.split(k, 5)
         t = jax.random.randint(k1, (1,), 0, T)
-        loss = denoising_loss(mod, data["frozen"], lr, z_inst, data["cond"], t, jax.random.normal(k2, z_inst.shape),
-                              data["ac"])
-        if class_latents is not None:
-            j = jax.random.randint(k3, (), 0, data["cls"].shape[0])
-            zc = lax.dynamic_index_in_dim(data["cls"], j, keepdims=True).astype(jnp.float32)
-            tc = jax.random.randint(k4, (1,), 0, T)
-            loss = loss + lam * denoising_loss(mod, data["frozen"], lr, zc, data["cls_cond"], tc,
-                                               jax.random.normal(k5, zc.shape), data["ac"])
-        return loss
+        noise = jax.random.normal(k2, z_inst.shape)
+        if class_latents is None:
+            return denoising_loss(mod, data["frozen"], lr, z_inst, data["cond"], t, noise, data["ac"])
+        j = jax.random.randint(k3, (), 0, data["cls"].shape[0])
+        zc = lax.dynamic_index_in_dim(data["cls"], j, keepdims=True).astype(jnp.float32)
+        tc = jax.random.randint(k4, (1,), 0, T)
+        # one UNet pass scanned over (instance, class): one copy of its forward and backward in the
+        # program instead of two
+        passes = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b]), (z_inst, data["cond"], t, noise),
+                                        (zc, data["cls_cond"], tc, jax.random.normal(k5, zc.shape)))
+
+        def one_pass(total, inputs):
+            (z, c, tt, n), weight = inputs
+            return total + weight * denoising_loss(mod, data["frozen"], lr, z, c, tt, n, data["ac"]), None
+
+        return lax.scan(one_pass, jnp.float32(0.0), (passes, jnp.stack([jnp.float32(1.0), lam])))[0]
 
     grads_fn = _data_parallel_grads(loss_fn, make_mesh(devices), cfg.grad_accumulation, loss_scale)
     data = {"frozen": frozen, "z": instance_latent, "cond": instance_cond, "ac": alphas_cumprod,
@@ -146,6 +161,10 @@ def train_dreambooth(module, params, instance_latent: Float[Array, "h w C"], ins
     keys = keys.reshape((cfg.steps, cfg.grad_accumulation) + keys.shape[1:])
     (weights, _), losses = lax.scan(step, (lora.weights, opt.init(lora.weights)), keys)
     return DreamBoothResult(LoRA(weights, lora.scales), losses)
+
+
+def _shapes(tree) -> dict:
+    return {jax.tree_util.keystr(p): tuple(jnp.shape(a)) for p, a in jax.tree_util.tree_leaves_with_path(tree)}
 
 
 def _data_parallel_grads(loss_fn, mesh, n_micro: int, loss_scale: float = 1.0):

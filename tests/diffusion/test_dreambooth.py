@@ -134,3 +134,11 @@ def test_dreambooth_errors():
     with pytest.raises(InputError, match="both"):
         train_dreambooth(module, params, jnp.zeros((8, 8, 4)), {}, jnp.ones((10,)), DreamBoothConfig(steps=1),
                          jax.random.PRNGKey(0), class_latents=jnp.zeros((1, 8, 8, 4)))
+    # the class prompt's conditioning and images must have the instance's shapes (one scanned pass)
+    cond, _ = _cond(np.random.default_rng(0))
+    longer = dict(cond, encoder_hidden_states=jnp.zeros((1, 7, cond["encoder_hidden_states"].shape[-1])))
+    for latents, ccond, want in ((jnp.zeros((1, 8, 8, 4)), longer, "keys and shapes of instance_cond"),
+                                 (jnp.zeros((1, 4, 4, 4)), cond, r"\(K,\) \+ the instance")):
+        with pytest.raises(InputError, match=want):
+            train_dreambooth(module, params, jnp.zeros((8, 8, 4)), cond, jnp.ones((10,)), DreamBoothConfig(steps=1),
+                             jax.random.PRNGKey(0), class_latents=latents, class_cond=ccond)
