@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Callable, Dict, Tuple
+from typing import Callable, Dict, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -86,39 +86,47 @@ def _blob_bias(points, cfg: FieldConfig):
     return jnp.float32(cfg.blob_scale) * (1.0 - r / jnp.float32(cfg.blob_std))
 
 
-def field_apply(params: Params, points: Float[Array, "N 3"], cfg: FieldConfig
-                ) -> Tuple[Float[Array, "N"], Float[Array, "N 3"]]:
-    """Density sigma >= 0 (N,) and albedo in (0, 1) (N, 3) at world points (N, 3).
-
-    Points outside the cube [-radius, radius]^3 get density 0 (the field's bound).
-    """
+def _density(params: Params, points: Float[Array, "N 3"], cfg: FieldConfig
+             ) -> Tuple[Float[Array, "N"], Float[Array, "N LF"]]:
+    """sigma (N,), 0 outside the bound, and the hash encoding of the points (N, L·F)."""
     r = jnp.float32(cfg.radius)
     x01 = (points + r) / (2.0 * r)
     enc = hash_encode(params["table"], x01, cfg.encoding)
     raw = _mlp(params["density"], enc)[:, 0]
     sigma = jax.nn.softplus(raw + _blob_bias(points, cfg))
     inside = jnp.all(jnp.abs(points) <= r, axis=-1)
-    sigma = jnp.where(inside, sigma, 0.0)
-    albedo = jax.nn.sigmoid(_mlp(params["albedo"], enc))
-    return sigma, albedo
+    return jnp.where(inside, sigma, 0.0), enc
 
 
-def field_with_normals(params: Params, points: Float[Array, "N 3"], cfg: FieldConfig
-                       ) -> Tuple[Float[Array, "N"], Float[Array, "N 3"], Float[Array, "N 3"]]:
-    """Density (N,), albedo (N, 3) and unit analytic normals -∇sigma/|∇sigma| (N, 3).
+def _albedo(params: Params, enc: Float[Array, "N LF"]) -> Float[Array, "N 3"]:
+    return jax.nn.sigmoid(_mlp(params["albedo"], enc))
+
+
+def field_apply(params: Params, points: Float[Array, "N 3"], cfg: FieldConfig
+                ) -> Tuple[Float[Array, "N"], Float[Array, "N 3"]]:
+    """Density sigma >= 0 (N,) and albedo in (0, 1) (N, 3) at world points (N, 3).
+
+    Points outside the cube [-radius, radius]^3 get density 0 (the field's bound).
+    """
+    sigma, enc = _density(params, points, cfg)
+    return sigma, _albedo(params, enc)
+
+
+def field_with_normals(params: Params, points: Float[Array, "N 3"], cfg: FieldConfig,
+                       n_albedo: Optional[int] = None
+                       ) -> Tuple[Float[Array, "N"], Float[Array, "A 3"], Float[Array, "N 3"]]:
+    """Density (N,), albedo (A, 3) and unit analytic normals -∇sigma/|∇sigma| (N, 3).
 
     The normals are differentiable w.r.t. the parameters (second-order autodiff through the
-    hash grid), so normal regularisers train the field.
+    hash grid), so normal regularisers train the field. ``n_albedo``: the albedo of the first A
+    points only (default all N), when the others are there for their normals.
     """
-    def dens(p):
-        s, a = field_apply(params, p, cfg)
-        return s, a
-
-    (sigma, albedo), vjp = jax.vjp(dens, points)
-    (grad,) = vjp((jnp.ones_like(sigma), jnp.zeros_like(albedo)))
+    # the encoding as an auxiliary output: only sigma is differentiated w.r.t. the points
+    sigma, vjp, enc = jax.vjp(lambda p: _density(params, p, cfg), points, has_aux=True)
+    (grad,) = vjp(jnp.ones_like(sigma))
     n = -grad
     n = n / jnp.sqrt(jnp.sum(n * n, axis=-1, keepdims=True) + 1e-20)
-    return sigma, albedo, n
+    return sigma, _albedo(params, enc if n_albedo is None else enc[:n_albedo]), n
 
 
 def make_field_fn(cfg: FieldConfig) -> Callable:

@@ -96,14 +96,21 @@ def render_rays(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Ar
         edges = jnp.sort(jnp.concatenate([edges, fine[:, 1:]], axis=-1), axis=-1)
     mid = 0.5 * (edges[:, 1:] + edges[:, :-1])
     pts = origins[:, None] + mid[..., None] * dirs[:, None]
-    sigma, albedo, normals = _eval(params, fcfg, pts, rcfg.normals)
+    if rcfg.normals:
+        # the samples and their perturbed copies (3D smoothness) in one pass through the field
+        eps = jax.random.normal(k3, pts.shape, jnp.float32) * jnp.float32(rcfg.normal_perturb)
+        flat = pts.reshape(-1, 3)
+        s, albedo, n = field_with_normals(params, jnp.concatenate([flat, flat + eps.reshape(-1, 3)]), fcfg,
+                                          n_albedo=flat.shape[0])
+        sigma, albedo = s[:flat.shape[0]].reshape(pts.shape[:2]), albedo.reshape(pts.shape)
+        normals, n2 = n[:flat.shape[0]].reshape(pts.shape), n[flat.shape[0]:].reshape(pts.shape)
+    else:
+        sigma, albedo, _ = _eval(params, fcfg, pts, False)
     sigma = jnp.where(hit[:, None], sigma, 0.0)
     out = composite(sigma, albedo, edges, background)
     if rcfg.normals:
         out["normal"] = jnp.sum(out["weights"][..., None] * normals, axis=1)
         out["sample_normals"] = normals
-        eps = jax.random.normal(k3, pts.shape, jnp.float32) * jnp.float32(rcfg.normal_perturb)
-        _, _, n2 = _eval(params, fcfg, pts + eps, True)
         out["normal_perturb_delta"] = jnp.sum(jnp.abs(normals - n2), axis=-1)
     return out
 
