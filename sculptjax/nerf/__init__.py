@@ -17,8 +17,8 @@ from sculptjax.nerf.sds import (SDSConfig, ViewBatch, ddpm_alphas_cumprod, make_
                                 sds_loss, sds_weight, timestep_range)
 from sculptjax.nerf.train import (GuidedStepCache, TrainState, check_finite, make_guided_step, phases,
                                   restore_checkpoint, save_checkpoint, train_guided)
-from sculptjax.nerf.volume_render import (RenderConfig, camera_rays, composite, render_image, render_rays,
-                                          render_rays_chunked)
+from sculptjax.nerf.volume_render import (RenderConfig, camera_rays, composite, render_image, render_ray_sets,
+                                          render_rays, render_rays_chunked)
 from sculptjax.nerf.zero123 import Zero123Guidance, check_zero123_folder, load_zero123_guidance, relative_pose
 
 __all__ = [
@@ -35,6 +35,6 @@ __all__ = [
     "sds_weight", "timestep_range",
     "GuidedStepCache", "TrainState", "check_finite", "make_guided_step", "phases", "restore_checkpoint",
     "save_checkpoint", "train_guided",
-    "RenderConfig", "camera_rays", "composite", "render_image", "render_rays", "render_rays_chunked",
+    "RenderConfig", "camera_rays", "composite", "render_image", "render_ray_sets", "render_rays", "render_rays_chunked",
     "Zero123Guidance", "check_zero123_folder", "load_zero123_guidance", "relative_pose",
 ]

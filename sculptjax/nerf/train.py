@@ -37,7 +37,7 @@ from sculptjax.nerf.field import FieldConfig, init_field
 from sculptjax.nerf.losses import (LossWeights, mask_loss, normal_smooth_2d_loss, normal_smooth_3d_loss,
                                    opaque_loss, orientation_loss, rgb_loss, sparsity_loss, weighted_total)
 from sculptjax.nerf.sds import ViewBatch
-from sculptjax.nerf.volume_render import camera_rays, render_rays_chunked
+from sculptjax.nerf.volume_render import camera_rays, render_ray_sets
 from sculptjax.sharding import DeviceSpec, make_mesh, replicate, replicated
 
 __all__ = ["TrainState", "make_optimizer", "optimizer_update", "init_train_state", "save_checkpoint", "restore_checkpoint",
@@ -158,19 +158,6 @@ def phase_at(step: int, ph: Sequence[Phase]) -> Phase:
 
 
 # ------------------------------------------------------------------ the step
-def _render_views(params, fcfg, rcfg, cameras: Camera, key, bg, mesh=None):
-    """Render B cameras (a batched Camera) fully: dict of (B, H·W, ...) arrays and ray dirs.
-
-    The rays of all views go through one chunked, rematerialised render (``render_rays_chunked``).
-    """
-    o, d = jax.vmap(camera_rays)(cameras)                       # (B, H·W, 3) each
-    b, n = o.shape[:2]
-    out = render_rays_chunked(params, fcfg, rcfg, o.reshape(-1, 3), d.reshape(-1, 3), key, bg, mesh=mesh)
-    out = {k: v.reshape((b, n) + v.shape[1:]) for k, v in out.items()}
-    out["dirs"] = d
-    return out
-
-
 def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer, devices: DeviceSpec = None) -> Callable:
     """``step(state, ref, guidance, weights) -> (state, losses)`` for one phase, jit-compiled (one
     program for any state: the state is placed replicated on the devices before each call).
@@ -190,9 +177,16 @@ def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer, devices: D
 
     def loss_fn(params, ref, guidance, weights, key, step):
         k_ref, k_cam, k_rand, k_g = jax.random.split(key, 4)
-        # (a) the reference view
+        cams, (ele, azi, dist) = sample_spherical_cameras(
+            k_cam, phase.batch, elevation_range=tuple(v.elevation_range), azimuth_range=tuple(v.azimuth_range),
+            distance_range=tuple(v.distance_range), fovy_range=tuple(v.fovy_range), width=phase.rand_resolution)
+        # (a) the reference view and (b) the random views: one chunked, rematerialised render
         o, d = camera_rays(ref["camera"])
-        out = render_rays_chunked(params, fcfg, rcfg, o, d, k_ref, bg, mesh=mesh)
+        ro_o, ro_d = jax.vmap(camera_rays)(cams)                 # (B, r·r, 3) each
+        sets = [(o, d, k_ref), (ro_o.reshape(-1, 3), ro_d.reshape(-1, 3), k_rand)]
+        out, ro = render_ray_sets(params, fcfg, rcfg, sets, bg, mesh=mesh)
+        ro = {k: x.reshape(ro_o.shape[:2] + x.shape[1:]) for k, x in ro.items()}
+        ro["dirs"] = ro_d
         h = ref["camera"].height
         terms = {
             "rgb": rgb_loss(out["rgb"], ref["rgb"].reshape(-1, 3), ref["mask"].reshape(-1), bg),
@@ -202,11 +196,7 @@ def make_guided_step(cfg: ReconstructConfig, phase: Phase, optimizer, devices: D
             "orientation": orientation_loss(out["weights"], out["sample_normals"], d, out["opacity"]),
             "opaque": opaque_loss(out["opacity"]),
         }
-        # (b) random views scored by the prior
-        cams, (ele, azi, dist) = sample_spherical_cameras(
-            k_cam, phase.batch, elevation_range=tuple(v.elevation_range), azimuth_range=tuple(v.azimuth_range),
-            distance_range=tuple(v.distance_range), fovy_range=tuple(v.fovy_range), width=phase.rand_resolution)
-        ro = _render_views(params, fcfg, rcfg, cams, k_rand, bg, mesh)
+        # (b) scored by the prior
         r = phase.rand_resolution
         images = ro["rgb"].reshape(phase.batch, r, r, 3)
         terms["sds"] = guidance(images, ViewBatch(ele, azi, dist), k_g, step)

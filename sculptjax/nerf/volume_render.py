@@ -13,7 +13,7 @@ Notation (per ray, samples k = 0..S-1 on intervals [t_k, t_{k+1}]):
 from __future__ import annotations
 
 import dataclasses
-from typing import Dict, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +26,8 @@ from sculptjax.nerf.sampling import (OccupancyGrid, importance_edges, occupied_e
                                      stratified_edges)
 from sculptjax.sharding import constrain_batch
 
-__all__ = ["RenderConfig", "composite", "render_rays", "render_rays_chunked", "render_image", "camera_rays"]
+__all__ = ["RenderConfig", "composite", "render_rays", "render_rays_chunked", "render_ray_sets", "render_image",
+           "camera_rays"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,12 +131,29 @@ def render_rays_chunked(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: 
     ``fold_in(key, c)``. With a device ``mesh`` (``sculptjax.sharding``) each chunk's rays are split
     across its devices and the field parameters replicated; the draws do not depend on the split.
     """
-    n = origins.shape[0]
-    c = min(rcfg.chunk, n)
-    pad = (-n) % c
-    o_p = jnp.concatenate([origins, jnp.broadcast_to(origins[:1], (pad, 3))]).reshape(-1, c, 3)
-    d_p = jnp.concatenate([dirs, jnp.broadcast_to(dirs[:1], (pad, 3))]).reshape(-1, c, 3)
-    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(o_p.shape[0]))
+    return render_ray_sets(params, fcfg, rcfg, [(origins, dirs, key)], background, grid, outputs, mesh)[0]
+
+
+def render_ray_sets(params, fcfg: FieldConfig, rcfg: RenderConfig,
+                    rays: Sequence[Tuple[Float[Array, "R 3"], Float[Array, "R 3"], Array]],
+                    background: Float[Array, "3"], grid: Optional[OccupancyGrid] = None,
+                    outputs: Optional[Sequence[str]] = None, mesh=None) -> List[Dict[str, Array]]:
+    """``render_rays_chunked`` of several ray sets, each (origins, dirs, key), in one ``lax.map``.
+
+    One output dict per set. The chunks of all sets go through the same rematerialised body, so a
+    program rendering several views (a training step's reference and random views) holds, and
+    differentiates, the render once. The chunk size is ``rcfg.chunk`` or the largest set if that
+    is smaller; a smaller set is padded to it, and its rays draw what they draw rendered alone
+    (chunk c of a set from ``fold_in(key, c)``; a random draw of more rows begins with the draw of
+    fewer under JAX's default partitionable threefry).
+    """
+    c = min(rcfg.chunk, max(o.shape[0] for o, _, _ in rays))
+    o_p, d_p, keys = [], [], []
+    for origins, dirs, key in rays:
+        pad = (-origins.shape[0]) % c
+        o_p.append(jnp.concatenate([origins, jnp.broadcast_to(origins[:1], (pad, 3))]).reshape(-1, c, 3))
+        d_p.append(jnp.concatenate([dirs, jnp.broadcast_to(dirs[:1], (pad, 3))]).reshape(-1, c, 3))
+        keys.append(jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(o_p[-1].shape[0])))
 
     @jax.checkpoint
     def one(p, oo, dd, kk):
@@ -143,8 +161,14 @@ def render_rays_chunked(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: 
         r = render_rays(p, fcfg, rcfg, oo, dd, kk, background, grid)
         return r if outputs is None else {k: r[k] for k in outputs}
 
-    res = jax.lax.map(lambda a: one(params, *a), (o_p, d_p, keys))
-    return {k: v.reshape((-1,) + v.shape[2:])[:n] for k, v in res.items()}
+    res = jax.lax.map(lambda a: one(params, *a), tuple(jnp.concatenate(x) for x in (o_p, d_p, keys)))
+    out, first = [], 0
+    for (origins, _, _), chunks in zip(rays, o_p):
+        n_chunks = chunks.shape[0]
+        out.append({k: v[first:first + n_chunks].reshape((-1,) + v.shape[2:])[:origins.shape[0]]
+                    for k, v in res.items()})
+        first += n_chunks
+    return out
 
 
 def camera_rays(camera: Camera):
