@@ -177,9 +177,10 @@ def camera_rays(camera: Camera):
     j, i = jnp.meshgrid(jnp.arange(camera.width, dtype=jnp.float32) + 0.5,
                         jnp.arange(camera.height, dtype=jnp.float32) + 0.5)
     d = jnp.stack([(j - camera.cx) / camera.fx, -(i - camera.cy) / camera.fy, -jnp.ones_like(j)], -1)
-    d = d.reshape(-1, 3) @ camera.camera_to_world[:3, :3].T
+    c2w = camera.camera_to_world
+    d = d.reshape(-1, 3) @ c2w[:3, :3].T
     d = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
-    o = jnp.broadcast_to(camera.position, d.shape)
+    o = jnp.broadcast_to(c2w[:3, 3], d.shape)       # the camera's position
     return o, d
 
 
