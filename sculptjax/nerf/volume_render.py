@@ -59,13 +59,10 @@ def composite(sigma: Float[Array, "R S"], rgb: Float[Array, "R S 3"], edges: Flo
     return {"rgb": out_rgb, "opacity": opacity, "depth": jnp.sum(w * mid, axis=-1), "weights": w}
 
 
-def _eval(params, fcfg: FieldConfig, pts, with_normals: bool):
-    flat = pts.reshape(-1, 3)
-    if with_normals:
-        s, a, n = field_with_normals(params, flat, fcfg)
-        return s.reshape(pts.shape[:2]), a.reshape(pts.shape), n.reshape(pts.shape)
-    s, a = field_apply(params, flat, fcfg)
-    return s.reshape(pts.shape[:2]), a.reshape(pts.shape), None
+def _eval(params, fcfg: FieldConfig, pts: Float[Array, "R S 3"]):
+    """Density (R, S) and albedo (R, S, 3) at the samples."""
+    s, a = field_apply(params, pts.reshape(-1, 3), fcfg)
+    return s.reshape(pts.shape[:2]), a.reshape(pts.shape)
 
 
 def render_rays(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Array, "R 3"],
@@ -90,7 +87,7 @@ def render_rays(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Ar
     if rcfg.num_importance > 0:
         mid = 0.5 * (edges[:, 1:] + edges[:, :-1])
         pts = origins[:, None] + mid[..., None] * dirs[:, None]
-        s, _, _ = _eval(jax.lax.stop_gradient(params), fcfg, pts, False)
+        s, _ = _eval(jax.lax.stop_gradient(params), fcfg, pts)
         w0 = composite(s, jnp.zeros(s.shape + (3,), jnp.float32), edges, background)["weights"]
         fine = importance_edges(k2, edges, w0, rcfg.num_importance, rcfg.randomized)
         # merge: the union of both edge sets (n+1 coarse + m fine), sorted: n+m intervals
@@ -106,7 +103,7 @@ def render_rays(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Ar
         sigma, albedo = s[:flat.shape[0]].reshape(pts.shape[:2]), albedo.reshape(pts.shape)
         normals, n2 = n[:flat.shape[0]].reshape(pts.shape), n[flat.shape[0]:].reshape(pts.shape)
     else:
-        sigma, albedo, _ = _eval(params, fcfg, pts, False)
+        sigma, albedo = _eval(params, fcfg, pts)
     sigma = jnp.where(hit[:, None], sigma, 0.0)
     out = composite(sigma, albedo, edges, background)
     if rcfg.normals:
