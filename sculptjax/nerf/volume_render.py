@@ -13,7 +13,7 @@ Notation (per ray, samples k = 0..S-1 on intervals [t_k, t_{k+1}]):
 from __future__ import annotations
 
 import dataclasses
-from typing import Dict, Optional, Sequence
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +26,8 @@ from sculptjax.nerf.sampling import (OccupancyGrid, importance_edges, occupied_e
                                      stratified_edges)
 from sculptjax.sharding import constrain_batch
 
-__all__ = ["RenderConfig", "composite", "render_rays", "render_rays_chunked", "render_image", "camera_rays"]
+__all__ = ["RenderConfig", "composite", "render_rays", "render_rays_chunked", "render_ray_sets", "render_image",
+           "camera_rays"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,13 +59,10 @@ def composite(sigma: Float[Array, "R S"], rgb: Float[Array, "R S 3"], edges: Flo
     return {"rgb": out_rgb, "opacity": opacity, "depth": jnp.sum(w * mid, axis=-1), "weights": w}
 
 
-def _eval(params, fcfg: FieldConfig, pts, with_normals: bool):
-    flat = pts.reshape(-1, 3)
-    if with_normals:
-        s, a, n = field_with_normals(params, flat, fcfg)
-        return s.reshape(pts.shape[:2]), a.reshape(pts.shape), n.reshape(pts.shape)
-    s, a = field_apply(params, flat, fcfg)
-    return s.reshape(pts.shape[:2]), a.reshape(pts.shape), None
+def _eval(params, fcfg: FieldConfig, pts: Float[Array, "R S 3"]):
+    """Density (R, S) and albedo (R, S, 3) at the samples."""
+    s, a = field_apply(params, pts.reshape(-1, 3), fcfg)
+    return s.reshape(pts.shape[:2]), a.reshape(pts.shape)
 
 
 def render_rays(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Array, "R 3"],
@@ -89,21 +87,28 @@ def render_rays(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: Float[Ar
     if rcfg.num_importance > 0:
         mid = 0.5 * (edges[:, 1:] + edges[:, :-1])
         pts = origins[:, None] + mid[..., None] * dirs[:, None]
-        s, _, _ = _eval(jax.lax.stop_gradient(params), fcfg, pts, False)
+        s, _ = _eval(jax.lax.stop_gradient(params), fcfg, pts)
         w0 = composite(s, jnp.zeros(s.shape + (3,), jnp.float32), edges, background)["weights"]
         fine = importance_edges(k2, edges, w0, rcfg.num_importance, rcfg.randomized)
         # merge: the union of both edge sets (n+1 coarse + m fine), sorted: n+m intervals
         edges = jnp.sort(jnp.concatenate([edges, fine[:, 1:]], axis=-1), axis=-1)
     mid = 0.5 * (edges[:, 1:] + edges[:, :-1])
     pts = origins[:, None] + mid[..., None] * dirs[:, None]
-    sigma, albedo, normals = _eval(params, fcfg, pts, rcfg.normals)
+    if rcfg.normals:
+        # the samples and their perturbed copies (3D smoothness) in one pass through the field
+        eps = jax.random.normal(k3, pts.shape, jnp.float32) * jnp.float32(rcfg.normal_perturb)
+        flat = pts.reshape(-1, 3)
+        s, albedo, n = field_with_normals(params, jnp.concatenate([flat, flat + eps.reshape(-1, 3)]), fcfg,
+                                          n_albedo=flat.shape[0])
+        sigma, albedo = s[:flat.shape[0]].reshape(pts.shape[:2]), albedo.reshape(pts.shape)
+        normals, n2 = n[:flat.shape[0]].reshape(pts.shape), n[flat.shape[0]:].reshape(pts.shape)
+    else:
+        sigma, albedo = _eval(params, fcfg, pts)
     sigma = jnp.where(hit[:, None], sigma, 0.0)
     out = composite(sigma, albedo, edges, background)
     if rcfg.normals:
         out["normal"] = jnp.sum(out["weights"][..., None] * normals, axis=1)
         out["sample_normals"] = normals
-        eps = jax.random.normal(k3, pts.shape, jnp.float32) * jnp.float32(rcfg.normal_perturb)
-        _, _, n2 = _eval(params, fcfg, pts + eps, True)
         out["normal_perturb_delta"] = jnp.sum(jnp.abs(normals - n2), axis=-1)
     return out
 
@@ -123,12 +128,29 @@ def render_rays_chunked(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: 
     ``fold_in(key, c)``. With a device ``mesh`` (``sculptjax.sharding``) each chunk's rays are split
     across its devices and the field parameters replicated; the draws do not depend on the split.
     """
-    n = origins.shape[0]
-    c = min(rcfg.chunk, n)
-    pad = (-n) % c
-    o_p = jnp.concatenate([origins, jnp.broadcast_to(origins[:1], (pad, 3))]).reshape(-1, c, 3)
-    d_p = jnp.concatenate([dirs, jnp.broadcast_to(dirs[:1], (pad, 3))]).reshape(-1, c, 3)
-    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(o_p.shape[0]))
+    return render_ray_sets(params, fcfg, rcfg, [(origins, dirs, key)], background, grid, outputs, mesh)[0]
+
+
+def render_ray_sets(params, fcfg: FieldConfig, rcfg: RenderConfig,
+                    rays: Sequence[Tuple[Float[Array, "R 3"], Float[Array, "R 3"], Array]],
+                    background: Float[Array, "3"], grid: Optional[OccupancyGrid] = None,
+                    outputs: Optional[Sequence[str]] = None, mesh=None) -> List[Dict[str, Array]]:
+    """``render_rays_chunked`` of several ray sets, each (origins, dirs, key), in one ``lax.map``.
+
+    One output dict per set. The chunks of all sets go through the same rematerialised body, so a
+    program rendering several views (a training step's reference and random views) holds, and
+    differentiates, the render once. The chunk size is ``rcfg.chunk`` or the largest set if that
+    is smaller; a smaller set is padded to it, and its rays draw what they draw rendered alone
+    (chunk c of a set from ``fold_in(key, c)``; a random draw of more rows begins with the draw of
+    fewer under JAX's default partitionable threefry).
+    """
+    c = min(rcfg.chunk, max(o.shape[0] for o, _, _ in rays))
+    o_p, d_p, keys = [], [], []
+    for origins, dirs, key in rays:
+        pad = (-origins.shape[0]) % c
+        o_p.append(jnp.concatenate([origins, jnp.broadcast_to(origins[:1], (pad, 3))]).reshape(-1, c, 3))
+        d_p.append(jnp.concatenate([dirs, jnp.broadcast_to(dirs[:1], (pad, 3))]).reshape(-1, c, 3))
+        keys.append(jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(o_p[-1].shape[0])))
 
     @jax.checkpoint
     def one(p, oo, dd, kk):
@@ -136,8 +158,14 @@ def render_rays_chunked(params, fcfg: FieldConfig, rcfg: RenderConfig, origins: 
         r = render_rays(p, fcfg, rcfg, oo, dd, kk, background, grid)
         return r if outputs is None else {k: r[k] for k in outputs}
 
-    res = jax.lax.map(lambda a: one(params, *a), (o_p, d_p, keys))
-    return {k: v.reshape((-1,) + v.shape[2:])[:n] for k, v in res.items()}
+    res = jax.lax.map(lambda a: one(params, *a), tuple(jnp.concatenate(x) for x in (o_p, d_p, keys)))
+    out, first = [], 0
+    for (origins, _, _), chunks in zip(rays, o_p):
+        n_chunks = chunks.shape[0]
+        out.append({k: v[first:first + n_chunks].reshape((-1,) + v.shape[2:])[:origins.shape[0]]
+                    for k, v in res.items()})
+        first += n_chunks
+    return out
 
 
 def camera_rays(camera: Camera):
@@ -146,9 +174,10 @@ def camera_rays(camera: Camera):
     j, i = jnp.meshgrid(jnp.arange(camera.width, dtype=jnp.float32) + 0.5,
                         jnp.arange(camera.height, dtype=jnp.float32) + 0.5)
     d = jnp.stack([(j - camera.cx) / camera.fx, -(i - camera.cy) / camera.fy, -jnp.ones_like(j)], -1)
-    d = d.reshape(-1, 3) @ camera.camera_to_world[:3, :3].T
+    c2w = camera.camera_to_world
+    d = d.reshape(-1, 3) @ c2w[:3, :3].T
     d = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
-    o = jnp.broadcast_to(camera.position, d.shape)
+    o = jnp.broadcast_to(c2w[:3, 3], d.shape)       # the camera's position
     return o, d
 
 
