@@ -17,6 +17,7 @@ from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
 from sculptjax.models.injection import Injection, inject_site, shared_source_gate
+from sculptjax.models.layers import Dense
 
 __all__ = ["Attention", "scaled_dot_product_attention", "source_weights_attention"]
 
@@ -143,9 +144,9 @@ class Attention(nn.Module):
                  inj: Optional[Injection] = None) -> Tuple[Float[Array, "B N C"], Dict[str, Array]]:
         inner = self.heads * self.dim_head
         ctx = x if context is None else context
-        q = nn.Dense(inner, use_bias=self.bias, dtype=self.dtype, name="to_q")(x)
-        k = nn.Dense(inner, use_bias=self.bias, dtype=self.dtype, name="to_k")(ctx)
-        v = nn.Dense(inner, use_bias=self.bias, dtype=self.dtype, name="to_v")(ctx)
+        q = Dense(inner, use_bias=self.bias, dtype=self.dtype, name="to_q")(x)
+        k = Dense(inner, use_bias=self.bias, dtype=self.dtype, name="to_k")(ctx)
+        v = Dense(inner, use_bias=self.bias, dtype=self.dtype, name="to_v")(ctx)
         captured: Dict[str, Array] = {}
         B, N, _ = q.shape
         heads = lambda t: t.reshape(t.shape[0], t.shape[1], self.heads, self.dim_head)  # noqa: E731
@@ -165,5 +166,5 @@ class Attention(nn.Module):
                 k, ck = inject_site(inj, self.site, k, "attentions", self.site + ".to_k")
                 captured = {**cq, **ck}
             o = scaled_dot_product_attention(heads(q), heads(k), heads(v))
-        o = nn.Dense(self.query_dim, use_bias=self.out_bias, dtype=self.dtype, name="to_out_0")(o.reshape(B, N, inner))
+        o = Dense(self.query_dim, use_bias=self.out_bias, dtype=self.dtype, name="to_out_0")(o.reshape(B, N, inner))
         return o, captured

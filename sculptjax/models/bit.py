@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
-from sculptjax.models.layers import GroupNorm
+from sculptjax.models.layers import GroupNorm, StoredParams
 from sculptjax.models.vit import activation
 
 __all__ = ["BitConfig", "BitBackbone", "make_div"]
@@ -95,7 +95,7 @@ def _pads(padding: Optional[str], hw: Tuple[int, int], k: int, s: int, d: int):
     raise ConfigError(f"BiT global_padding {padding!r} is not None, 'SAME' or 'VALID'")
 
 
-class WSConv(nn.Module):
+class WSConv(StoredParams, nn.Module):
     """Weight-standardised conv (no bias): per output channel, W <- (W - mean) / sqrt(var + eps)."""
 
     features: int

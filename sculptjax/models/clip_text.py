@@ -32,7 +32,7 @@ from jaxtyping import Array, Int
 
 from sculptjax.errors import ConfigError, MissingWeightsError
 from sculptjax.io.config_json import read_config_json
-from sculptjax.models.layers import LayerNorm, activation
+from sculptjax.models.layers import Dense, Embed, LayerNorm, activation
 
 __all__ = ["CLIPTextConfig", "CLIPTextEncoder", "CLIPTextOutput", "load_text_encoder", "read_clip_text_config",
            "clip_text_forward"]
@@ -112,7 +112,7 @@ class _Attention(nn.Module):
         B, S, D = x.shape
         H = self.cfg.num_attention_heads
         d = D // H
-        dense = lambda name: nn.Dense(D, dtype=self.dtype, name=name)  # noqa: E731
+        dense = lambda name: Dense(D, dtype=self.dtype, name=name)  # noqa: E731
         q = dense("q_proj")(x).reshape(B, S, H, d)
         k = dense("k_proj")(x).reshape(B, S, H, d)
         v = dense("v_proj")(x).reshape(B, S, H, d)
@@ -128,9 +128,9 @@ class _MLP(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        x = nn.Dense(self.cfg.intermediate_size, dtype=self.dtype, name="fc1")(x)
+        x = Dense(self.cfg.intermediate_size, dtype=self.dtype, name="fc1")(x)
         x = activation(self.cfg.hidden_act)(x)
-        return nn.Dense(self.cfg.hidden_size, dtype=self.dtype, name="fc2")(x)
+        return Dense(self.cfg.hidden_size, dtype=self.dtype, name="fc2")(x)
 
 
 class _Layer(nn.Module):
@@ -163,9 +163,9 @@ class _Embeddings(nn.Module):
 
     @nn.compact
     def __call__(self, ids):
-        tok = nn.Embed(self.cfg.vocab_size, self.cfg.hidden_size, dtype=self.dtype, name="token_embedding")(ids)
-        pos = nn.Embed(self.cfg.max_position_embeddings, self.cfg.hidden_size, dtype=self.dtype,
-                       name="position_embedding")(jnp.arange(ids.shape[1])[None])
+        tok = Embed(self.cfg.vocab_size, self.cfg.hidden_size, dtype=self.dtype, name="token_embedding")(ids)
+        pos = Embed(self.cfg.max_position_embeddings, self.cfg.hidden_size, dtype=self.dtype,
+                    name="position_embedding")(jnp.arange(ids.shape[1])[None])
         return tok + pos
 
 
@@ -207,8 +207,8 @@ class CLIPTextEncoder(nn.Module):
         last, pooled, hs = _TextTransformer(self.cfg, self.dtype, name="text_model")(ids, attention_mask)
         embeds = None
         if self.cfg.with_projection:
-            embeds = nn.Dense(self.cfg.projection_dim, use_bias=False, dtype=self.dtype,
-                              name="text_projection")(pooled)
+            embeds = Dense(self.cfg.projection_dim, use_bias=False, dtype=self.dtype,
+                           name="text_projection")(pooled)
         return CLIPTextOutput(last, pooled, hs, embeds)
 
 

@@ -23,7 +23,7 @@ from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
 from sculptjax.models.attention import scaled_dot_product_attention
-from sculptjax.models.layers import LayerNorm
+from sculptjax.models.layers import Conv, Dense, Embed, LayerNorm, StoredParams
 from sculptjax.models.vit import DenseParams, activation, fused_dense, interpolate_pos_embed
 
 __all__ = ["CLIPVisionConfig", "CLIPVisionModelWithProjection", "load_clip_vision"]
@@ -66,7 +66,7 @@ class _CLIPAttention(nn.Module):
         dh = d // e
         projs = [DenseParams(d, name=n)(d) for n in ("q_proj", "k_proj", "v_proj")]
         q, k, v = (y.reshape(b, t, e, dh) for y in fused_dense(x, projs))
-        return nn.Dense(d, name="out_proj")(scaled_dot_product_attention(q, k, v).reshape(b, t, d))
+        return Dense(d, name="out_proj")(scaled_dot_product_attention(q, k, v).reshape(b, t, d))
 
 
 class _CLIPMLP(nn.Module):
@@ -74,8 +74,8 @@ class _CLIPMLP(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        h = activation(self.cfg.hidden_act)(nn.Dense(self.cfg.intermediate_size, name="fc1")(x))
-        return nn.Dense(self.cfg.hidden_size, name="fc2")(h)
+        h = activation(self.cfg.hidden_act)(Dense(self.cfg.intermediate_size, name="fc1")(x))
+        return Dense(self.cfg.hidden_size, name="fc2")(h)
 
 
 class CLIPEncoderLayer(nn.Module):
@@ -92,7 +92,7 @@ class CLIPEncoderLayer(nn.Module):
             LayerNorm(eps, dtype=None, name="layer_norm2")(x))
 
 
-class _CLIPEmbeddings(nn.Module):
+class _CLIPEmbeddings(StoredParams, nn.Module):
     cfg: CLIPVisionConfig
 
     @nn.compact
@@ -101,9 +101,9 @@ class _CLIPEmbeddings(nn.Module):
         p = c.patch_size
         n = (c.image_size // p) ** 2
         cls = self.param("class_embedding", nn.initializers.normal(0.02), (c.hidden_size,))
-        pos = nn.Embed(n + 1, c.hidden_size, name="position_embedding").embedding
-        x = nn.Conv(c.hidden_size, (p, p), strides=(p, p), padding="VALID", use_bias=False,
-                    name="patch_embedding")(pixels)
+        pos = Embed(n + 1, c.hidden_size, name="position_embedding").embedding
+        x = Conv(c.hidden_size, (p, p), strides=(p, p), padding="VALID", use_bias=False,
+                 name="patch_embedding")(pixels)
         b, h, w, d = x.shape
         x = x.reshape(b, h * w, d)
         x = jnp.concatenate([jnp.broadcast_to(cls.astype(x.dtype), (b, 1, d)), x], axis=1)
@@ -145,7 +145,7 @@ class CLIPVisionModelWithProjection(nn.Module):
     @nn.compact
     def __call__(self, pixels: Float[Array, "B H W C"]):
         hidden, pooled = _CLIPVisionTransformer(self.cfg, name="vision_model")(pixels)
-        embeds = nn.Dense(self.cfg.projection_dim, use_bias=False, name="visual_projection")(pooled)
+        embeds = Dense(self.cfg.projection_dim, use_bias=False, name="visual_projection")(pooled)
         return embeds, hidden
 
     def embed(self, params, pixels: Float[Array, "B H W C"]) -> Float[Array, "B K"]:

@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from sculptjax.errors import WeightsError
+from sculptjax.models.layers import shapes_only_init
 
 __all__ = [
     "torch_key_to_flax_path",
@@ -121,11 +122,12 @@ def init_template(module, *args, method=None, **kwargs) -> Dict[str, Any]:
     """``jax.eval_shape(module.init, PRNGKey(0), *args, method=method, **kwargs)['params']``: the
     parameter tree of ``module`` as ``jax.ShapeDtypeStruct`` leaves.
 
-    Tracing a large module's init takes seconds, so the tree is kept per (module, method, argument
-    shapes and dtypes): loading another checkpoint of the same architecture and dtype reuses it.
-    Only the arguments' shapes and dtypes reach the trace (array leaves, ``None`` allowed); with
-    another kind of leaf, or an unhashable module, it is traced afresh. A fresh copy of the
-    nested dicts is returned each time."""
+    The init is traced under ``layers.shapes_only_init``: the parameters are zeros of their shapes
+    and dtypes, and no initialiser is evaluated. Tracing a large module's init still takes seconds,
+    so the tree is kept per (module, method, argument shapes and dtypes): loading another checkpoint
+    of the same architecture and dtype reuses it. Only the arguments' shapes and dtypes reach the
+    trace (array leaves, ``None`` allowed); with another kind of leaf, or an unhashable module, it
+    is traced afresh. A fresh copy of the nested dicts is returned each time."""
     leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
     if all(hasattr(a, "shape") and hasattr(a, "dtype") for a in leaves) and _hashable((module, method)):
         specs = tuple(jax.ShapeDtypeStruct(tuple(a.shape), a.dtype, weak_type=bool(getattr(a, "weak_type", False)))
@@ -145,8 +147,9 @@ def _hashable(x) -> bool:
 def _trace_template(module, method, args, kwargs):
     extra = {} if method is None else {"method": method}
     # the key is made inside the trace: a concrete one would compile programs of its own
-    return jax.eval_shape(lambda a, kw: module.init(jax.random.PRNGKey(0), *a, **extra, **kw), args,
-                          kwargs)["params"]
+    with shapes_only_init():
+        return jax.eval_shape(lambda a, kw: module.init(jax.random.PRNGKey(0), *a, **extra, **kw), args,
+                              kwargs)["params"]
 
 
 @functools.lru_cache(maxsize=32)

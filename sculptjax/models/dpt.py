@@ -30,7 +30,7 @@ from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError, InputError
 from sculptjax.models.bit import BitBackbone, BitConfig
-from sculptjax.models.layers import LayerNorm
+from sculptjax.models.layers import Conv, Dense, LayerNorm, StoredParams
 from sculptjax.models.vit import ViTConfig, ViTEncoder, activation, interpolate_pos_embed, resize_torch
 
 __all__ = ["DPTConfig", "DPTForDepthEstimation", "load_midas"]
@@ -103,11 +103,11 @@ class DPTConfig:
 
 
 def _conv(features, k, stride=1, pad=0, bias=True, name=None):
-    return nn.Conv(features, (k, k), strides=(stride, stride), padding=((pad, pad), (pad, pad)),
-                   use_bias=bias, name=name)
+    return Conv(features, (k, k), strides=(stride, stride), padding=((pad, pad), (pad, pad)),
+                use_bias=bias, name=name)
 
 
-class ConvTransposeS(nn.Module):
+class ConvTransposeS(StoredParams, nn.Module):
     """torch ``ConvTranspose2d(C, C, kernel_size=s, stride=s)``: each input pixel paints an s x s block.
 
     Kernel layout (s, s, out, in), the converter's image of torch's (in, out, s, s).
@@ -126,7 +126,7 @@ class ConvTransposeS(nn.Module):
         return y.reshape(bsz, h * s, wd * s, o) + b.astype(x.dtype)
 
 
-class BatchNormInference(nn.Module):
+class BatchNormInference(StoredParams, nn.Module):
     """BatchNorm2d in eval mode: (x - running_mean) / sqrt(running_var + eps) * scale + bias."""
 
     eps: float = 1e-5
@@ -141,7 +141,7 @@ class BatchNormInference(nn.Module):
         return (x - mean) * jax.lax.rsqrt(var + self.eps) * scale + bias
 
 
-class _EmbeddingsPlain(nn.Module):
+class _EmbeddingsPlain(StoredParams, nn.Module):
     cfg: DPTConfig
 
     @nn.compact
@@ -160,7 +160,7 @@ class _PatchProjection(nn.Module):
     @nn.compact
     def __call__(self, pixels):
         p = self.cfg.patch_size
-        return nn.Conv(self.cfg.hidden_size, (p, p), strides=(p, p), padding="VALID", name="projection")(pixels)
+        return Conv(self.cfg.hidden_size, (p, p), strides=(p, p), padding="VALID", name="projection")(pixels)
 
 
 def _tokens(x, cls, pos):
@@ -169,7 +169,7 @@ def _tokens(x, cls, pos):
     return x + interpolate_pos_embed(pos, (h, w), method="bilinear").astype(x.dtype)
 
 
-class _EmbeddingsHybrid(nn.Module):
+class _EmbeddingsHybrid(StoredParams, nn.Module):
     cfg: DPTConfig
 
     @nn.compact
@@ -177,7 +177,7 @@ class _EmbeddingsHybrid(nn.Module):
         c = self.cfg
         n = (c.image_size // c.patch_size) ** 2
         feats = BitBackbone(c.backbone, name="backbone")(pixels)
-        x = nn.Conv(c.hidden_size, (1, 1), name="projection")(feats[-1])
+        x = Conv(c.hidden_size, (1, 1), name="projection")(feats[-1])
         if x.shape[1:3] != (pixels.shape[1] // c.patch_size, pixels.shape[2] // c.patch_size):
             raise InputError(f"DPT-Hybrid backbone gives a {x.shape[1:3]} grid for a {pixels.shape[1:3]} input; "
                              f"the input must be divisible by {c.patch_size}")
@@ -208,7 +208,7 @@ class _ReassembleLayer(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        x = nn.Conv(self.channels, (1, 1), name="projection")(x)
+        x = Conv(self.channels, (1, 1), name="projection")(x)
         if self.factor > 1:
             return ConvTransposeS(self.channels, int(self.factor), name="resize")(x)
         if self.factor < 1:
@@ -231,7 +231,7 @@ class _ReassembleStage(nn.Module):
             b, n, d = tok.shape
             if c.readout_type == "project":
                 tok = jnp.concatenate([tok, jnp.broadcast_to(cls[:, None], tok.shape)], axis=-1)
-                tok = nn.Dense(d, name=f"readout_projects_{i}_0")(tok)
+                tok = Dense(d, name=f"readout_projects_{i}_0")(tok)
                 tok = activation(c.hidden_act)(tok)
             elif c.readout_type == "add":
                 tok = tok + cls[:, None]
@@ -271,7 +271,7 @@ class _FusionLayer(nn.Module):
             res1(x)
         x = _PreActResidual(self.cfg, name="residual_layer2")(x)
         x = resize_torch(x, (2 * x.shape[1], 2 * x.shape[2]), "bilinear", align_corners=True)
-        return nn.Conv(self.cfg.fusion_hidden_size, (1, 1), name="projection")(x)
+        return Conv(self.cfg.fusion_hidden_size, (1, 1), name="projection")(x)
 
 
 class _FusionStage(nn.Module):

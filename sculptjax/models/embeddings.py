@@ -15,7 +15,7 @@ import flax.linen as nn
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from sculptjax.models.layers import activation
+from sculptjax.models.layers import Dense, activation
 
 __all__ = ["timestep_embedding", "TimestepEmbedding"]
 
@@ -47,6 +47,6 @@ class TimestepEmbedding(nn.Module):
 
     @nn.compact
     def __call__(self, x: Float[Array, "B C"]) -> Float[Array, "B F"]:
-        x = nn.Dense(self.features, dtype=self.dtype, name="linear_1")(x.astype(self.dtype))
+        x = Dense(self.features, dtype=self.dtype, name="linear_1")(x.astype(self.dtype))
         x = activation(self.act_fn)(x)
-        return nn.Dense(self.features, dtype=self.dtype, name="linear_2")(x)
+        return Dense(self.features, dtype=self.dtype, name="linear_2")(x)

@@ -7,32 +7,112 @@ pads (1, 1), so every conv here states its pads as torch does.
 
 from __future__ import annotations
 
-from typing import Callable, Optional, Tuple
+import contextlib
+import contextvars
+import functools
+from typing import Callable, Iterator, Optional, Tuple
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
+from flax import errors as flax_errors
+from flax.core import meta
 from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
 
-__all__ = ["conv2d", "GroupNorm", "LayerNorm", "activation", "Downsample2D", "Upsample2D", "nearest_resize"]
+__all__ = ["StoredParams", "shapes_only_init", "Dense", "Conv", "Embed", "conv2d", "GroupNorm", "LayerNorm",
+           "activation", "Downsample2D", "Upsample2D", "nearest_resize"]
+
+
+_SHAPES_ONLY: contextvars.ContextVar[bool] = contextvars.ContextVar("sculptjax_shapes_only_init", default=False)
+
+
+@contextlib.contextmanager
+def shapes_only_init() -> Iterator[None]:
+    """Within it, :class:`StoredParams` modules create each new parameter as zeros of the shape and
+    dtype its initialiser would return, without drawing a key or tracing the initialiser: for
+    ``jax.eval_shape`` of ``init`` (the parameter tree, ``models.convert.init_template``), where only
+    the shapes and dtypes are kept."""
+    token = _SHAPES_ONLY.set(True)
+    try:
+        yield
+    finally:
+        _SHAPES_ONLY.reset(token)
+
+
+@functools.lru_cache(maxsize=1024)
+def _init_aval(init_fn, init_args, init_kwargs) -> jax.ShapeDtypeStruct:
+    return jax.eval_shape(lambda: init_fn(jax.random.key(0), *init_args, **dict(init_kwargs)))
+
+
+def _is_shape(shape) -> bool:
+    return isinstance(shape, tuple) and all(isinstance(d, (int, np.integer)) for d in shape)
+
+
+class StoredParams:
+    """Mixin for a flax module whose ``self.param(name, init, shape, ...)`` calls follow flax's
+    initialiser convention ``init(key, shape, dtype)``.
+
+    When the parameter already exists (``apply``), it is read back and its shape compared with
+    ``shape``. Flax itself checks the shape by tracing ``init`` again under ``jax.eval_shape``, on
+    every call of every parameter: a large part of the time it takes to trace a network's ``apply``.
+    The error on a mismatch is flax's (``ScopeParamShapeError``). A new parameter is flax's own
+    path, or zeros under :func:`shapes_only_init`.
+    """
+
+    def param(self, name, init_fn, *init_args, unbox=True, **init_kwargs):
+        shape = init_args[0] if init_args else init_kwargs.get("shape")
+        if self.scope is None or not _is_shape(shape):
+            return super().param(name, init_fn, *init_args, unbox=unbox, **init_kwargs)
+        if self.has_variable("params", name):
+            self.scope.reserve(name, "params")
+            value = self.get_variable("params", name)
+            if np.shape(meta.unbox(value)) != tuple(shape):
+                raise flax_errors.ScopeParamShapeError(name, self.scope.path_text, np.shape(meta.unbox(value)),
+                                                       tuple(shape))
+            return meta.unbox(value) if unbox else value
+        if _SHAPES_ONLY.get() and self.is_mutable_collection("params"):
+            try:
+                aval = _init_aval(init_fn, init_args, tuple(sorted(init_kwargs.items())))
+            except TypeError:  # an unhashable argument
+                aval = _init_aval.__wrapped__(init_fn, init_args, tuple(sorted(init_kwargs.items())))
+            if isinstance(aval, jax.ShapeDtypeStruct):
+                self.scope.reserve(name, "params")
+                value = jnp.zeros(aval.shape, aval.dtype)
+                self.scope.put_variable("params", name, value)
+                return value
+        return super().param(name, init_fn, *init_args, unbox=unbox, **init_kwargs)
+
+
+class Dense(StoredParams, nn.Dense):
+    """``flax.linen.Dense`` (same parameters and numbers) with :class:`StoredParams`."""
+
+
+class Conv(StoredParams, nn.Conv):
+    """``flax.linen.Conv`` (same parameters and numbers) with :class:`StoredParams`."""
+
+
+class Embed(StoredParams, nn.Embed):
+    """``flax.linen.Embed`` (same parameters and numbers) with :class:`StoredParams`."""
 
 
 def conv2d(features: int, kernel: int = 3, *, stride: int = 1, padding: int | Tuple[Tuple[int, int], Tuple[int, int]] = None,
-           use_bias: bool = True, dtype=jnp.float32, name: Optional[str] = None) -> nn.Conv:
-    """``torch.nn.Conv2d(in, features, kernel, stride, padding)`` as a flax ``nn.Conv`` (HWIO kernel).
+           use_bias: bool = True, dtype=jnp.float32, name: Optional[str] = None) -> Conv:
+    """``torch.nn.Conv2d(in, features, kernel, stride, padding)`` as a flax ``nn.Conv`` (:class:`Conv`,
+    HWIO kernel).
 
     ``padding`` defaults to ``(kernel - 1) // 2`` on every side, like diffusers' 3x3 / 1x1 convs.
     """
     if padding is None:
         padding = (kernel - 1) // 2
     pads = ((padding, padding), (padding, padding)) if isinstance(padding, int) else tuple(padding)
-    return nn.Conv(features, (kernel, kernel), strides=(stride, stride), padding=pads, use_bias=use_bias,
-                   dtype=dtype, name=name)
+    return Conv(features, (kernel, kernel), strides=(stride, stride), padding=pads, use_bias=use_bias,
+                dtype=dtype, name=name)
 
 
-class GroupNorm(nn.Module):
+class GroupNorm(StoredParams, nn.Module):
     """``torch.nn.GroupNorm(num_groups, C, eps)`` over NHWC; statistics in float32, two-pass variance.
 
     (B, ..., C) -> same shape. Params: ``scale`` (C,), ``bias`` (C,) (torch ``weight``, ``bias``).
@@ -68,7 +148,7 @@ class GroupNorm(nn.Module):
         return y.reshape(x.shape).astype(self.dtype)
 
 
-class LayerNorm(nn.Module):
+class LayerNorm(StoredParams, nn.Module):
     """``torch.nn.LayerNorm(C, eps)`` over the last axis; statistics and the affine map in float32,
     the output in ``dtype`` (None: the input's). Params ``scale``, ``bias``. (flax's LayerNorm
     reduces in float32 too, but mixes its float32 statistics with reduced-precision parameters

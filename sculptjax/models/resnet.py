@@ -15,7 +15,7 @@ from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
 from sculptjax.models.injection import Injection, inject_site, shared_source_gate, source_chunk
-from sculptjax.models.layers import GroupNorm, activation, conv2d
+from sculptjax.models.layers import Dense, GroupNorm, activation, conv2d
 
 __all__ = ["ResnetBlock2D"]
 
@@ -50,7 +50,7 @@ class ResnetBlock2D(nn.Module):
             if temb is not None:
                 t = temb if self.skip_time_act else act(temb)
                 mult = 2 if self.time_embedding_norm == "scale_shift" else 1
-                t = nn.Dense(self.out_channels * mult, dtype=self.dtype, name="time_emb_proj")(t)[:, None, None, :]
+                t = Dense(self.out_channels * mult, dtype=self.dtype, name="time_emb_proj")(t)[:, None, None, :]
                 if mult == 1:
                     h = h + t
                 else:

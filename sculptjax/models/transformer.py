@@ -17,7 +17,7 @@ from jaxtyping import Array, Float
 
 from sculptjax.models.attention import Attention
 from sculptjax.models.injection import Injection
-from sculptjax.models.layers import GroupNorm, LayerNorm, conv2d, gelu_erf
+from sculptjax.models.layers import Dense, GroupNorm, LayerNorm, conv2d, gelu_erf
 
 __all__ = ["GEGLUFeedForward", "BasicTransformerBlock", "Transformer2D"]
 
@@ -33,7 +33,7 @@ class GEGLUFeedForward(nn.Module):
     def __call__(self, x: Float[Array, "B N C"]) -> Float[Array, "B N C"]:
         inner = self.dim * self.mult
         h = _GEGLU(inner, self.dtype, name="net_0")(x)
-        return nn.Dense(self.dim, dtype=self.dtype, name="net_2")(h)
+        return Dense(self.dim, dtype=self.dtype, name="net_2")(h)
 
 
 class _GEGLU(nn.Module):
@@ -42,7 +42,7 @@ class _GEGLU(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        a, g = jnp.split(nn.Dense(self.inner * 2, dtype=self.dtype, name="proj")(x), 2, axis=-1)
+        a, g = jnp.split(Dense(self.inner * 2, dtype=self.dtype, name="proj")(x), 2, axis=-1)
         return a * gelu_erf(g)
 
 
@@ -90,7 +90,7 @@ class Transformer2D(nn.Module):
         residual = x
         h = GroupNorm(self.groups, 1e-6, self.dtype, name="norm")(x)
         if self.use_linear_projection:
-            h = nn.Dense(inner, dtype=self.dtype, name="proj_in")(h.reshape(B, H * W, C))
+            h = Dense(inner, dtype=self.dtype, name="proj_in")(h.reshape(B, H * W, C))
         else:
             h = conv2d(inner, 1, dtype=self.dtype, name="proj_in")(h).reshape(B, H * W, inner)
         block_cls = nn.remat(BasicTransformerBlock) if self.remat else BasicTransformerBlock
@@ -101,7 +101,7 @@ class Transformer2D(nn.Module):
                                name=f"transformer_blocks_{i}")(h, context, inj)
             captured.update(cap)
         if self.use_linear_projection:
-            h = nn.Dense(C, dtype=self.dtype, name="proj_out")(h).reshape(B, H, W, C)
+            h = Dense(C, dtype=self.dtype, name="proj_out")(h).reshape(B, H, W, C)
         else:
             h = conv2d(C, 1, dtype=self.dtype, name="proj_out")(h.reshape(B, H, W, inner))
         return h + residual, captured

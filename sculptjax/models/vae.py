@@ -25,7 +25,7 @@ from jaxtyping import Array, Float
 from sculptjax.errors import ConfigError, InputError
 from sculptjax.io.config_json import check_config_types, read_config_json
 from sculptjax.models.attention import scaled_dot_product_attention
-from sculptjax.models.layers import Downsample2D, GroupNorm, Upsample2D, activation, conv2d
+from sculptjax.models.layers import Dense, Downsample2D, GroupNorm, Upsample2D, activation, conv2d
 from sculptjax.models.resnet import ResnetBlock2D
 from sculptjax.precision import to_float32
 
@@ -148,11 +148,11 @@ class VAEAttention(nn.Module):
     def __call__(self, x: Float[Array, "B H W C"]) -> Float[Array, "B H W C"]:
         B, H, W, C = x.shape
         h = GroupNorm(self.groups, self.eps, self.dtype, name="group_norm")(x).reshape(B, H * W, C)
-        q = nn.Dense(C, dtype=self.dtype, name="to_q")(h)
-        k = nn.Dense(C, dtype=self.dtype, name="to_k")(h)
-        v = nn.Dense(C, dtype=self.dtype, name="to_v")(h)
+        q = Dense(C, dtype=self.dtype, name="to_q")(h)
+        k = Dense(C, dtype=self.dtype, name="to_k")(h)
+        v = Dense(C, dtype=self.dtype, name="to_v")(h)
         o = scaled_dot_product_attention(q[:, :, None], k[:, :, None], v[:, :, None])[:, :, 0]
-        o = nn.Dense(C, dtype=self.dtype, name="to_out_0")(o)
+        o = Dense(C, dtype=self.dtype, name="to_out_0")(o)
         return x + o.reshape(B, H, W, C)
 
 

@@ -27,7 +27,7 @@ from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
 from sculptjax.models.attention import scaled_dot_product_attention
-from sculptjax.models.layers import LayerNorm, gelu_erf
+from sculptjax.models.layers import Conv, Dense, LayerNorm, StoredParams, gelu_erf
 
 __all__ = [
     "ViTConfig",
@@ -163,7 +163,7 @@ class SelfAttention(nn.Module):
         return scaled_dot_product_attention(q, k, v).reshape(b, t, self.hidden_size)
 
 
-class DenseParams(nn.Module):
+class DenseParams(StoredParams, nn.Module):
     """The (Din, Dout) kernel and (Dout,) bias of an ``nn.Dense`` (same names), not applied.
 
     For ``fused_dense``: projections of one input declared as separate layers (so that the
@@ -210,7 +210,7 @@ class _Dense(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        return nn.Dense(self.features, name="dense")(x)
+        return Dense(self.features, name="dense")(x)
 
 
 class ViTLayer(nn.Module):
@@ -256,7 +256,7 @@ def interpolate_pos_embed(pos: Float[Array, "1 T D"], grid: Tuple[int, int], met
     return jnp.concatenate([pos[:, :start], g.reshape(1, grid[0] * grid[1], -1)], axis=1)
 
 
-class ViTEmbeddings(nn.Module):
+class ViTEmbeddings(StoredParams, nn.Module):
     """CLS token + patch projection (PxP conv, stride P) + (interpolated) position embeddings."""
 
     cfg: ViTConfig
@@ -281,7 +281,7 @@ class _PatchEmbeddings(nn.Module):
     @nn.compact
     def __call__(self, pixels):
         p = self.cfg.patch_size
-        return nn.Conv(self.cfg.hidden_size, (p, p), strides=(p, p), padding="VALID", name="projection")(pixels)
+        return Conv(self.cfg.hidden_size, (p, p), strides=(p, p), padding="VALID", name="projection")(pixels)
 
 
 class ViTModel(nn.Module):

@@ -21,7 +21,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from sculptjax.models.attention import scaled_dot_product_attention
-from sculptjax.models.layers import LayerNorm, conv2d
+from sculptjax.models.layers import Conv, Dense, LayerNorm, StoredParams, conv2d
 from sculptjax.models.sam.config import SamVisionConfig
 from sculptjax.models.vit import activation, resize_matrix
 
@@ -64,7 +64,7 @@ def window_unpartition(x: Float[Array, "Bn w w D"], w: int, padded: Tuple[int, i
     return x[:, :size[0], :size[1]]
 
 
-class SamVisionAttention(nn.Module):
+class SamVisionAttention(StoredParams, nn.Module):
     """Multi-head self-attention over an (h, w) grid with a decomposed relative position bias."""
 
     cfg: SamVisionConfig
@@ -76,7 +76,7 @@ class SamVisionAttention(nn.Module):
         b, h, w, d = x.shape
         e = c.num_attention_heads
         dh = d // e
-        qkv = nn.Dense(3 * d, use_bias=c.qkv_bias, name="qkv")(x).reshape(b, h * w, 3, e, dh)
+        qkv = Dense(3 * d, use_bias=c.qkv_bias, name="qkv")(x).reshape(b, h * w, 3, e, dh)
         q, k, v = qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2]
         rel = None
         if c.use_rel_pos:
@@ -88,7 +88,7 @@ class SamVisionAttention(nn.Module):
             rel_w = jnp.einsum("byxec,xkc->byxek", qg, relative_position_table(rpw, w, w)).reshape(b, h * w, e, w)
             rel = (rel_h, rel_w)
         o = scaled_dot_product_attention(q, k, v, rel).reshape(b, h, w, d)
-        return nn.Dense(d, name="proj")(o)
+        return Dense(d, name="proj")(o)
 
 
 class _MLP(nn.Module):
@@ -98,7 +98,7 @@ class _MLP(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        return nn.Dense(self.out, name="lin2")(activation(self.act)(nn.Dense(self.hidden, name="lin1")(x)))
+        return Dense(self.out, name="lin2")(activation(self.act)(Dense(self.hidden, name="lin1")(x)))
 
 
 class SamVisionLayer(nn.Module):
@@ -140,10 +140,10 @@ class _PatchEmbed(nn.Module):
     @nn.compact
     def __call__(self, pixels):
         p = self.cfg.patch_size
-        return nn.Conv(self.cfg.hidden_size, (p, p), strides=(p, p), padding="VALID", name="projection")(pixels)
+        return Conv(self.cfg.hidden_size, (p, p), strides=(p, p), padding="VALID", name="projection")(pixels)
 
 
-class SamVisionEncoder(nn.Module):
+class SamVisionEncoder(StoredParams, nn.Module):
     """transformers ``SamVisionEncoder``: normalised, padded pixels (B, S, S, 3) -> (B, g, g, C)."""
 
     cfg: SamVisionConfig

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from sculptjax.models.attention import scaled_dot_product_attention
-from sculptjax.models.layers import LayerNorm, gelu_erf
+from sculptjax.models.layers import Dense, Embed, LayerNorm, StoredParams, gelu_erf
 from sculptjax.models.sam.config import SamMaskDecoderConfig
 from sculptjax.models.vit import activation
 
@@ -34,7 +34,7 @@ def _ln(name: str, eps: float):
     return LayerNorm(eps, dtype=None, name=name)
 
 
-class ConvTranspose2x2(nn.Module):
+class ConvTranspose2x2(StoredParams, nn.Module):
     """``torch.nn.ConvTranspose2d(I, O, kernel_size=2, stride=2)``: each pixel -> a 2x2 block.
 
     out[2i + a, 2j + b] = x[i, j] . W[:, :, a, b] + bias. The kernel is kept as (2, 2, O, I),
@@ -63,10 +63,10 @@ class SamAttention(nn.Module):
         c = self.cfg
         inner, e = c.hidden_size // self.downsample, c.num_attention_heads
         heads = lambda t: t.reshape(t.shape[0], t.shape[1], e, inner // e)  # noqa: E731
-        o = scaled_dot_product_attention(heads(nn.Dense(inner, name="q_proj")(q)),
-                                         heads(nn.Dense(inner, name="k_proj")(k)),
-                                         heads(nn.Dense(inner, name="v_proj")(v)))
-        return nn.Dense(c.hidden_size, name="out_proj")(o.reshape(q.shape[0], q.shape[1], inner))
+        o = scaled_dot_product_attention(heads(Dense(inner, name="q_proj")(q)),
+                                         heads(Dense(inner, name="k_proj")(k)),
+                                         heads(Dense(inner, name="v_proj")(v)))
+        return Dense(c.hidden_size, name="out_proj")(o.reshape(q.shape[0], q.shape[1], inner))
 
 
 class _MLP(nn.Module):
@@ -75,7 +75,7 @@ class _MLP(nn.Module):
     @nn.compact
     def __call__(self, x):
         c = self.cfg
-        return nn.Dense(c.hidden_size, name="lin2")(activation(c.hidden_act)(nn.Dense(c.mlp_dim, name="lin1")(x)))
+        return Dense(c.hidden_size, name="lin2")(activation(c.hidden_act)(Dense(c.mlp_dim, name="lin1")(x)))
 
 
 class SamTwoWayBlock(nn.Module):
@@ -124,10 +124,10 @@ class _FeedForward(nn.Module):
 
     @nn.compact
     def __call__(self, x):
-        x = jax.nn.relu(nn.Dense(self.hidden, name="proj_in")(x))
+        x = jax.nn.relu(Dense(self.hidden, name="proj_in")(x))
         for i in range(self.depth - 2):
-            x = jax.nn.relu(nn.Dense(self.hidden, name=f"layers_{i}")(x))
-        return nn.Dense(self.out, name="proj_out")(x)
+            x = jax.nn.relu(Dense(self.hidden, name=f"layers_{i}")(x))
+        return Dense(self.out, name="proj_out")(x)
 
 
 class SamMaskDecoder(nn.Module):
@@ -146,8 +146,8 @@ class SamMaskDecoder(nn.Module):
         c = self.cfg
         C, nm = c.hidden_size, c.num_multimask_outputs + 1
         p, g = sparse.shape[0], image.shape[0]
-        out_tokens = jnp.concatenate([nn.Embed(1, C, name="iou_token").embedding,
-                                      nn.Embed(nm, C, name="mask_tokens").embedding], axis=0)
+        out_tokens = jnp.concatenate([Embed(1, C, name="iou_token").embedding,
+                                      Embed(nm, C, name="mask_tokens").embedding], axis=0)
         tokens = jnp.concatenate([jnp.broadcast_to(out_tokens, (p,) + out_tokens.shape), sparse], axis=1)
         src = jnp.broadcast_to((image[None] + dense).reshape(-1, g * g, C), (p, g * g, C))
         pos = jnp.broadcast_to(image_pe.reshape(1, g * g, C), (p, g * g, C))

@@ -22,7 +22,7 @@ import flax.linen as nn
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from sculptjax.models.layers import LayerNorm, conv2d
+from sculptjax.models.layers import Embed, LayerNorm, StoredParams, conv2d
 from sculptjax.models.sam.config import SamPromptEncoderConfig
 from sculptjax.models.vit import activation
 
@@ -42,7 +42,7 @@ def image_positional_embedding(gaussian: Float[Array, "2 F"], g: int) -> Float[A
     return fourier_embedding(u, gaussian)
 
 
-class SamPositionalEmbedding(nn.Module):
+class SamPositionalEmbedding(StoredParams, nn.Module):
     """Holds G, transformers' ``shared_image_embedding.positional_embedding`` (2, F)."""
 
     num_pos_feats: int
@@ -77,7 +77,7 @@ class SamPromptEncoder(nn.Module):
     cfg: SamPromptEncoderConfig
 
     def _table(self, name: str, rows: int = 1):
-        return nn.Embed(rows, self.cfg.hidden_size, name=name).embedding
+        return Embed(rows, self.cfg.hidden_size, name=name).embedding
 
     def _points(self, t, gaussian, points, labels, pad: bool):
         s = self.cfg.image_size
