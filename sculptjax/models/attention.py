@@ -49,7 +49,8 @@ def _add_rel_pos(logits: Float[Array, "... N M"], rel_pos) -> Float[Array, "... 
 
 def _full_attention(q, k, v, rel_pos=None):
     scale = jnp.float32(q.shape[-1] ** -0.5)
-    logits = jnp.einsum("bhnd,bhmd->bhnm", q, k, preferred_element_type=jnp.float32) * scale
+    # einsum "bhnd,bhmd->bhnm" as the dot_general it lowers to, without its per-call path search
+    logits = jax.lax.dot_general(q, k, (((3,), (3,)), ((0, 1), (0, 1))), preferred_element_type=jnp.float32) * scale
     return _softmax_product(_add_rel_pos(logits, rel_pos), v)
 
 

@@ -80,7 +80,7 @@ class StoredParams:
                 aval = _init_aval.__wrapped__(init_fn, init_args, tuple(sorted(init_kwargs.items())))
             if isinstance(aval, jax.ShapeDtypeStruct):
                 self.scope.reserve(name, "params")
-                value = jnp.zeros(aval.shape, aval.dtype)
+                value = jax.lax.broadcast(np.zeros((), aval.dtype), aval.shape)  # one op, as jnp.zeros traces several
                 self.scope.put_variable("params", name, value)
                 return value
         return super().param(name, init_fn, *init_args, unbox=unbox, **init_kwargs)

@@ -1,11 +1,15 @@
-"""Shared layers against torch: the exact GELU and the GroupNorm every network here uses."""
+"""Shared layers against torch: the exact GELU and the GroupNorm every network here uses; how their
+parameters are read back and templated."""
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 import torch
+from flax import errors as flax_errors
 
-from sculptjax.models.layers import activation, gelu_erf
+from sculptjax.models.layers import Conv, Dense, Embed, LayerNorm, StoredParams, activation, gelu_erf, shapes_only_init
 
 
 def test_gelu_erf_equals_torch_exact_gelu():
@@ -49,3 +53,29 @@ def test_group_norm_equals_torch_on_offset_data():
     # (B, N, C) input: the same statistics as the (B, H, W, C) layout
     flat = GroupNorm(6, 1e-6).apply(params, jnp.asarray(x.reshape(2, 35, 48)))
     np.testing.assert_allclose(np.asarray(flat).reshape(x.shape), np.asarray(got), rtol=1e-5, atol=1e-5)
+
+
+class _Params(StoredParams, nn.Module):
+    @nn.compact
+    def __call__(self, ids, x):
+        s = self.param("s", nn.initializers.ones, ())
+        b = self.param("b", nn.initializers.normal(0.02), (3,), jnp.bfloat16)
+        h = Conv(3, (3, 3))(x) + Embed(5, 3)(ids)[:, None, None, :]
+        return LayerNorm()(Dense(4)(h)) * s + b.astype(jnp.float32).sum()
+
+
+def test_shapes_only_template_equals_flax_init_shapes():
+    args = (jnp.zeros((2,), jnp.int32), jnp.zeros((2, 4, 4, 2)))
+    with shapes_only_init():
+        template = jax.eval_shape(lambda: _Params().init(jax.random.PRNGKey(0), *args))
+    assert template == jax.eval_shape(lambda: _Params().init(jax.random.PRNGKey(0), *args))
+
+
+def test_stored_params_are_read_back_and_their_shapes_checked():
+    args = (jnp.zeros((2,), jnp.int32), jnp.zeros((2, 4, 4, 2)))
+    params = jax.eval_shape(lambda: _Params().init(jax.random.PRNGKey(0), *args))
+    out = jax.eval_shape(lambda p: _Params().apply(p, *args), params)
+    assert out.shape == (2, 4, 4, 4)
+    params["params"]["Dense_0"]["kernel"] = jax.ShapeDtypeStruct((5, 4), jnp.float32)
+    with pytest.raises(flax_errors.ScopeParamShapeError):
+        jax.eval_shape(lambda p: _Params().apply(p, *args), params)
