@@ -13,6 +13,7 @@ from typing import Dict, Optional, Tuple
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from sculptjax.errors import ConfigError
@@ -48,7 +49,7 @@ def _add_rel_pos(logits: Float[Array, "... N M"], rel_pos) -> Float[Array, "... 
 
 
 def _full_attention(q, k, v, rel_pos=None):
-    scale = jnp.float32(q.shape[-1] ** -0.5)
+    scale = np.float32(q.shape[-1] ** -0.5)
     # einsum "bhnd,bhmd->bhnm" as the dot_general it lowers to, without its per-call path search
     logits = jax.lax.dot_general(q, k, (((3,), (3,)), ((0, 1), (0, 1))), preferred_element_type=jnp.float32) * scale
     return _softmax_product(_add_rel_pos(logits, rel_pos), v)

@@ -28,6 +28,7 @@ from typing import NamedTuple, Optional, Tuple
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Int
 
 from sculptjax.errors import ConfigError, MissingWeightsError
@@ -119,7 +120,7 @@ class _Attention(nn.Module):
         # einsums "bqhd,bkhd->bhqk" and "bhqk,bkhd->bqhd" as the dot_generals they lower to, without
         # their per-call path search
         logits = jax.lax.dot_general(q, k, (((3,), (3,)), ((0, 2), (0, 2))),
-                                     preferred_element_type=jnp.float32) * jnp.float32(d ** -0.5)
+                                     preferred_element_type=jnp.float32) * np.float32(d ** -0.5)
         w = jax.nn.softmax(logits + bias, axis=-1).astype(v.dtype)
         o = jnp.transpose(jax.lax.dot_general(v, w, (((1,), (3,)), ((0, 2), (0, 1)))), (0, 3, 1, 2)).reshape(B, S, D)
         return dense("out_proj")(o)

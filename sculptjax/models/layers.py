@@ -135,7 +135,7 @@ class GroupNorm(StoredParams, nn.Module):
         bias = self.param("bias", nn.initializers.zeros, (c,), jnp.float32).astype(jnp.float32)
         b, g = x.shape[0], self.num_groups
         xf = x.astype(jnp.float32).reshape(b, -1, c)
-        count = jnp.float32(xf.shape[1] * (c // g))
+        count = np.float32(xf.shape[1] * (c // g))  # numpy scalars trace as literals, jnp ones as arrays made eagerly
 
         def per_channel(group_stat):  # (B, G) -> (B, 1, C)
             return jnp.repeat(group_stat, c // g, axis=1)[:, None, :]
@@ -143,7 +143,7 @@ class GroupNorm(StoredParams, nn.Module):
         mean = per_channel(jnp.sum(xf, axis=1).reshape(b, g, c // g).sum(-1) / count)
         d = xf - mean
         var = jnp.sum(d * d, axis=1).reshape(b, g, c // g).sum(-1) / count
-        a = per_channel(jax.lax.rsqrt(var + jnp.float32(self.epsilon))) * scale
+        a = per_channel(jax.lax.rsqrt(var + np.float32(self.epsilon))) * scale
         y = xf * a + (bias - mean * a)  # torch's formula too; one pass that does not keep d
         return y.reshape(x.shape).astype(self.dtype)
 
@@ -163,7 +163,7 @@ class LayerNorm(StoredParams, nn.Module):
         xf = x.astype(jnp.float32)
         mean = jnp.mean(xf, axis=-1, keepdims=True)
         var = jnp.mean(jnp.square(xf - mean), axis=-1, keepdims=True)
-        y = (xf - mean) * jax.lax.rsqrt(var + jnp.float32(self.epsilon))
+        y = (xf - mean) * jax.lax.rsqrt(var + np.float32(self.epsilon))
         if self.use_affine:
             c = x.shape[-1]
             y = y * self.param("scale", nn.initializers.ones, (c,), jnp.float32).astype(jnp.float32)
