@@ -64,18 +64,22 @@ class _Params(StoredParams, nn.Module):
         return LayerNorm()(Dense(4)(h)) * s + b.astype(jnp.float32).sum()
 
 
+_ARGS = (jax.ShapeDtypeStruct((2,), jnp.int32), jax.ShapeDtypeStruct((2, 4, 4, 2), jnp.float32))
+
+
+def _init(*args):
+    return _Params().init(jax.random.PRNGKey(0), *args)
+
+
 def test_shapes_only_template_equals_flax_init_shapes():
-    args = (jnp.zeros((2,), jnp.int32), jnp.zeros((2, 4, 4, 2)))
     with shapes_only_init():
-        template = jax.eval_shape(lambda: _Params().init(jax.random.PRNGKey(0), *args))
-    assert template == jax.eval_shape(lambda: _Params().init(jax.random.PRNGKey(0), *args))
+        template = jax.eval_shape(_init, *_ARGS)
+    assert template == jax.eval_shape(_init, *_ARGS)
 
 
 def test_stored_params_are_read_back_and_their_shapes_checked():
-    args = (jnp.zeros((2,), jnp.int32), jnp.zeros((2, 4, 4, 2)))
-    params = jax.eval_shape(lambda: _Params().init(jax.random.PRNGKey(0), *args))
-    out = jax.eval_shape(lambda p: _Params().apply(p, *args), params)
-    assert out.shape == (2, 4, 4, 4)
+    params = jax.eval_shape(_init, *_ARGS)
+    assert jax.eval_shape(_Params().apply, params, *_ARGS).shape == (2, 4, 4, 4)
     params["params"]["Dense_0"]["kernel"] = jax.ShapeDtypeStruct((5, 4), jnp.float32)
     with pytest.raises(flax_errors.ScopeParamShapeError):
-        jax.eval_shape(lambda p: _Params().apply(p, *args), params)
+        jax.eval_shape(_Params().apply, params, *_ARGS)
