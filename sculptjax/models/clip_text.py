@@ -117,12 +117,11 @@ class _Attention(nn.Module):
         q = dense("q_proj")(x).reshape(B, S, H, d)
         k = dense("k_proj")(x).reshape(B, S, H, d)
         v = dense("v_proj")(x).reshape(B, S, H, d)
-        # einsums "bqhd,bkhd->bhqk" and "bhqk,bkhd->bqhd" as the dot_generals they lower to, without
-        # their per-call path search
+        # einsum "bqhd,bkhd->bhqk" as the dot_general it lowers to, without its per-call path search
         logits = jax.lax.dot_general(q, k, (((3,), (3,)), ((0, 2), (0, 2))),
                                      preferred_element_type=jnp.float32) * np.float32(d ** -0.5)
         w = jax.nn.softmax(logits + bias, axis=-1).astype(v.dtype)
-        o = jnp.transpose(jax.lax.dot_general(v, w, (((1,), (3,)), ((0, 2), (0, 1)))), (0, 3, 1, 2)).reshape(B, S, D)
+        o = jnp.einsum("bhqk,bkhd->bqhd", w, v).reshape(B, S, D)
         return dense("out_proj")(o)
 
 
