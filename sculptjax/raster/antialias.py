@@ -24,7 +24,7 @@ from typing import Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Bool, Float, Int
 
 from sculptjax.errors import InputError
 from sculptjax.raster.clip import HOMOGENEOUS_LIMIT, pixel_ndc
@@ -63,40 +63,41 @@ def antialias_topology(faces) -> Int[Array, "F 3"]:
     return jnp.asarray(opp.reshape(n, 3).astype(np.int32))
 
 
-def _edge_values(x, y, w, X, Y):
-    """Edge functions q_i (i = 0..2, edge opposite corner i) at NDC points, up to a per-edge scale,
-    and their NDC gradients (dq_i/dX, dq_i/dY) (normals of the edges in screen space).
+def _silhouette_edges(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], topo: Int[Array, "F 3"]) -> Bool[Array, "F 3"]:
+    """Whether the edge opposite corner i of each face is a silhouette edge: no face across it, or
+    one facing the other way (facing: the sign of the clip-space orientation determinant, > 0
+    front-facing). Per face once, not per pixel pair."""
+    c = pos[faces.T]
+    x, y, w = c[..., 0], c[..., 1], c[..., 3]
+    det = x[0] * (y[1] * w[2] - w[1] * y[2]) + y[0] * (w[1] * x[2] - x[1] * w[2]) + w[0] * (x[1] * y[2] - y[1] * x[2])
+    front = det > 0
+    return (topo < 0) | (front[jnp.maximum(topo, 0)] != front[:, None])
+
+
+def _edge_values(x: Float[Array, "3 N"], y: Float[Array, "3 N"], w: Float[Array, "3 N"],
+                 X: Float[Array, "K N"], Y: Float[Array, "K N"]
+                 ) -> tuple[Float[Array, "3 K N"], Float[Array, "3 N"], Float[Array, "3 N"]]:
+    """Edge functions q_i (i = 0..2, edge opposite corner i) of N triangles with clip corners
+    (x, y, w) at K NDC points (X, Y) each, up to a per-edge scale, and their NDC gradients
+    (dq_i/dX, dq_i/dY) (normals of the edges in screen space). The per-triangle terms are computed
+    once for all K points; corners and points lie on leading axes, pairs on the last.
 
     Sign convention: on the triangle all q_i share the sign of sum_i q_i. Within one edge the
     scale does not depend on the point, so ratios q_i(P) / q_i(Q) are exact.
     """
-    ws = [jnp.where(w[k] > 0, w[k], 1.0) for k in range(3)]
-    PX = [x[k] / ws[k] for k in range(3)]
-    PY = [y[k] / ws[k] for k in range(3)]
-    ok = (w[0] > 0) & (w[1] > 0) & (w[2] > 0)
-    for k in range(3):
-        ok = ok & (jnp.abs(PX[k]) <= HOMOGENEOUS_LIMIT) & (jnp.abs(PY[k]) <= HOMOGENEOUS_LIMIT)
-    nx, nn = (1, 2, 0), (2, 0, 1)
-    q, gx, gy = [], [], []
-    for i in range(3):
-        a, b = nx[i], nn[i]
-        q2 = (PX[a] - X) * (PY[b] - Y) - (PX[b] - X) * (PY[a] - Y)
-        hx, hy, hc = y[a] * w[b] - w[a] * y[b], w[a] * x[b] - x[a] * w[b], x[a] * y[b] - y[a] * x[b]
-        q.append(jnp.where(ok, q2, hx * X + hy * Y + hc))
-        gx.append(jnp.where(ok, PY[a] - PY[b], hx))
-        gy.append(jnp.where(ok, PX[b] - PX[a], hy))
+    ws = jnp.where(w > 0, w, 1.0)
+    PX, PY = x / ws, y / ws
+    ok = jnp.all((w > 0) & (jnp.abs(PX) <= HOMOGENEOUS_LIMIT) & (jnp.abs(PY) <= HOMOGENEOUS_LIMIT), 0)
+    # the edge opposite corner i runs from corner a = i + 1 to corner b = i + 2
+    v = jnp.stack([x, y, w, PX, PY], 1)[:, :, None]
+    xa, ya, wa, PXa, PYa = jnp.unstack(jnp.roll(v, -1, 0), axis=1)
+    xb, yb, wb, PXb, PYb = jnp.unstack(jnp.roll(v, -2, 0), axis=1)
+    q2 = (PXa - X) * (PYb - Y) - (PXb - X) * (PYa - Y)
+    hx, hy, hc = ya * wb - wa * yb, wa * xb - xa * wb, xa * yb - ya * xb
+    q = jnp.where(ok, q2, hx * X + hy * Y + hc)
+    gx = jnp.where(ok, PYa - PYb, hx)[:, 0]
+    gy = jnp.where(ok, PXb - PXa, hy)[:, 0]
     return q, gx, gy
-
-
-def _facing(pos, faces, t):
-    """Sign of the clip-space orientation determinant of triangles t (> 0: front-facing)."""
-    c = [pos[faces[t, k]] for k in range(3)]
-    x = [ck[..., 0] for ck in c]
-    y = [ck[..., 1] for ck in c]
-    w = [ck[..., 3] for ck in c]
-    det = (x[0] * (y[1] * w[2] - w[1] * y[2]) + y[0] * (w[1] * x[2] - x[1] * w[2])
-           + w[0] * (x[1] * y[2] - y[1] * x[2]))
-    return det > 0
 
 
 def _pairs(color, tri, zw, pos, faces, topo, XA, YA, XB, YB, horizontal, height: int, width: int):
@@ -112,42 +113,36 @@ def _pairs(color, tri, zw, pos, faces, topo, XA, YA, XB, YB, horizontal, height:
     a_front = (ta >= 0) & ((tb < 0) | (za <= zb))
     ft = jnp.where(a_front, ta, tb)
     active = (ta != tb) & (ft >= 0)
-    ft0 = jnp.maximum(ft, 0)
-    PX, PY = jnp.where(a_front, XA, XB), jnp.where(a_front, YA, YB)
-    QX, QY = jnp.where(a_front, XB, XA), jnp.where(a_front, YB, YA)
-    c = [pos[faces[ft0, k]] for k in range(3)]
-    x = [ck[..., 0] for ck in c]
-    y = [ck[..., 1] for ck in c]
-    w = [ck[..., 3] for ck in c]
-    qp, gx, gy = _edge_values(x, y, w, PX, PY)
-    qq, _, _ = _edge_values(x, y, w, QX, QY)
-    s = jnp.where(qp[0] + qp[1] + qp[2] >= 0, 1.0, -1.0)
-    big = 2.0
-    ts = []
-    for i in range(3):
-        npi, nqi = qp[i] * s, qq[i] * s
-        cross = (nqi < 0) & (npi >= 0)
-        den = jnp.where(cross, npi - nqi, 1.0)
-        ts.append(jnp.where(cross, npi / den, big))
-    tstack = jnp.stack(ts, -1)
-    edge = jnp.argmin(jax.lax.stop_gradient(tstack), axis=-1)
-    t = jnp.take_along_axis(tstack, edge[..., None], -1)[..., 0]
-    gxs = jnp.take_along_axis(jax.lax.stop_gradient(jnp.stack(gx, -1)), edge[..., None], -1)[..., 0]
-    gys = jnp.take_along_axis(jax.lax.stop_gradient(jnp.stack(gy, -1)), edge[..., None], -1)[..., 0]
+    # per pair, the front triangle's corner ids and which of its edges are silhouettes: one gather
+    rows = jnp.concatenate([faces, _silhouette_edges(pos, faces, topo).astype(jnp.int32)], 1)[jnp.maximum(ft, 0)].T
+    sil_edge = rows[3:] > 0
+    c = pos[rows[:3]]
+    # the front pixel P and the other Q, on a leading axis of 2
+    X = jnp.where(a_front, jnp.stack([XA, XB]), jnp.stack([XB, XA]))
+    Y = jnp.where(a_front, jnp.stack([YA, YB]), jnp.stack([YB, YA]))
+    q, gx, gy = _edge_values(c[..., 0], c[..., 1], c[..., 3], X, Y)
+    qp, qq = q[:, 0], q[:, 1]
+    s = jax.lax.stop_gradient(jnp.where(jnp.sum(qp, 0) >= 0, 1.0, -1.0))
+    # the crossing t = e(P) / (e(P) - e(Q)) of each edge whose sign flips from P to Q
+    cross = jax.lax.stop_gradient((qq * s < 0) & (qp * s >= 0))
+    ts = jnp.where(cross, qp / jnp.where(cross, qp - qq, 1.0), 2.0)
+    edge = jnp.argmin(jax.lax.stop_gradient(ts), axis=0)
+    first = edge == jnp.arange(3)[:, None]
+    t = jnp.sum(jnp.where(first, ts, 0.0), 0)
+    gxs = jax.lax.stop_gradient(jnp.sum(jnp.where(first, gx, 0.0), 0))
+    gys = jax.lax.stop_gradient(jnp.sum(jnp.where(first, gy, 0.0), 0))
     # Normal in pixel units: dq/dj = dq/dX * 2/W, dq/di = -dq/dY * 2/H.
     nxp, nyp = jnp.abs(gxs) * (2.0 / width), jnp.abs(gys) * (2.0 / height)
     mine = jnp.where(horizontal, nxp >= nyp, nxp < nyp)
-    opp = topo[ft0, edge]
-    sil = (opp < 0) | (_facing(pos, faces, jnp.maximum(opp, 0)) != _facing(pos, faces, ft0))
+    sil = jnp.any(first & sil_edge, 0)
     ok = active & sil & mine & (t <= 1.0)
-    cf = jnp.where(a_front[..., None], ca, cb)
-    cg = jnp.where(a_front[..., None], cb, ca)
-    wg = jnp.where(ok & (t >= 0.5), t - 0.5, 0.0)[..., None]
-    wf = jnp.where(ok & (t < 0.5), 0.5 - t, 0.0)[..., None]
-    d_g = wg * (cf - cg)
-    d_f = wf * (cg - cf)
-    d_a = jnp.where(a_front[..., None], d_f, d_g)
-    d_b = jnp.where(a_front[..., None], d_g, d_f)
+    # t >= 1/2: Q's box gets t - 1/2 of P's colour; else P's box 1/2 - t of Q's
+    into_q = t >= 0.5
+    cover = jnp.where(ok, jnp.where(into_q, t - 0.5, 0.5 - t), 0.0)
+    into_a = a_front != into_q
+    d = cb - ca
+    d_a = jnp.where(into_a, cover, 0.0)[:, None] * d
+    d_b = jnp.where(into_a, 0.0, cover)[:, None] * -d
     return d_a, d_b
 
 
