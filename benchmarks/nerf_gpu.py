@@ -10,7 +10,7 @@ Adam) at the official resolutions. Prints steps/s per phase of the resolution sc
     python -m benchmarks.nerf_gpu --memory [chunk=4096]   # compile only: XLA's memory per phase
 
 A step renders its rays in rematerialised chunks of ``chunk`` rays (``render_rays_chunked``), so
-its memory is one chunk's graph plus per-ray outputs (~17 GiB at the default 2048 rays and 512
+its memory is one chunk's graph plus per-ray outputs (~14 GiB at the default 2048 rays and 512
 samples); raise ``chunk`` on a larger GPU, lower it on a smaller one (``--memory`` shows the need).
 """
 
@@ -66,7 +66,7 @@ def main(argv=None):
         state = init_train_state(jax.random.PRNGKey(cfg.seed), fcfg, opt)
         state = state.replace(step=jnp.asarray(p.start, jnp.int32))
         if a.memory:
-            m = step.lower(state, ref, guidance, w).compile().memory_analysis()
+            m = jax.jit(step).lower(state, ref, guidance, w).compile().memory_analysis()
             need = ("no memory analysis on this backend" if m is None else
                     f"temporaries {m.temp_size_in_bytes / 2 ** 30:.2f} GiB, "
                     f"arguments {m.argument_size_in_bytes / 2 ** 30:.2f} GiB")
