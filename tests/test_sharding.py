@@ -1,9 +1,12 @@
 """The device mesh and shardings: padding rules and device selection on one device here, and the
 three sharded stages on 4 forced host devices (one subprocess, ``multi_device_checks.py``).
 
-The subprocess compiles six programs (each stage on one device and split), so `make test` runs it
-under XLA:CPU's cheap optimisation pipeline (less compile time) and `make test-slow` under the
-default one: each check compares the split program with the one-device program compiled alike."""
+The 4-device subprocess compiles six programs (each stage on one device and split): it runs in
+`make test-slow`, once under XLA:CPU's cheap optimisation pipeline and once under the default one;
+each check compares the split program with the one-device program compiled alike. Its fast twin
+in `make test` runs the smallest stage, the guided NeRF steps, on 2 forced host devices under the
+cheap pipeline: the same sharding helpers (mesh, replicated parameters, a batch split over the
+data axis) against one device."""
 
 import json
 import os
@@ -82,18 +85,28 @@ def test_cli_rejects_more_devices_than_present(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.fixture(scope="module", params=[pytest.param(CHEAP_XLA_FLAGS, id="cheap-xla"),
-                                        pytest.param("", id="default-xla", marks=pytest.mark.slow)])
-def four_devices(request):
-    """The measurements of ``multi_device_checks.py`` on 4 forced host devices, under the XLA
-    pipeline of the parameter."""
-    flags = f"--xla_force_host_platform_device_count=4 {request.param}".strip()
+def _multi_device_checks(devices: int, xla_flags: str, *checks: str) -> dict:
+    """The measurements of ``multi_device_checks.py`` (``checks``: all when none) on ``devices``
+    forced host devices, under the XLA pipeline of ``xla_flags``."""
+    flags = f"--xla_force_host_platform_device_count={devices} {xla_flags}".strip()
     env = dict(os.environ, XLA_FLAGS=flags, HF_HUB_OFFLINE="1",
                PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1])] + sys.path))
-    r = subprocess.run([sys.executable, str(Path(__file__).with_name("multi_device_checks.py"))], env=env,
+    r = subprocess.run([sys.executable, str(Path(__file__).with_name("multi_device_checks.py")), *checks], env=env,
                        capture_output=True, text=True, timeout=3600)
     assert r.returncode == 0, r.stderr[-4000:]
     return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module", params=[pytest.param(CHEAP_XLA_FLAGS, id="cheap-xla", marks=pytest.mark.slow),
+                                        pytest.param("", id="default-xla", marks=pytest.mark.slow)])
+def four_devices(request):
+    """The measurements of every check on 4 forced host devices, under the parameter's pipeline."""
+    return _multi_device_checks(4, request.param)
+
+
+def _assert_nerf_steps_equal(m):
+    assert m["nerf_steps"] == 20 and m["nerf_loss_falls"]
+    assert m["nerf_loss_rel"] <= 1e-4, m
 
 
 def test_enhancement_grid_on_four_devices_equals_one(four_devices):
@@ -114,6 +127,11 @@ def test_dreambooth_step_on_four_devices_equals_one(four_devices):
 
 
 def test_nerf_steps_on_two_devices_equal_one(four_devices):
-    m = four_devices
-    assert m["nerf_steps"] == 20 and m["nerf_loss_falls"]
-    assert m["nerf_loss_rel"] <= 1e-4, m
+    _assert_nerf_steps_equal(four_devices)
+
+
+def test_nerf_steps_on_two_of_two_forced_devices_equal_one():
+    """The fast twin of the 4-device checks: a process with 2 host devices, the NeRF stage split."""
+    m = _multi_device_checks(2, CHEAP_XLA_FLAGS, "nerf_steps")
+    assert m["devices"] == 2
+    _assert_nerf_steps_equal(m)

@@ -317,22 +317,28 @@ def _tiny_flow_arch(tiny):
     return lambda name: small[name] if name in small else tiny["arch"](name)
 
 
+def _small_flow_config():
+    """The pipeline's defaults with a small reconstruction (the official phases, few samples and
+    rays: a short compile); its phases have equal shapes, so one program plans all three."""
+    from sculptjax.pipeline.config import PipelineConfig
+
+    cfg = PipelineConfig()
+    cfg.reconstruct.overrides = ["num_samples=8", "chunk=64", "reference.resolutions=[16,16,16]",
+                                 "random_views.resolutions=[8,8,8]", "random_views.batch_sizes=[1,1,1]",
+                                 "guidance.resolution=64", "field.log2_hashmap_size=8", "field.n_levels=2"]
+    return cfg
+
+
+@pytest.mark.slow  # twenty programs compiled; its twin below hands them to a recording planner
 def test_the_flow_plan_names_every_stage_in_its_json(tiny):
     """``plan_flow`` over every group (what ``sculptjax plan --json`` writes): the stage names say
     which part of the flow each plan is, and every plan carries the schema's fields."""
     import json
 
-    from sculptjax.pipeline.config import PipelineConfig
     from sculptjax.pipeline.plan_stages import PLAN_GROUPS, plan_flow
 
-    cfg = PipelineConfig()
-    # a small reconstruction (the official phases, few samples and rays) keeps the compile short;
-    # its phases have equal shapes, so they run one program and one compile plans all three
-    cfg.reconstruct.overrides = ["num_samples=8", "chunk=64", "reference.resolutions=[16,16,16]",
-                                 "random_views.resolutions=[8,8,8]", "random_views.batch_sizes=[1,1,1]",
-                                 "guidance.resolution=64", "field.log2_hashmap_size=8", "field.n_levels=2"]
     seen = []
-    plans = plan_flow(cfg, "fp32", 64, arch=_tiny_flow_arch(tiny), grid=2, progress=seen.append)
+    plans = plan_flow(_small_flow_config(), "fp32", 64, arch=_tiny_flow_arch(tiny), grid=2, progress=seen.append)
     js = json.loads(json.dumps(plans_json(plans, backend="cpu", size=64)))
     names = [s["stage"] for s in js["stages"]]
     for word in ("reconstruct", "dreambooth", "enhance", "refiner", "segment", "metrics"):
@@ -357,6 +363,53 @@ def test_the_flow_plan_names_every_stage_in_its_json(tiny):
     # the grid of 2 holds more than one setting: its base program's temporaries grow
     base = {p.stage: p for p in plans}
     assert base["enhance/base-grid2"].temp_bytes > base["enhance/base"].temp_bytes
+
+
+def test_the_flow_hands_each_stage_program_to_the_planner_once(tiny, monkeypatch):
+    """The fast twin of the flow plan's test: ``plan_flow`` over every group at the same sizes,
+    with the planner recording the programs instead of compiling them. Each stage's jitted program
+    reaches the planner once, on abstract arguments of its precision; equal shapes plan once under
+    three names; the grid's programs take K=2 knob settings; the progress lines and the JSON."""
+    import json
+
+    from sculptjax.pipeline import plan_enhance, plan_stages
+    from sculptjax.pipeline.memory_plan import tree_nbytes
+
+    asked = []
+
+    def planner(stage, jitted, args, *, params, precision, what="", compiler_options="auto"):
+        assert callable(getattr(jitted, "lower", None)), stage  # a jax.jit program, as the planner lowers it
+        leaves = jax.tree_util.tree_leaves(args)  # abstract arrays (and static modules): nothing placed
+        assert any(isinstance(a, jax.ShapeDtypeStruct) for a in leaves), stage
+        assert not any(isinstance(a, (jax.Array, np.ndarray)) for a in leaves), stage
+        floats = {a.dtype for a in jax.tree_util.tree_leaves(params) if jnp.issubdtype(a.dtype, jnp.floating)}
+        assert floats == {jnp.dtype(jnp.float32)}, (stage, floats)  # fp32 planned: fp32 weights
+        asked.append((stage, args))
+        n = tree_nbytes(args)
+        return StagePlan(stage, precision, tree_nbytes(params), n, 1, len(asked), 0, n + len(asked), 1.0, what)
+
+    for mod in (plan_stages, plan_enhance):
+        monkeypatch.setattr(mod, "plan_program", planner)
+    seen = []
+    plans = plan_stages.plan_flow(_small_flow_config(), "fp32", 64, arch=_tiny_flow_arch(tiny), grid=2,
+                                  progress=seen.append)
+    names = [p.stage for p in plans]
+    assert names[:3] == ["reconstruct/phase0", "reconstruct/phase1", "reconstruct/phase2"]
+    assert [s for s, _ in asked].count("reconstruct/phase0") == 1 and "reconstruct/phase1" not in dict(asked)
+    assert plans[0].compile_s == 1.0 and plans[1].compile_s == plans[2].compile_s == 0.0
+    assert plans[1].what.startswith("SDS step from step 400") and plans[2].what.startswith("SDS step from step 800")
+    assert "segment/sam-vit-huge" not in dict(asked)  # one tiny SAM config for both: planned once
+    assert {"dreambooth/step", "enhance/prompts", "enhance/vae-encode", "enhance/vae-decode", "enhance/base",
+            "enhance/refiner", "enhance/base-grid2", "enhance/refiner-grid2", "segment/sam-vit-base",
+            "segment/sam-vit-huge", "metrics/dino", "metrics/clip"} <= set(names), names
+    assert len(set(names)) == len(names) and [s for s, _ in asked] == [n for n in names if n in dict(asked)]
+    knobs = {s: a[-1] for s, a in asked if s.startswith("enhance/base")}
+    assert {k: v.shape for k, v in knobs["enhance/base-grid2"].items()} == {k: (2,) for k in knobs["enhance/base"]}
+    assert all(v.shape == (1,) for v in knobs["enhance/base"].values())
+    assert sum(line.startswith("planning") for line in seen) == len(plan_stages.PLAN_GROUPS) + 3
+    assert sum(line.startswith("  ") for line in seen) == len(plans)
+    js = json.loads(json.dumps(plans_json(plans, backend="cpu", size=64)))
+    assert [s["stage"] for s in js["stages"]] == names and js["size"] == 64
 
 
 def test_reconstruct_phases_of_other_shapes_are_planned_each(tiny, monkeypatch):

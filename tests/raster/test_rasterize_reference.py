@@ -94,7 +94,9 @@ def sphere_case():
     return _rasterize_case("sphere", derivatives=True)
 
 
-@pytest.mark.parametrize("name", list(CASES))
+# the >= 100k-triangle mesh at 512 px runs in `make test-slow`; the sphere and the demo asset, the
+# same rasterizer at smaller sizes, are its fast twins in `make test`
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "big" else n for n in CASES])
 def test_ids_and_depth_match_embree(name, request):
     _, res, cams = CASES[name]
     case = request.getfixturevalue("sphere_case") if name == "sphere" else _rasterize_case(name)
