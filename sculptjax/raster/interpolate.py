@@ -14,10 +14,12 @@ from typing import Tuple, Union
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float, Int
 
 from sculptjax.errors import InputError
 from sculptjax.raster.rasterize import Fragments
+from sculptjax.raster.validate import is_concrete
 
 __all__ = ["interpolate"]
 
@@ -54,12 +56,17 @@ def interpolate(attr: Float[Array, "*B V C"], frags: Fragments, faces: Int[Array
     batched = frags.tri_id.ndim == 3
     if attr.ndim not in (2, 3) or (attr.ndim == 3 and not batched):
         raise InputError(f"attr must be (V, C) or (B, V, C) for batched fragments, got {attr.shape}")
-    faces = jnp.asarray(faces)
+    if not isinstance(faces, (jax.Array, np.ndarray)):
+        faces = np.asarray(faces)
     if faces.ndim != 2 or faces.shape[1] != 3:
         raise InputError(f"faces must have shape (F, 3), got {faces.shape}")
-    if not isinstance(faces, jax.core.Tracer) and faces.size and (
-            int(faces.min()) < 0 or int(faces.max()) >= attr.shape[-2]):
-        raise InputError(f"faces index outside the {attr.shape[-2]} rows of attr")
+    if is_concrete(faces) and faces.size:
+        # on the host: a concrete array closed over by a jitted function is checked there too
+        # (its jnp min/max would be staged into the trace), and eager calls compile nothing
+        f = np.asarray(faces)
+        if f.min() < 0 or f.max() >= attr.shape[-2]:
+            raise InputError(f"faces index outside the {attr.shape[-2]} rows of attr")
+    faces = jnp.asarray(faces)
     if derivatives and frags.bary_db is None:
         raise InputError("derivatives=True needs fragments from rasterize(..., derivatives=True)")
     db = frags.bary_db if derivatives else None

@@ -53,6 +53,20 @@ def test_interpolate_grads_attr_and_positions(scene, rng):
     assert float(jnp.abs(jax.grad(of_pos)(pos)).sum()) > 0
 
 
+def test_interpolate_checks_concrete_faces_on_the_host_also_under_jit(scene):
+    """Faces closed over by a jitted function are checked on the host (no traced min / max that
+    would stop the trace), and faces that index past attr are refused, eagerly and under jit."""
+    v, f, pos, _, plan = scene
+    fr = rasterize(pos, f, RES, plan=plan)
+    got = np.asarray(jax.jit(lambda a: interpolate(a, fr, f))(v))
+    eager = np.asarray(interpolate(v, fr, f))  # dispatched op by op: equal to float32 rounding
+    np.testing.assert_allclose(got, eager, rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(interpolate(v, fr, np.asarray(f).tolist())), eager)
+    for call in (lambda: interpolate(v[:-1], fr, f), lambda: jax.jit(lambda a: interpolate(a, fr, f))(v[:-1])):
+        with pytest.raises(InputError, match="faces index outside"):
+            call()
+
+
 def test_interpolate_derivatives_match_finite_differences(scene, rng):
     v, f, pos, interior, plan = scene
     attr = jnp.asarray(rng.random((v.shape[0], 2)), jnp.float32)
