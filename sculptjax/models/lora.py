@@ -60,14 +60,20 @@ def init_lora(key, params, rank: int = 4, alpha: Optional[float] = None,
     """
     alpha = float(rank if alpha is None else alpha)
     weights, scales = {}, {}
-    kp = sorted(p for p in _kernel_paths(params) if p.rsplit("/", 1)[-1] in targets)
+    shapes = _kernel_paths(params)
+    kp = sorted(p for p in shapes if p.rsplit("/", 1)[-1] in targets)
     if not kp:
         raise WeightsError(f"init_lora: no kernel named one of {tuple(targets)} in the params")
-    for i, path in enumerate(kp):
-        shape = _kernel_paths(params)[path]
-        fan_in = int(np.prod(shape[:-1]))
-        bound = 1.0 / np.sqrt(fan_in)  # kaiming_uniform(a=sqrt(5)) of torch's Linear
-        down = jax.random.uniform(jax.random.fold_in(key, i), shape[:-1] + (rank,), dtype, -bound, bound)
+    # one draw for every down matrix, cut into them: a draw per adapter is a random-number
+    # program per adapter (a loop each, compiled into every training program that initialises)
+    sizes = [int(np.prod(shapes[p][:-1])) * rank for p in kp]
+    u = jax.random.uniform(key, (sum(sizes),), jnp.float32, -1.0, 1.0)
+    start = 0
+    for path, size in zip(kp, sizes):
+        shape = shapes[path]
+        bound = 1.0 / np.sqrt(np.prod(shape[:-1]))  # kaiming_uniform(a=sqrt(5)) of torch's Linear
+        down = (u[start:start + size] * np.float32(bound)).reshape(shape[:-1] + (rank,)).astype(dtype)
+        start += size
         weights[path] = {"down": down, "up": jnp.zeros((rank, shape[-1]), dtype)}
         scales[path] = jnp.asarray(alpha / rank, jnp.float32)
     return LoRA(weights, scales)

@@ -78,6 +78,12 @@ def test_our_file_loads_in_diffusers_and_training(setup, tmp_path, rng, key):
     x, t, ctx, added = sdxl_inputs(rng, 2, 8, 8, SDXL_SMALL)
     lora = init_lora(key, params, rank=2, alpha=4.0)
     np.testing.assert_array_equal(f(merge_lora(params, lora), x, t, ctx, added), f(params, x, t, ctx, added))
+    # PEFT's init: down ~ U(-1/sqrt(fan_in), 1/sqrt(fan_in)) per adapter, drawn apart; up zeros
+    downs = [np.asarray(w["down"]) for w in lora.weights.values()]
+    scaled = np.concatenate([(d * np.sqrt(d.shape[0])).ravel() for d in downs])
+    assert np.abs(scaled).max() <= 1.0 and abs(scaled.std() - 1 / np.sqrt(3)) < 0.02 and abs(scaled.mean()) < 0.02
+    assert len({d.ravel()[:4].tobytes() for d in downs}) == len(downs) > 1
+    assert all(not np.asarray(w["up"]).any() for w in lora.weights.values())
     target = jnp.asarray(rng.standard_normal(x.shape).astype(np.float32))
 
     opt = optax.adam(1e-2)
