@@ -66,14 +66,14 @@ def init_lora(key, params, rank: int = 4, alpha: Optional[float] = None,
         raise WeightsError(f"init_lora: no kernel named one of {tuple(targets)} in the params")
     # one draw for every down matrix, cut into them: a draw per adapter is a random-number
     # program per adapter (a loop each, compiled into every training program that initialises)
-    sizes = [int(np.prod(shapes[p][:-1])) * rank for p in kp]
-    u = jax.random.uniform(key, (sum(sizes),), jnp.float32, -1.0, 1.0)
+    fan_ins = [int(np.prod(shapes[p][:-1])) for p in kp]
+    u = jax.random.uniform(key, (sum(fan_ins) * rank,), jnp.float32, -1.0, 1.0)
     start = 0
-    for path, size in zip(kp, sizes):
+    for path, fan_in in zip(kp, fan_ins):
         shape = shapes[path]
-        bound = 1.0 / np.sqrt(np.prod(shape[:-1]))  # kaiming_uniform(a=sqrt(5)) of torch's Linear
-        down = (u[start:start + size] * np.float32(bound)).reshape(shape[:-1] + (rank,)).astype(dtype)
-        start += size
+        bound = np.float32(1.0 / np.sqrt(fan_in))  # kaiming_uniform(a=sqrt(5)) of torch's Linear
+        down = (u[start:start + fan_in * rank] * bound).reshape(shape[:-1] + (rank,)).astype(dtype)
+        start += fan_in * rank
         weights[path] = {"down": down, "up": jnp.zeros((rank, shape[-1]), dtype)}
         scales[path] = jnp.asarray(alpha / rank, jnp.float32)
     return LoRA(weights, scales)
