@@ -112,13 +112,26 @@ def needs_homogeneous(pos: Float[Array, "V 4"]) -> Bool[Array, ""]:
     return jnp.any(~(w > 0) | ~(jnp.abs(x) <= lim) | ~(jnp.abs(y) <= lim))
 
 
-def per_view_tables(tables, pos: Float[Array, "B V 4"]):
-    """``tables(p, homogeneous)`` of every view (vmapped), without the homogeneous form unless
-    some view needs it (``needs_homogeneous``; a ``lax.cond`` on all views at once, since under
-    ``vmap`` a cond would run both branches)."""
-    flat = ~jnp.any(jax.vmap(needs_homogeneous)(pos))
-    return jax.lax.cond(flat, lambda: jax.vmap(partial(tables, hom=False))(pos),
-                        lambda: jax.vmap(partial(tables, hom=True))(pos))
+def per_view_tables(tables, pos: Float[Array, "B V 4"], operands=()):
+    """``tables(operands, p, hom=...)`` of every view (vmapped), without the homogeneous form
+    unless some view needs it (``needs_homogeneous``; a ``lax.cond`` on all views at once, since
+    under ``vmap`` a cond would run both branches).
+
+    ``operands``: the arrays ``tables`` differentiates besides ``p`` (a pytree), passed
+    explicitly because a ``custom_jvp`` function may not close over what is differentiated.
+    Differentiated, it is the homogeneous setup alone (the custom JVP): its derivative equals the
+    other branch's wherever that one is used, and one branch is linearized and transposed
+    instead of two (a smaller gradient program, faster to trace and to compile).
+    """
+    both = lambda ops, ps, hom: jax.vmap(lambda p: tables(ops, p, hom=hom))(ps)
+
+    @jax.custom_jvp
+    def run(ops, ps):
+        flat = ~jnp.any(jax.vmap(needs_homogeneous)(ps))
+        return jax.lax.cond(flat, lambda: both(ops, ps, False), lambda: both(ops, ps, True))
+
+    run.defjvp(lambda primals, tangents: jax.jvp(partial(both, hom=True), primals, tangents))
+    return run(operands, pos)
 
 
 def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: int, width: int,

@@ -130,13 +130,14 @@ def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives)
     # per-pixel gathers read materialised setup fields: XLA:CPU otherwise fuses the setup into
     # the gather and recomputes it for every gathered value.
     F, cap = faces.shape[0], plan.compact
-    full_setup = lambda p, hom=True: triangle_setup(p, faces, height, width, cull_backfaces, homogeneous=hom)
+    setup = lambda fs, p, hom=True: triangle_setup(p, fs, height, width, cull_backfaces, homogeneous=hom)
+    full_setup = partial(setup, faces)
     if 0 < cap < F:  # compaction (compact.py): pass 0 of the candidates is set up here
-        def tables(p, hom):
-            comp = compaction(p, faces, cull_backfaces)
-            return (p, comp) + pass_setup(p, faces, comp, 0, cap, height, width, cull_backfaces, hom)
+        def tables(fs, p, hom):
+            comp = compaction(p, fs, cull_backfaces)
+            return (p, comp) + pass_setup(p, fs, comp, 0, cap, height, width, cull_backfaces, hom)
     else:
-        tables = lambda p, hom: (p, None, full_setup(p, hom), None)
+        tables = lambda fs, p, hom: (p, None, setup(fs, p, hom), None)
 
     def one(args):
         p, comp, s, ids = args
@@ -159,7 +160,7 @@ def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives)
 
     # views one after another (lax.map), not vmap: batching the scatters of the z-buffer made
     # XLA:CPU's rasterizer slower even for a single view
-    frags = jax.lax.map(one, per_view_tables(tables, pos))
+    frags = jax.lax.map(one, per_view_tables(tables, pos, faces))
     return jax.tree_util.tree_map(lambda a: a[0], frags) if single else frags
 
 

@@ -249,7 +249,7 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
     # fuse the setup into each gather and repeat it per gathered value).
     cams = camera if _is_batched(camera) else jax.tree_util.tree_map(lambda a: a[None], camera)
     pos = jax.vmap(lambda c: clip_vertices(scene, c))(cams)
-    tables = per_view_tables(lambda p, hom: _view_tables(lay, arr, p, hom), pos)
+    tables = per_view_tables(lambda a, p, hom: _view_tables(lay, a, p, hom), pos, arr)
     out = jax.lax.map(partial(_render_view, lay, arr, scene), (cams,) + tables)  # one view at a time: see rasterize
     return out if _is_batched(camera) else jax.tree_util.tree_map(lambda a: a[0], out)
 
