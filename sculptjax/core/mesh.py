@@ -14,6 +14,7 @@ import numpy as np
 from flax import struct
 from jaxtyping import Array, Float, Int
 
+from sculptjax.core.arrays import device_array
 from sculptjax.errors import InputError
 
 __all__ = ["Mesh", "validate_faces"]
@@ -104,8 +105,8 @@ class Mesh:
             vc = np.asarray(vertex_colors, dtype=np.float32)
             if vc.ndim != 2 or vc.shape[0] != v.shape[0]:
                 raise InputError(f"vertex_colors must have shape (V, C) with V = {v.shape[0]}, got {vc.shape}")
-        arr = lambda a: None if a is None else jnp.asarray(a)
-        return cls(jnp.asarray(v, jnp.float32), jnp.asarray(f), arr(t), arr(tf), arr(tex), arr(vc))
+        arr = lambda a: None if a is None else device_array(a)  # compiles nothing (core.arrays)
+        return cls(device_array(v, jnp.float32), arr(f), arr(t), arr(tf), arr(tex), arr(vc))
 
     @property
     def num_vertices(self) -> int:

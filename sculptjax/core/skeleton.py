@@ -14,6 +14,7 @@ import numpy as np
 from flax import struct
 from jaxtyping import Array, Float
 
+from sculptjax.core.arrays import device_array
 from sculptjax.errors import InputError
 
 __all__ = ["Skeleton"]
@@ -63,7 +64,7 @@ class Skeleton:
                 raise InputError(f"rest_transforms must have shape ({J}, 4, 4), got {rt.shape}")
         if not np.all(np.isfinite(rt)):
             raise InputError("rest_transforms contain NaN or inf")
-        return cls(jnp.asarray(rt), names, parents)
+        return cls(device_array(rt), names, parents)
 
     @property
     def num_joints(self) -> int:

@@ -41,6 +41,7 @@ import scipy.sparse.linalg as sla
 from flax import struct
 from jaxtyping import Array, Float, Int
 
+from sculptjax.core.arrays import device_array
 from sculptjax.core.mesh import validate_faces
 from sculptjax.deform.rotations import fit_rotations
 from sculptjax.errors import InputError, NumericalError
@@ -180,7 +181,7 @@ def arap_precompute(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"], han
         raise InputError("vertices contain NaN or inf")
     f = validate_faces(faces, v.shape[0])
     h = check_handles(handle_ids, v.shape[0])
-    dtype = jnp.asarray(vertices).dtype if jnp.issubdtype(jnp.asarray(vertices).dtype, jnp.floating) else jnp.float32
+    dtype = jax.dtypes.canonicalize_dtype(v.dtype) if np.issubdtype(v.dtype, np.floating) else jnp.float32
     v64 = v.astype(np.float64)
     f64 = f.astype(np.int64)
     cot = cotangent_weights_numpy(v64, f64)
@@ -212,11 +213,10 @@ def arap_precompute(vertices: Float[Array, "V 3"], faces: Int[Array, "F 3"], han
     inc = np.full((nv, max(int(deg.max()), 1)), 3 * nf, np.int64)
     inc[corner_v[srt], slot] = srt
     Lfb = L[free][:, h].tocoo()
-    return ArapData(jnp.asarray(v, dtype), jnp.asarray(f), jnp.asarray(cot, dtype), jnp.asarray(h),
-                    jnp.asarray(free), jnp.asarray(data), jnp.asarray(indices), jnp.asarray(indptr),
-                    jnp.asarray(inv_order, jnp.int32), jnp.asarray(fp, jnp.int32), jnp.asarray(er, dtype),
-                    jnp.asarray(inc, jnp.int32), jnp.asarray(Lfb.row, jnp.int32), jnp.asarray(Lfb.col, jnp.int32),
-                    jnp.asarray(Lfb.data, dtype))
+    d, i32 = device_array, lambda a: device_array(a, jnp.int32)  # noqa: E731 (compile nothing)
+    return ArapData(d(v, dtype), d(f), d(cot, dtype), d(h), d(free), d(data), d(indices), d(indptr),
+                    i32(inv_order), i32(fp), d(er, dtype), i32(inc), i32(Lfb.row), i32(Lfb.col),
+                    d(Lfb.data, dtype))
 
 
 # ------------------------------------------------------------------------ local / global steps

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from sculptjax.core.arrays import device_array
 from sculptjax.core.mesh import validate_faces
 from sculptjax.deform.arap import ArapData, check_handles
 from sculptjax.geometry.cotangent_laplacian import EDGE_CORNERS, cotangent_weights
@@ -102,7 +103,7 @@ def arap_layout(num_vertices: int, faces, handle_ids) -> ArapLayout:
     slot = np.arange(corner_v.size) - np.repeat(np.concatenate([[0], np.cumsum(deg)[:-1]]), deg)
     inc = np.full((nv, max(int(deg.max()), 1)), corner_v.size, np.int64)
     inc[corner_v[srt], slot] = srt
-    i32 = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
+    i32 = lambda a: device_array(a, jnp.int32)  # noqa: E731 (compiles nothing)
     return ArapLayout(i32(f), i32(h), i32(free), i32(keys_a % free.size), i32(indptr), i32(slot_a),
                       i32(term[ff]), i32(keys_b // h.size), i32(keys_b % h.size), i32(slot_b), i32(term[fb]),
                       i32(inv_order), i32(fp), i32(inc))

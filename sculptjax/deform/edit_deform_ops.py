@@ -16,6 +16,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from sculptjax.core.arrays import device_array
 from sculptjax.core.skeleton import Skeleton
 from sculptjax.deform.edit_ops import BuildContext, EditState, Step, bake_main, replace_main
 from sculptjax.deform.rotations import euler_to_matrix
@@ -43,7 +44,7 @@ def build_pose(ctx: BuildContext, ops, ref: EditState) -> Step:
         skinning = op.params.get("skinning", skinning)
     _, v_ref = bake_main(ref)
     sk_ref = Skeleton.create(names, parents, rest_transforms=np.asarray(ref.joints, np.float32))
-    W = jnp.asarray(bone_heat_weights(np.asarray(v_ref), np.asarray(ctx.meshes[0].faces), sk_ref), ctx.dtype)
+    W = device_array(bone_heat_weights(np.asarray(v_ref), np.asarray(ctx.meshes[0].faces), sk_ref), ctx.dtype)
     skin = dual_quaternion_skinning if skinning == "dqs" else lbs
     J = len(names)
 
@@ -97,7 +98,7 @@ def build_drag(ctx: BuildContext, ops, ref: EditState) -> Step:
         raise op.error(f"vertices {np.intersect1d(h, fixed).tolist()} are both handles and fixed", "fixed")
     layout = arap_layout(len(V), np.asarray(ctx.meshes[0].faces), np.concatenate([h, fixed]))
     max_iters, tol = int(op.params.get("max_iters", 10)), float(op.params.get("tol", 1e-6))
-    h_j, fixed_j = jnp.asarray(h, jnp.int32), jnp.asarray(fixed, jnp.int32)
+    h_j, fixed_j = device_array(h, jnp.int32), device_array(fixed, jnp.int32)
 
     def apply(st: EditState, prm):
         p = prm[0]
@@ -140,7 +141,7 @@ def build_cage(ctx: BuildContext, ops, ref: EditState) -> Step:
                            "move")
         moved_ids.append(k)
     off = float(op.params.get("offset", 0.05))
-    corner_j, hull_j = jnp.asarray(corner_ids), jnp.asarray(hull_faces)
+    corner_j, hull_j = device_array(corner_ids), device_array(hull_faces)
 
     def apply(st: EditState, prm):
         st, v = bake_main(st)

@@ -29,10 +29,15 @@ _NAMED = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
 def surface_centroid(vertices: Float[Array, "V 3"], faces: Optional[Int[Array, "F 3"]] = None) -> Float[Array, "3"]:
     """Area-weighted centroid of the surface (vertex mean when ``faces`` is None)."""
-    v = jnp.asarray(vertices)
+    arr = lambda a: a if isinstance(a, (jax.Array, np.ndarray)) else np.asarray(a)  # noqa: E731
     if faces is None:
-        return v.mean(0)
-    p = v[jnp.asarray(faces)]
+        return jnp.mean(arr(vertices), 0)
+    return _area_weighted_centroid(arr(vertices), arr(faces))
+
+
+@jax.jit  # one program, where op by op each array operation compiled for every new mesh size
+def _area_weighted_centroid(v, faces):
+    p = v[faces]
     a = 0.5 * jnp.linalg.norm(jnp.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=-1)
     return jnp.sum(a[:, None] * p.mean(1), 0) / jnp.sum(a)
 

@@ -30,7 +30,7 @@ from sculptjax.raster.compact import candidates
 from sculptjax.raster.prefix import prefix_counts
 from sculptjax.raster.validate import check_raster_inputs
 
-__all__ = ["WINDOWS", "RasterPlan", "default_plan", "raster_plan", "triangle_levels", "level_counts",
+__all__ = ["WINDOWS", "RasterPlan", "default_plan", "raster_plan", "triangle_levels", "level_counts", "plan_counts",
            "level_chunk", "level_lists"]
 
 WINDOWS: Tuple[int, ...] = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 64, 128, 256)
@@ -107,6 +107,13 @@ def candidate_counts(pos, faces, cull_backfaces: bool = False):
     return jax.vmap(lambda p: jnp.sum(candidates(p, faces, cull_backfaces), dtype=jnp.int32))(pos)
 
 
+@partial(jax.jit, static_argnames=("height", "width", "cull_backfaces"))
+def plan_counts(pos, faces, height: int, width: int, cull_backfaces: bool = False):
+    """``level_counts`` and ``candidate_counts`` of pos (B, V, 4) in one program (one compile)."""
+    return (level_counts(pos, faces, height, width, cull_backfaces),
+            candidate_counts(pos, faces, cull_backfaces))
+
+
 def raster_plan(pos_clip, faces, resolution, *, cull_backfaces: bool = False,
                 headroom: float = 1.25, big_chunk: int = 4, compact: bool = True,
                 compact_headroom: float = 1.1) -> RasterPlan:
@@ -126,10 +133,10 @@ def raster_plan(pos_clip, faces, resolution, *, cull_backfaces: bool = False,
     pos, faces_np, (h, w) = check_raster_inputs(pos_clip, faces, resolution)
     if pos.ndim == 2:
         pos = pos[None]
-    counts = np.asarray(level_counts(pos, jnp.asarray(faces_np), h, w, cull_backfaces))
+    counts, n_cand = (np.asarray(a) for a in plan_counts(pos, faces_np, h, w, cull_backfaces))
     peak = counts.max(axis=0)
     caps = tuple(_round_capacity(headroom * float(c)) for c in peak[:BIG])
-    n_cand = float(np.asarray(candidate_counts(pos, jnp.asarray(faces_np), cull_backfaces)).max())
+    n_cand = float(n_cand.max())
     cand = _round_capacity(compact_headroom * n_cand, bits=5)
     use = compact and 0 < cand <= COMPACT_MAX_FRACTION * faces_np.shape[0]
     return RasterPlan(caps, big_chunk, cand if use else 0)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import NamedTuple, Optional, Tuple
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
@@ -33,6 +34,7 @@ def world_vertices(scene: Scene) -> Float[Array, "V 3"]:
     return jnp.concatenate(verts, 0)
 
 
+@jax.jit  # one program when called eagerly (render_precompute), not one per array operation
 def clip_vertices(scene: Scene, cam: Camera) -> Float[Array, "V 4"]:
     """(V, 4) clip positions of every object's vertices: one (V_k, 4) x (4, 4) product per object
     with the camera's projection and the object's transform composed (cheaper than the world

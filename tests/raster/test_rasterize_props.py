@@ -219,17 +219,19 @@ def test_depth_keys_order_as_depth_then_highest_id_and_decode_exactly():
     assert np.all(ids[by_key][1:][same] <= ids[by_key][:-1][same])
 
 
-@partial(jax.jit, static_argnames=("height", "width"))
-def _setups(pos, faces, dpos, height, width):
+@partial(jax.jit, static_argnames=("height", "width", "derivatives"))
+def _setups(pos, faces, dpos, height, width, derivatives):
     """needs_homogeneous, the triangle setup with and without the homogeneous form as the
-    rasterizer computes them, their derivatives along dpos, and the derivative of
+    rasterizer computes them and, with ``derivatives``, their derivatives along dpos and that of
     ``per_view_tables`` of the two (compiled: one program per set, where eager ops compile one by
     one for every new shape)."""
     from sculptjax.raster.clip import needs_homogeneous, per_view_tables, triangle_setup
 
     tables = lambda fs, p, hom: triangle_setup(p, fs, height, width, homogeneous=hom)
-    (full, flat), (dfull, dflat) = jax.jvp(lambda p: (tables(faces, p, True), tables(faces, p, False)),
-                                           (pos,), (dpos,))
+    both = lambda p: (tables(faces, p, True), tables(faces, p, False))
+    if not derivatives:
+        return (needs_homogeneous(pos),) + both(pos) + (None, None, None)
+    (full, flat), (dfull, dflat) = jax.jvp(both, (pos,), (dpos,))
     dtables = jax.jvp(lambda p: per_view_tables(tables, p[None], faces), (pos,), (dpos,))[1]
     return needs_homogeneous(pos), full, flat, dfull, dflat, jax.tree_util.tree_map(lambda a: a[0], dtables)
 
@@ -239,29 +241,36 @@ def _float_fields(setup):
 
 
 def test_setup_without_homogeneous_form_is_the_same_when_no_vertex_needs_it():
-    """Values equal bit for bit, derivatives to rounding (so per_view_tables differentiates the
-    homogeneous setup alone, and its derivative is that one's either way)."""
+    """Values equal bit for bit; on three of the trials (one needing the homogeneous form) also
+    the derivatives, to rounding: per_view_tables differentiates the homogeneous setup alone, and
+    its derivative is that one's either way (a program each, so not on every trial)."""
     rng = np.random.default_rng(4)
     checked = needed = 0
+    differentiated = []
     for trial in range(1, 9):  # trial 5: vertices behind the eye
         pos, faces, hw = _random_triangles(rng, trial)
         p = np.asarray(pos)
         dpos = jnp.asarray(rng.standard_normal(p.shape) * 1e-3 * np.abs(p).max(), jnp.float32)
-        need, full, flat, dfull, dflat, dtables = _setups(jnp.asarray(pos), jnp.asarray(faces), dpos, *hw)
+        derivatives = trial in (1, 2, 5)
+        need, full, flat, dfull, dflat, dtables = _setups(jnp.asarray(pos), jnp.asarray(faces), dpos, *hw,
+                                                          derivatives=derivatives)
         need = bool(need)
         assert need == bool(np.any(p[:, 3] <= 0) or np.any(np.abs(p[:, :2]) > 32 * p[:, 3:4]))
         needed += need
-        for (name, a), (_, b) in zip(_float_fields(dfull), _float_fields(dtables)):
-            np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-6 * np.abs(a).max(), err_msg=name)
+        if derivatives:
+            differentiated.append(need)
+            for (name, a), (_, b) in zip(_float_fields(dfull), _float_fields(dtables)):
+                np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-6 * np.abs(a).max(), err_msg=name)
         if need:
             continue
         for name, a, b in zip(full._fields, full, flat):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
-        for (name, a), (_, b) in zip(_float_fields(dfull), _float_fields(dflat)):
-            assert np.abs(a).max() > 0, name
-            np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-6 * np.abs(a).max(), err_msg=name)
+        if derivatives:
+            for (name, a), (_, b) in zip(_float_fields(dfull), _float_fields(dflat)):
+                assert np.abs(a).max() > 0, name
+                np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-6 * np.abs(a).max(), err_msg=name)
         checked += 1
-    assert checked >= 4 and needed >= 1
+    assert checked >= 4 and needed >= 1 and sorted(set(differentiated)) == [False, True]
 
 
 def test_prefix_counts_equal_cumsum():
