@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-__all__ = ["TriangleSetup", "triangle_setup", "needs_homogeneous", "per_view_tables", "frustum_outside",
+__all__ = ["TriangleSetup", "triangle_setup", "needs_homogeneous", "per_view_tables", "map_views", "frustum_outside",
            "pixel_ndc", "pixel_grid", "pixel_grid_ndc", "HOMOGENEOUS_LIMIT"]
 
 # A triangle whose projected vertices leave [-HOMOGENEOUS_LIMIT, HOMOGENEOUS_LIMIT] in NDC (or has
@@ -132,6 +132,15 @@ def per_view_tables(tables, pos: Float[Array, "B V 4"], operands=()):
 
     run.defjvp(lambda primals, tangents: jax.jvp(partial(both, hom=True), primals, tangents))
     return run(operands, pos)
+
+
+def map_views(fn, xs):
+    """``fn`` over the leading (views) axis of the pytree ``xs``, one view after another
+    (``lax.map``); a single view is passed without the loop, whose trace, linearization and
+    transpose cost more than the view's own (XLA removes a one-trip loop anyway)."""
+    if jax.tree_util.tree_leaves(xs)[0].shape[0] != 1:
+        return jax.lax.map(fn, xs)
+    return jax.tree_util.tree_map(lambda a: a[None], fn(jax.tree_util.tree_map(lambda a: a[0], xs)))
 
 
 def triangle_setup(pos: Float[Array, "V 4"], faces: Int[Array, "F 3"], height: int, width: int,

@@ -35,7 +35,7 @@ from jaxtyping import Array, Float, Int
 
 from sculptjax.errors import InputError
 from sculptjax.raster.binning import WINDOWS, RasterPlan, default_plan, raster_plan
-from sculptjax.raster.clip import TriangleSetup, per_view_tables, pixel_grid_ndc, pixel_ndc, triangle_setup
+from sculptjax.raster.clip import TriangleSetup, map_views, per_view_tables, pixel_grid_ndc, pixel_ndc, triangle_setup
 from sculptjax.raster.compact import compaction, pass_setup, pass_slots
 from sculptjax.raster.validate import MAX_RESOLUTION, check_raster_inputs, is_concrete
 from sculptjax.raster.zbuffer import visibility
@@ -160,7 +160,7 @@ def _rasterize_jit(pos, faces, height, width, plan, cull_backfaces, derivatives)
 
     # views one after another (lax.map), not vmap: batching the scatters of the z-buffer made
     # XLA:CPU's rasterizer slower even for a single view
-    frags = jax.lax.map(one, per_view_tables(tables, pos, faces))
+    frags = map_views(one, per_view_tables(tables, pos, faces))
     return jax.tree_util.tree_map(lambda a: a[0], frags) if single else frags
 
 

@@ -26,7 +26,7 @@ from sculptjax.core.scene import Scene
 from sculptjax.errors import InputError
 from sculptjax.raster.antialias import antialias_topology, antialias_view
 from sculptjax.raster.binning import RasterPlan, raster_plan
-from sculptjax.raster.clip import per_view_tables, triangle_setup
+from sculptjax.raster.clip import map_views, per_view_tables, triangle_setup
 from sculptjax.raster.compact import compaction, pass_setup, pass_slots
 from sculptjax.raster.planes import attribute_planes, eval_planes
 from sculptjax.raster.scene_arrays import RenderLayout, SceneArrays, clip_vertices, corner_values, scene_layout
@@ -250,7 +250,7 @@ def _render_jit(scene: Scene, camera: Camera, faces, topo, shading, aa, cull_bac
     cams = camera if _is_batched(camera) else jax.tree_util.tree_map(lambda a: a[None], camera)
     pos = jax.vmap(lambda c: clip_vertices(scene, c))(cams)
     tables = per_view_tables(lambda a, p, hom: _view_tables(lay, a, p, hom), pos, arr)
-    out = jax.lax.map(partial(_render_view, lay, arr, scene), (cams,) + tables)  # one view at a time: see rasterize
+    out = map_views(partial(_render_view, lay, arr, scene), (cams,) + tables)  # one view at a time: see rasterize
     return out if _is_batched(camera) else jax.tree_util.tree_map(lambda a: a[0], out)
 
 
