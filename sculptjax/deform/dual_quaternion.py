@@ -8,6 +8,7 @@ twisted joints where LBS collapses ("candy wrapper").
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -32,6 +33,7 @@ def transforms_to_dual_quaternions(T: Float[Array, "J 4 4"]):
     return qr, 0.5 * _qmul(t, qr)
 
 
+@jax.jit  # one program when called eagerly, not one per array operation
 def dual_quaternion_skinning(vertices: Float[Array, "V 3"], weights: Float[Array, "V J"],
                              joint_transforms: Float[Array, "J 4 4"]) -> Float[Array, "V 3"]:
     """Skin with rigid joint transforms (J, 4, 4) by blended dual quaternions; returns (V, 3)."""

@@ -9,6 +9,9 @@ points is ``M_j = G_j · rest_j⁻¹`` (what ``lbs`` consumes).
 
 from __future__ import annotations
 
+from functools import partial
+
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -58,6 +61,7 @@ def local_rotation_matrices(rotations, rotation_format: str = "axis_angle",
     raise InputError(f"rotation_format must be one of {FORMATS}, got {rotation_format!r}")
 
 
+@partial(jax.jit, static_argnames=("rotation_format", "euler_order"))  # eagerly: one program, not one per operation
 def forward_kinematics(skeleton: Skeleton, local_rotations, *, rotation_format: str = "axis_angle",
                        euler_order: str = "xyz", root_translation=None):
     """Posed joint transforms.

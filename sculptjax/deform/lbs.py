@@ -6,12 +6,14 @@ transforms from ``forward_kinematics`` (rest-pose world → posed world).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 __all__ = ["lbs"]
 
 
+@jax.jit  # one program when called eagerly (building an edit), not one per array operation
 def lbs(vertices: Float[Array, "V 3"], weights: Float[Array, "V J"],
         joint_transforms: Float[Array, "J 4 4"]) -> Float[Array, "V 3"]:
     """Skin rest-pose vertices with per-joint affine transforms; differentiable, vmap over poses.

@@ -15,6 +15,8 @@ values (an SVD's derivative does not).
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
@@ -30,6 +32,7 @@ def _skew(v):
                       jnp.stack([-v[..., 1], v[..., 0], z], -1)], -2)
 
 
+@jax.jit  # one program when called eagerly (building an edit), not one per array operation
 def axis_angle_to_matrix(aa: Float[Array, "... 3"]) -> Float[Array, "... 3 3"]:
     """Rodrigues' formula; smooth at zero (Taylor terms below 1e-4 rad), differentiable."""
     theta2 = jnp.sum(aa * aa, -1)[..., None, None]
@@ -91,7 +94,11 @@ def euler_to_matrix(angles_deg: Float[Array, "... 3"], order: str = "xyz") -> Fl
     order = order.lower()
     if len(order) != 3 or set(order) - set("xyz"):
         raise InputError(f"Euler order must be three letters from x, y, z (e.g. 'xyz'), got {order!r}")
-    angles_deg = jnp.asarray(angles_deg)
+    return _euler_to_matrix(jnp.asarray(angles_deg), order)
+
+
+@partial(jax.jit, static_argnames=("order",))
+def _euler_to_matrix(angles_deg, order: str):
     R = None
     for i, ax in enumerate(order):
         axis = jnp.zeros(3, angles_deg.dtype).at[_AXES[ax]].set(1.0)
