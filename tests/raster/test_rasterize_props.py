@@ -237,38 +237,44 @@ def _setups(pos, faces, dpos, height, width, derivatives):
 
 
 def _float_fields(setup):
-    return [(name, np.asarray(a)) for name, a in zip(setup._fields, setup) if np.asarray(a).dtype == np.float32]
+    return [(name, np.asarray(a)) for name, a in zip(setup._fields, setup) if np.asarray(a).dtype.kind == "f"]
 
 
 def test_setup_without_homogeneous_form_is_the_same_when_no_vertex_needs_it():
-    """Values equal bit for bit; on three of the trials (one needing the homogeneous form) also
-    the derivatives, to rounding: per_view_tables differentiates the homogeneous setup alone, and
-    its derivative is that one's either way (a program each, so not on every trial)."""
+    """Values equal bit for bit (in float64 on the differentiated trials); on three of the trials
+    (one needing the homogeneous form) also the derivatives, to rounding: per_view_tables differentiates the homogeneous setup alone, and
+    its derivative is that one's either way (a program each, so not on every trial). The
+    derivatives are compared in float64, to a bound relative to the largest derivative of the
+    setup: some are zero but for rounding (the edge functions' constant terms relative to the
+    first corner are 1, 0, 0 whatever the positions)."""
     rng = np.random.default_rng(4)
     checked = needed = 0
     differentiated = []
     for trial in range(1, 9):  # trial 5: vertices behind the eye
         pos, faces, hw = _random_triangles(rng, trial)
         p = np.asarray(pos)
-        dpos = jnp.asarray(rng.standard_normal(p.shape) * 1e-3 * np.abs(p).max(), jnp.float32)
+        dpos = rng.standard_normal(p.shape) * 1e-3 * np.abs(p).max()
         derivatives = trial in (1, 2, 5)
-        need, full, flat, dfull, dflat, dtables = _setups(jnp.asarray(pos), jnp.asarray(faces), dpos, *hw,
-                                                          derivatives=derivatives)
+        with jax.enable_x64(derivatives):
+            dtype = jnp.float64 if derivatives else jnp.float32
+            need, full, flat, dfull, dflat, dtables = _setups(jnp.asarray(p, dtype), jnp.asarray(faces),
+                                                              jnp.asarray(dpos, dtype), *hw, derivatives=derivatives)
         need = bool(need)
         assert need == bool(np.any(p[:, 3] <= 0) or np.any(np.abs(p[:, :2]) > 32 * p[:, 3:4]))
         needed += need
         if derivatives:
             differentiated.append(need)
+            scale = max(np.abs(a).max() for _, a in _float_fields(dfull))
+            assert scale > 0
             for (name, a), (_, b) in zip(_float_fields(dfull), _float_fields(dtables)):
-                np.testing.assert_allclose(b, a, rtol=1e-6, atol=1e-6 * np.abs(a).max(), err_msg=name)
+                np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12 * scale, err_msg=name)
         if need:
             continue
         for name, a, b in zip(full._fields, full, flat):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
         if derivatives:
             for (name, a), (_, b) in zip(_float_fields(dfull), _float_fields(dflat)):
-                assert np.abs(a).max() > 0, name
-                np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-6 * np.abs(a).max(), err_msg=name)
+                np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12 * scale, err_msg=name)
         checked += 1
     assert checked >= 4 and needed >= 1 and sorted(set(differentiated)) == [False, True]
 
